@@ -1,1 +1,26 @@
+//! Geometric preprocessing (SPEC §2, §7, §12.3): everything between the files and the network that
+//! has no learned parameters.
+//!
+//! - [`grid`] — voxel-grid subsampling, reference order or sorted (SPEC §2.2).
+//! - [`neighbors`] — strict, sorted radius neighbours and a kd-tree wrapper (SPEC §2.3).
+//! - [`pyramid`] — the stacked multi-level batch and neighbour-limit calibration (SPEC §2.1, §2.4).
+//! - [`iss`] — ISS keypoint saliency (SPEC §12.3).
+//! - [`procrustes`] — weighted Kabsch with the reflection fix (SPEC §7).
+//! - [`rigid`] — rigid transforms on f32 point arrays.
+//! - [`stats`] — point spacing and bounds for reports and auto-scaling.
 
+mod primes;
+
+pub mod grid;
+pub mod iss;
+pub mod neighbors;
+pub mod procrustes;
+pub mod pyramid;
+pub mod rigid;
+pub mod stats;
+
+pub use grid::{grid_subsample, grid_subsample_stacked, VoxelOrder};
+pub use neighbors::{radius_search, squared_distance, CloudIndex, NeighborMatrix};
+pub use procrustes::weighted_procrustes;
+pub use pyramid::{build_pyramid, calibrate_neighbor_limits, Pyramid, PyramidConfig, PyramidError, StepTimes};
+pub use rigid::Rigid;

@@ -129,7 +129,7 @@ pub fn parse_ply(bytes: &[u8]) -> Result<Vec<[f32; 3]>, FormatError> {
                 };
                 if t.get(1) == Some(&"list") {
                     let (c, i) = (ty(t.get(2))?, ty(t.get(3))?);
-                    let name = t.get(4).ok_or_else(|| FormatError::Header(format!("line {}: list without name", ln + 1)))?;
+                    t.get(4).ok_or_else(|| FormatError::Header(format!("line {}: list without name", ln + 1)))?;
                     el.props.push(Property::List(c, i));
                 } else {
                     let s = ty(t.get(1))?;
