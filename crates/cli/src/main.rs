@@ -1,1 +1,111 @@
-fn main(){}
+//! `sgnet`: the command-line front end. It only parses arguments, shows progress and writes
+//! output; the work lives in the stage crates (io → geom → model → reg → eval).
+
+mod bench;
+mod info;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "sgnet", version, about = "SGNet / GeoTransformer point cloud registration", propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Points, bounds and estimated spacing of point cloud files.
+    Info {
+        /// Files in any supported format (.ply .pcd .npy .pth .bin .xyz/.txt/.csv).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Skip points with NaN/inf coordinates instead of failing.
+        #[arg(long)]
+        drop_invalid: bool,
+        /// Print one JSON object per file.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Benchmarks (median of several runs).
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+    /// Register SRC onto TGT with a trained model.
+    Register { src: PathBuf, tgt: PathBuf },
+    /// Evaluate on a benchmark or on pairs folders.
+    Eval,
+    /// Train a model.
+    Train,
+    /// Register the bundled demo pair and show the result.
+    Demo,
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Pyramid construction (voxel grids + radius neighbours, SPEC §2) on the demo pair.
+    Prep {
+        /// Pairs folder to use instead of the bundled demo pair (needs ref.npy/src.npy or
+        /// src_xyz.ply/tgt_xyz.ply).
+        #[arg(long)]
+        pair: Option<PathBuf>,
+        /// Number of timed runs (after one warm-up).
+        #[arg(long, default_value_t = 7)]
+        runs: usize,
+        /// Print a JSON object with `total_s` and per-step times.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Everything that can make the CLI fail, with the exit code it maps to.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error(transparent)]
+    Io(#[from] sgnet_io::Error),
+    #[error(transparent)]
+    Pyramid(#[from] sgnet_geom::PyramidError),
+    #[error("{0}")]
+    Usage(String),
+    #[error("`sgnet {0}` needs the network, which this build does not contain yet (see the README's status table)")]
+    NotAvailable(&'static str),
+}
+
+impl CliError {
+    fn exit_code(&self) -> u8 {
+        match self {
+            CliError::Usage(_) => 2,
+            CliError::NotAvailable(_) => 3,
+            CliError::Io(_) | CliError::Pyramid(_) => 1,
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<(), CliError> {
+    match cli.command {
+        Command::Info { files, drop_invalid, json } => info::run(&files, drop_invalid, json),
+        Command::Bench { what: BenchWhat::Prep { pair, runs, json } } => bench::prep(pair.as_deref(), runs, json),
+        Command::Register { .. } => Err(CliError::NotAvailable("register")),
+        Command::Eval => Err(CliError::NotAvailable("eval")),
+        Command::Train => Err(CliError::NotAvailable("train")),
+        Command::Demo => Err(CliError::NotAvailable("demo")),
+    }
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            let mut src = std::error::Error::source(&e);
+            while let Some(s) = src {
+                eprintln!("  caused by: {s}");
+                src = s.source();
+            }
+            ExitCode::from(e.exit_code())
+        }
+    }
+}

@@ -97,10 +97,7 @@ pub fn overlap_ratio(src: &[[f32; 3]], ref_: &[[f32; 3]], t: &Rigid, radius: f32
     }
     let index = CloudIndex::new(ref_);
     let r2 = radius * radius;
-    let hits = src
-        .iter()
-        .filter(|p| index.nearest(&t.apply(p)).is_some_and(|(_, d2)| d2 < r2))
-        .count();
+    let hits = src.iter().filter(|p| index.nearest(&t.apply(p)).is_some_and(|(_, d2)| d2 < r2)).count();
     hits as f64 / src.len() as f64
 }
 
@@ -151,10 +148,8 @@ pub fn scene_averaged(outcomes: &[PairOutcome]) -> RecallSummary {
     let mut scenes: Vec<&str> = outcomes.iter().map(|p| p.scene.as_str()).collect();
     scenes.sort_unstable();
     scenes.dedup();
-    let per: Vec<RecallSummary> = scenes
-        .iter()
-        .map(|s| summarize(&outcomes.iter().filter(|p| p.scene == *s).collect::<Vec<_>>()))
-        .collect();
+    let per: Vec<RecallSummary> =
+        scenes.iter().map(|s| summarize(&outcomes.iter().filter(|p| p.scene == *s).collect::<Vec<_>>())).collect();
     let avg = |f: &dyn Fn(&RecallSummary) -> f64| {
         let v: Vec<f64> = per.iter().map(f).filter(|x| !x.is_nan()).collect();
         if v.is_empty() {
@@ -248,7 +243,12 @@ mod tests {
 
     #[test]
     fn scene_vs_pair_averages() {
-        let o = |scene: &str, success: bool, rre: f64| PairOutcome { scene: scene.into(), success, rre_deg: rre, rte_m: 0.0 };
+        let o = |scene: &str, success: bool, rre: f64| PairOutcome {
+            scene: scene.into(),
+            success,
+            rre_deg: rre,
+            rte_m: 0.0,
+        };
         let v = vec![o("a", true, 1.0), o("a", true, 3.0), o("a", false, 50.0), o("b", false, 9.0)];
         let p = pair_averaged(&v);
         assert_eq!(p.registration_recall, 0.5);

@@ -80,7 +80,12 @@ pub fn grid_subsample(points: &[[f32; 3]], voxel_size: f32, order: VoxelOrder) -
 }
 
 /// Subsamples a stacked batch (`lengths` consecutive clouds) cloud by cloud.
-pub fn grid_subsample_stacked(points: &[[f32; 3]], lengths: &[usize], voxel_size: f32, order: VoxelOrder) -> (Vec<[f32; 3]>, Vec<usize>) {
+pub fn grid_subsample_stacked(
+    points: &[[f32; 3]],
+    lengths: &[usize],
+    voxel_size: f32,
+    order: VoxelOrder,
+) -> (Vec<[f32; 3]>, Vec<usize>) {
     let mut out = Vec::new();
     let mut out_lengths = Vec::with_capacity(lengths.len());
     let mut start = 0;
@@ -211,7 +216,8 @@ mod tests {
 
     #[test]
     fn reference_order_is_a_permutation() {
-        let pts: Vec<[f32; 3]> = (0..500).map(|i| [(i % 17) as f32 * 0.3, (i % 7) as f32 * 0.2, (i / 50) as f32 * 0.1]).collect();
+        let pts: Vec<[f32; 3]> =
+            (0..500).map(|i| [(i % 17) as f32 * 0.3, (i % 7) as f32 * 0.2, (i / 50) as f32 * 0.1]).collect();
         let mut a = grid_subsample(&pts, 0.25, VoxelOrder::Reference);
         let mut b = grid_subsample(&pts, 0.25, VoxelOrder::Sorted);
         let key = |p: &[f32; 3]| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits());

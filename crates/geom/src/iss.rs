@@ -85,7 +85,13 @@ pub fn iss_at(index: &CloudIndex, query: &[f32; 3], cfg: &IssConfig, buf: &mut V
 pub fn iss_keypoints(points: &[[f32; 3]], cfg: &IssConfig) -> IssResult {
     let index = CloudIndex::new(points);
     let per_point: Vec<IssPoint> = points.par_iter().map_init(Vec::new, |buf, q| iss_at(&index, q, cfg, buf)).collect();
-    let saliency = |i: usize| if per_point[i].candidate { per_point[i].eigenvalues[2] } else { 0.0 };
+    let saliency = |i: usize| {
+        if per_point[i].candidate {
+            per_point[i].eigenvalues[2]
+        } else {
+            0.0
+        }
+    };
     let nms2 = cfg.non_max_radius * cfg.non_max_radius;
     let keypoints: Vec<usize> = (0..points.len())
         .into_par_iter()

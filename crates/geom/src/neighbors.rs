@@ -1,7 +1,8 @@
 //! Radius neighbours with GeoTransformer's exact rule (SPEC §2.3): same-cloud supports with f32
 //! `(dx² + dy²) + dz² < f32(r)²`, sorted by (distance, index), matrix width = max count over the
 //! stacked batch truncated to `limit`, padded with the shadow index = number of supports.
-//! kiddo finds the candidates (with a slightly inflated radius); the strict f32 rule decides.
+//! Candidates come from a dense cell grid (cell ≥ r, 27 cells per query) when the support's
+//! bounding box is small enough in cells, else from kiddo; the strict f32 rule always decides.
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
@@ -35,6 +36,11 @@ pub fn squared_distance(a: &[f32; 3], b: &[f32; 3]) -> f32 {
     dx * dx + dy * dy + dz * dz
 }
 
+#[inline]
+fn by_distance_then_index(a: &(f32, u32), b: &(f32, u32)) -> std::cmp::Ordering {
+    a.0.total_cmp(&b.0).then(a.1.cmp(&b.1))
+}
+
 /// A kd-tree over one cloud's points.
 pub struct CloudIndex<'a> {
     points: &'a [[f32; 3]],
@@ -51,43 +57,181 @@ impl<'a> CloudIndex<'a> {
         self.points
     }
 
-    /// Local indices with `squared_distance < r2` (strict), sorted by (distance, index), into `out`.
-    pub fn within_sorted(&self, q: &[f32; 3], r2: f32, out: &mut Vec<(f32, u32)>) {
-        out.clear();
+    /// Calls `f(d², j)` for every local index j with `squared_distance < r2` (strict), unsorted.
+    pub fn visit_within(&self, q: &[f32; 3], r2: f32, mut f: impl FnMut(f32, u32)) {
         let Some(tree) = &self.tree else { return };
         // inflate so that kiddo's own rounding can never drop a point the f32 rule keeps
         let probe = r2 * (1.0 + 1e-4) + f32::MIN_POSITIVE;
-        let hits = tree.query(q).within::<SquaredEuclidean<f32>>(probe).unsorted().execute();
-        for h in hits {
-            let j = h.item as u32;
-            let d = squared_distance(q, &self.points[j as usize]);
+        let pts = self.points;
+        tree.query(q).within::<SquaredEuclidean<f32>>(probe).unsorted().visit(|h| {
+            let j = h.item;
+            let d = squared_distance(q, &pts[j as usize]);
             if d < r2 {
-                out.push((d, j));
+                f(d, j);
             }
-        }
-        out.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        });
+    }
+
+    /// Local indices with `squared_distance < r2` (strict), unsorted, into `out`.
+    pub fn within_unsorted(&self, q: &[f32; 3], r2: f32, out: &mut Vec<(f32, u32)>) {
+        out.clear();
+        self.visit_within(q, r2, |d, j| out.push((d, j)));
+    }
+
+    /// Like [`Self::within_unsorted`], sorted by (distance, index).
+    pub fn within_sorted(&self, q: &[f32; 3], r2: f32, out: &mut Vec<(f32, u32)>) {
+        self.within_unsorted(q, r2, out);
+        out.sort_unstable_by(by_distance_then_index);
     }
 
     /// Index and squared distance of the nearest point (ties: lowest index).
     pub fn nearest(&self, q: &[f32; 3]) -> Option<(u32, f32)> {
         let tree = self.tree.as_ref()?;
         let h = tree.query(q).nearest_one::<SquaredEuclidean<f32>>().execute();
-        Some((h.item as u32, h.distance))
+        Some((h.item, h.distance))
     }
 
     /// The `k` nearest points sorted by (distance, index).
     pub fn nearest_k(&self, q: &[f32; 3], k: usize) -> Vec<(f32, u32)> {
-        let Some(tree) = &self.tree else { return Vec::new() };
-        let Some(k) = std::num::NonZeroUsize::new(k.min(self.points.len())) else { return Vec::new() };
+        let Some(tree) = &self.tree else {
+            return Vec::new();
+        };
+        let Some(k) = std::num::NonZeroUsize::new(k.min(self.points.len())) else {
+            return Vec::new();
+        };
         let mut v: Vec<(f32, u32)> = tree
             .query(q)
             .nearest_n::<SquaredEuclidean<f32>>(k)
             .execute()
             .into_iter()
-            .map(|h| (h.distance, h.item as u32))
+            .map(|h| (h.distance, h.item))
             .collect();
-        v.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        v.sort_unstable_by(by_distance_then_index);
         v
+    }
+}
+
+/// Fixed-radius candidate search over one cloud.
+enum RadiusIndex<'a> {
+    Grid(CellGrid<'a>),
+    Tree(CloudIndex<'a>),
+}
+
+impl<'a> RadiusIndex<'a> {
+    fn new(points: &'a [[f32; 3]], radius: f32) -> Self {
+        match CellGrid::new(points, radius) {
+            Some(g) => RadiusIndex::Grid(g),
+            None => RadiusIndex::Tree(CloudIndex::new(points)),
+        }
+    }
+    /// Hits as sortable keys: d² ≥ 0, so its f32 bits order like the value; (d², index) order
+    /// is the order of `bits << 32 | index`.
+    fn within_keys(&self, q: &[f32; 3], r2: f32, out: &mut Vec<u64>) {
+        out.clear();
+        let push = |d: f32, j: u32| out.push(((d.to_bits() as u64) << 32) | j as u64);
+        match self {
+            RadiusIndex::Grid(g) => g.visit_within(q, r2, push),
+            RadiusIndex::Tree(t) => t.visit_within(q, r2, push),
+        }
+    }
+}
+
+/// Points bucketed into cubic cells of side ≥ r (counting sort), so that every support within r
+/// of a query lies in the 27 cells around the query's cell.
+struct CellGrid<'a> {
+    points: &'a [[f32; 3]],
+    origin: [f64; 3],
+    inv_cell: f64,
+    dims: [i64; 3],
+    /// starts[c]..starts[c + 1] indexes `order` for cell c.
+    starts: Vec<u32>,
+    order: Vec<u32>,
+}
+
+/// Above this many cells (16 MB of offsets) the kd-tree is used instead.
+const MAX_GRID_CELLS: i64 = 1 << 22;
+
+impl<'a> CellGrid<'a> {
+    fn new(points: &'a [[f32; 3]], radius: f32) -> Option<Self> {
+        if points.is_empty() || radius.is_nan() || radius <= 0.0 {
+            return None;
+        }
+        let cell = radius as f64 * (1.0 + 1e-6);
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in points {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k] as f64);
+                hi[k] = hi[k].max(p[k] as f64);
+            }
+        }
+        let inv_cell = 1.0 / cell;
+        let mut dims = [0i64; 3];
+        for k in 0..3 {
+            dims[k] = ((hi[k] - lo[k]) * inv_cell).floor() as i64 + 1;
+        }
+        let n_cells = dims[0].checked_mul(dims[1])?.checked_mul(dims[2])?;
+        if n_cells > MAX_GRID_CELLS {
+            return None;
+        }
+        let mut g = CellGrid {
+            points,
+            origin: lo,
+            inv_cell,
+            dims,
+            starts: vec![0; n_cells as usize + 1],
+            order: vec![0; points.len()],
+        };
+        let cells: Vec<u32> = points.iter().map(|p| g.cell_of(p)).collect();
+        for &c in &cells {
+            g.starts[c as usize + 1] += 1;
+        }
+        for c in 0..n_cells as usize {
+            g.starts[c + 1] += g.starts[c];
+        }
+        let mut fill = g.starts.clone();
+        for (i, &c) in cells.iter().enumerate() {
+            g.order[fill[c as usize] as usize] = i as u32;
+            fill[c as usize] += 1;
+        }
+        Some(g)
+    }
+
+    fn coords(&self, p: &[f32; 3]) -> [i64; 3] {
+        let mut c = [0i64; 3];
+        for k in 0..3 {
+            c[k] = ((p[k] as f64 - self.origin[k]) * self.inv_cell).floor() as i64;
+        }
+        c
+    }
+
+    fn cell_of(&self, p: &[f32; 3]) -> u32 {
+        let c = self.coords(p);
+        let c = [c[0].clamp(0, self.dims[0] - 1), c[1].clamp(0, self.dims[1] - 1), c[2].clamp(0, self.dims[2] - 1)];
+        (c[0] + self.dims[0] * (c[1] + self.dims[1] * c[2])) as u32
+    }
+
+    fn visit_within(&self, q: &[f32; 3], r2: f32, mut f: impl FnMut(f32, u32)) {
+        let c = self.coords(q);
+        let range = |k: usize| (c[k] - 1).max(0)..=(c[k] + 1).min(self.dims[k] - 1);
+        for z in range(2) {
+            for y in range(1) {
+                let row = self.dims[0] * (y + self.dims[1] * z);
+                let xs = range(0);
+                if xs.is_empty() {
+                    continue;
+                }
+                // cells x−1..x+1 are contiguous in `order`
+                let a = self.starts[(row + xs.start()) as usize] as usize;
+                let b = self.starts[(row + xs.end()) as usize + 1] as usize;
+                for &j in &self.order[a..b] {
+                    let d = squared_distance(q, &self.points[j as usize]);
+                    if d < r2 {
+                        f(d, j);
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -103,30 +247,68 @@ pub fn radius_search(
 ) -> NeighborMatrix {
     assert_eq!(q_lengths.len(), s_lengths.len(), "one support cloud per query cloud");
     let r2 = radius * radius;
-    let mut rows: Vec<Vec<u32>> = Vec::with_capacity(queries.len());
+    let shadow = supports.len() as u32;
+    // Rows are written into a flat buffer `cap` wide (the limit, or the largest count when
+    // unlimited), then compacted to the true width.
     let (mut q0, mut s0) = (0usize, 0usize);
+    let mut blocks: Vec<(Vec<u32>, Vec<u32>, usize)> = Vec::new();
     for (&nq, &ns) in q_lengths.iter().zip(s_lengths) {
-        let index = CloudIndex::new(&supports[s0..s0 + ns]);
+        let index = RadiusIndex::new(&supports[s0..s0 + ns], radius);
         let offset = s0 as u32;
-        let part: Vec<Vec<u32>> = queries[q0..q0 + nq]
-            .par_iter()
-            .map_init(Vec::new, |buf, q| {
-                index.within_sorted(q, r2, buf);
-                let keep = if limit > 0 { buf.len().min(limit) } else { buf.len() };
-                buf[..keep].iter().map(|&(_, j)| j + offset).collect()
-            })
-            .collect();
-        rows.extend(part);
+        let queries = &queries[q0..q0 + nq];
+        let cap = if limit > 0 {
+            limit
+        } else {
+            queries
+                .par_iter()
+                .map_init(Vec::new, |buf, q| {
+                    index.within_keys(q, r2, buf);
+                    buf.len()
+                })
+                .max()
+                .unwrap_or(0)
+        };
+        let mut data = vec![shadow; nq * cap];
+        let mut counts = vec![0u32; nq];
+        if cap > 0 {
+            data.par_chunks_mut(cap).zip(counts.par_iter_mut()).zip(queries.par_iter()).for_each_init(
+                Vec::new,
+                |buf, ((row, count), q)| {
+                    index.within_keys(q, r2, buf);
+                    let keep = buf.len().min(cap);
+                    if keep < buf.len() {
+                        buf.select_nth_unstable(keep - 1);
+                        buf.truncate(keep);
+                    }
+                    buf.sort_unstable();
+                    for (slot, &key) in row.iter_mut().zip(buf.iter()) {
+                        *slot = key as u32 + offset;
+                    }
+                    *count = keep as u32;
+                },
+            );
+        }
+        blocks.push((data, counts, cap));
         q0 += nq;
         s0 += ns;
     }
-    let shadow = supports.len() as u32;
-    let cols = rows.iter().map(Vec::len).max().unwrap_or(0);
-    let mut data = vec![shadow; rows.len() * cols];
-    for (i, r) in rows.iter().enumerate() {
-        data[i * cols..i * cols + r.len()].copy_from_slice(r);
+    let cols = blocks.iter().flat_map(|(_, c, _)| c.iter().map(|&c| c as usize)).max().unwrap_or(0);
+    let rows = q0;
+    let mut data = Vec::with_capacity(rows * cols);
+    for (block, counts, cap) in &blocks {
+        if *cap == cols {
+            data.extend_from_slice(block);
+        } else if *cap == 0 {
+            data.resize(data.len() + counts.len() * cols, shadow);
+        } else {
+            for r in block.chunks(*cap) {
+                let n = r.len().min(cols);
+                data.extend_from_slice(&r[..n]);
+                data.resize(data.len() + cols - n, shadow);
+            }
+        }
     }
-    NeighborMatrix { rows: rows.len(), cols, shadow, data }
+    NeighborMatrix { rows, cols, shadow, data }
 }
 
 #[cfg(test)]

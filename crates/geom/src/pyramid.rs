@@ -83,7 +83,10 @@ impl StepTimes {
     }
 }
 
-fn levels(ref_: &[[f32; 3]], src: &[[f32; 3]], cfg: &PyramidConfig) -> Result<(Vec<Vec<[f32; 3]>>, Vec<[usize; 2]>), PyramidError> {
+/// Stacked points and [N_ref, N_src] of every level.
+type Levels = (Vec<Vec<[f32; 3]>>, Vec<[usize; 2]>);
+
+fn levels(ref_: &[[f32; 3]], src: &[[f32; 3]], cfg: &PyramidConfig) -> Result<Levels, PyramidError> {
     if ref_.is_empty() {
         return Err(PyramidError::EmptyInput { cloud: "ref" });
     }
@@ -108,7 +111,11 @@ fn levels(ref_: &[[f32; 3]], src: &[[f32; 3]], cfg: &PyramidConfig) -> Result<(V
 }
 
 /// Builds the pyramid of a pair, with the time of each step.
-pub fn build_pyramid(ref_: &[[f32; 3]], src: &[[f32; 3]], cfg: &PyramidConfig) -> Result<(Pyramid, StepTimes), PyramidError> {
+pub fn build_pyramid(
+    ref_: &[[f32; 3]],
+    src: &[[f32; 3]],
+    cfg: &PyramidConfig,
+) -> Result<(Pyramid, StepTimes), PyramidError> {
     if cfg.neighbor_limits.len() != cfg.num_stages {
         return Err(PyramidError::Limits { num_stages: cfg.num_stages, found: cfg.neighbor_limits.len() });
     }
@@ -130,7 +137,14 @@ pub fn build_pyramid(ref_: &[[f32; 3]], src: &[[f32; 3]], cfg: &PyramidConfig) -
             subsampling.push(radius_search(&points[l + 1], lu, &points[l], ll, r as f32, cfg.neighbor_limits[l]));
             times.subsampling_s += t.elapsed().as_secs_f64();
             let t = Instant::now();
-            upsampling.push(radius_search(&points[l], ll, &points[l + 1], lu, (r * 2.0) as f32, cfg.neighbor_limits[l + 1]));
+            upsampling.push(radius_search(
+                &points[l],
+                ll,
+                &points[l + 1],
+                lu,
+                (r * 2.0) as f32,
+                cfg.neighbor_limits[l + 1],
+            ));
             times.upsampling_s += t.elapsed().as_secs_f64();
         }
     }
@@ -145,7 +159,12 @@ pub fn calibration_hist_size(init_voxel_size: f64, init_radius: f64) -> usize {
 /// `calibrate_neighbors_stack_mode` (SPEC §2.4): histograms of per-row neighbour counts over the
 /// pairs in order, until every level holds more than `sample_threshold` (2,000) rows; the limit is
 /// the smallest count whose CDF reaches `keep_ratio` (0.8). Pairs are (ref, src), already augmented.
-pub fn calibrate_neighbor_limits<I>(pairs: I, cfg: &PyramidConfig, keep_ratio: f64, sample_threshold: usize) -> Result<Vec<usize>, PyramidError>
+pub fn calibrate_neighbor_limits<I>(
+    pairs: I,
+    cfg: &PyramidConfig,
+    keep_ratio: f64,
+    sample_threshold: usize,
+) -> Result<Vec<usize>, PyramidError>
 where
     I: IntoIterator<Item = (Vec<[f32; 3]>, Vec<[f32; 3]>)>,
 {

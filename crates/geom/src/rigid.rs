@@ -58,7 +58,10 @@ impl Rigid {
 
     /// self ∘ other: apply `other` first.
     pub fn compose(&self, other: &Rigid) -> Rigid {
-        Rigid { rotation: self.rotation * other.rotation, translation: self.rotation * other.translation + self.translation }
+        Rigid {
+            rotation: self.rotation * other.rotation,
+            translation: self.rotation * other.translation + self.translation,
+        }
     }
 
     pub fn inverse(&self) -> Rigid {

@@ -10,11 +10,8 @@ pub fn estimate_spacing(points: &[[f32; 3]], max_samples: usize) -> Option<f32> 
     }
     let index = CloudIndex::new(points);
     let step = (points.len() / max_samples.max(1)).max(1);
-    let mut d: Vec<f32> = points
-        .iter()
-        .step_by(step)
-        .filter_map(|p| index.nearest_k(p, 2).get(1).map(|&(d2, _)| d2.sqrt()))
-        .collect();
+    let mut d: Vec<f32> =
+        points.iter().step_by(step).filter_map(|p| index.nearest_k(p, 2).get(1).map(|&(d2, _)| d2.sqrt())).collect();
     if d.is_empty() {
         return None;
     }

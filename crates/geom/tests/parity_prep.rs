@@ -29,14 +29,21 @@ fn ints(p: &Path) -> (Vec<usize>, Vec<i64>) {
 
 /// Compares a neighbour matrix with the reference. Returns the number of rows whose sets differ;
 /// panics unless every difference is a choice among points tied at the truncation distance.
-fn compare_neighbors(name: &str, ours: &NeighborMatrix, reference: &Path, queries: &[[f32; 3]], supports: &[[f32; 3]]) -> usize {
+fn compare_neighbors(
+    name: &str,
+    ours: &NeighborMatrix,
+    reference: &Path,
+    queries: &[[f32; 3]],
+    supports: &[[f32; 3]],
+) -> usize {
     let (shape, want) = ints(reference);
     assert_eq!(shape, vec![ours.rows, ours.cols], "{name}: shape");
     let shadow = ours.shadow as i64;
     let mut differing = 0;
     for i in 0..ours.rows {
         let mut a: Vec<i64> = ours.row(i).iter().map(|&j| j as i64).filter(|&j| j != shadow).collect();
-        let mut b: Vec<i64> = want[i * ours.cols..(i + 1) * ours.cols].iter().copied().filter(|&j| j != shadow).collect();
+        let mut b: Vec<i64> =
+            want[i * ours.cols..(i + 1) * ours.cols].iter().copied().filter(|&j| j != shadow).collect();
         assert_eq!(a.len(), b.len(), "{name}: row {i} neighbour count");
         a.sort_unstable();
         b.sort_unstable();
@@ -95,7 +102,14 @@ fn procrustes_matches_the_reference() {
     let ref_ = read_npy(&d.join("ref_points.npy")).unwrap().to_f32_vec();
     let w = read_npy(&d.join("weights.npy")).unwrap().to_f32_vec();
     let want = read_npy(&d.join("output_transform.npy")).unwrap().to_f64_vec();
-    let rows = |v: &[f32], b: usize| (0..60).map(|i| { let o = (b * 60 + i) * 3; [v[o], v[o + 1], v[o + 2]] }).collect::<Vec<_>>();
+    let rows = |v: &[f32], b: usize| {
+        (0..60)
+            .map(|i| {
+                let o = (b * 60 + i) * 3;
+                [v[o], v[o + 1], v[o + 2]]
+            })
+            .collect::<Vec<_>>()
+    };
     for b in 0..4 {
         let t = weighted_procrustes(&rows(&src, b), &rows(&ref_, b), Some(&w[b * 60..(b + 1) * 60])).to_rows();
         for i in 0..4 {
@@ -124,27 +138,45 @@ fn demo_pair_pyramid_matches_the_reference_level_by_level() {
     for l in 0..4 {
         let (_, len) = ints(&r.join(format!("in_lengths_{l}.npy")));
         assert_eq!(p.lengths[l], [len[0] as usize, len[1] as usize], "level {l} counts");
-        assert_eq!(p.points[l], points(&r.join(format!("in_points_{l}.npy"))), "level {l} points, bitwise and in order");
+        assert_eq!(
+            p.points[l],
+            points(&r.join(format!("in_points_{l}.npy"))),
+            "level {l} points, bitwise and in order"
+        );
     }
     // Rows whose truncated neighbour set differs from the reference's only by tie choice; the
     // reference analysis found these counts against a canonical (distance, index) order.
     let bound = |name: &str| -> usize {
-        let a: serde_json::Value = serde_json::from_slice(&std::fs::read(s.join("ref/aux/radius_search_tie_analysis.json")).unwrap()).unwrap();
+        let a: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(s.join("ref/aux/radius_search_tie_analysis.json")).unwrap()).unwrap();
         a[name]["rows_truncated_set_differs"].as_u64().unwrap() as usize
     };
     let mut report = Vec::new();
     for l in 0..4 {
         let name = format!("neighbors_{l}");
-        let n = compare_neighbors(&name, &p.neighbors[l], &r.join(format!("in_{name}.npy")), &p.points[l], &p.points[l]);
+        let n =
+            compare_neighbors(&name, &p.neighbors[l], &r.join(format!("in_{name}.npy")), &p.points[l], &p.points[l]);
         assert!(n <= bound(&name), "{name}: {n} tie rows");
         report.push((name, n));
         if l < 3 {
             let name = format!("subsampling_{l}");
-            let n = compare_neighbors(&name, &p.subsampling[l], &r.join(format!("in_{name}.npy")), &p.points[l + 1], &p.points[l]);
+            let n = compare_neighbors(
+                &name,
+                &p.subsampling[l],
+                &r.join(format!("in_{name}.npy")),
+                &p.points[l + 1],
+                &p.points[l],
+            );
             assert!(n <= bound(&name), "{name}: {n} tie rows");
             report.push((name, n));
             let name = format!("upsampling_{l}");
-            let n = compare_neighbors(&name, &p.upsampling[l], &r.join(format!("in_{name}.npy")), &p.points[l], &p.points[l + 1]);
+            let n = compare_neighbors(
+                &name,
+                &p.upsampling[l],
+                &r.join(format!("in_{name}.npy")),
+                &p.points[l],
+                &p.points[l + 1],
+            );
             assert!(n <= bound(&name), "{name}: {n} tie rows");
             report.push((name, n));
         }

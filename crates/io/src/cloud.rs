@@ -112,12 +112,8 @@ pub fn parse_point_cloud(bytes: &[u8], format: Format, opts: ReadOptions) -> Res
         Format::KittiBin => crate::kitti::parse_kitti_bin(bytes)?,
         Format::Xyz => crate::xyz::parse_xyz(bytes)?,
     };
-    let bad: Vec<usize> = points
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| !p.iter().all(|v| v.is_finite()))
-        .map(|(i, _)| i)
-        .collect();
+    let bad: Vec<usize> =
+        points.iter().enumerate().filter(|(_, p)| !p.iter().all(|v| v.is_finite())).map(|(i, _)| i).collect();
     if !bad.is_empty() {
         if opts.drop_non_finite {
             points.retain(|p| p.iter().all(|v| v.is_finite()));

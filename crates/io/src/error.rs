@@ -10,19 +10,11 @@ pub enum FormatError {
     #[error("bad header: {0}")]
     Header(String),
     #[error("truncated data: {what} needs {needed} bytes but only {available} are left")]
-    Truncated {
-        what: String,
-        needed: usize,
-        available: usize,
-    },
+    Truncated { what: String, needed: usize, available: usize },
     #[error("line {line}: cannot read {text:?} as a number")]
     Number { line: usize, text: String },
     #[error("line {line}: expected at least {expected} values, found {found}")]
-    Columns {
-        line: usize,
-        expected: usize,
-        found: usize,
-    },
+    Columns { line: usize, expected: usize, found: usize },
     #[error("unsupported: {0}")]
     Unsupported(String),
     #[error("{0}")]
@@ -38,11 +30,7 @@ pub enum FormatError {
 
 impl FormatError {
     pub(crate) fn truncated(what: impl Into<String>, needed: usize, available: usize) -> Self {
-        FormatError::Truncated {
-            what: what.into(),
-            needed,
-            available,
-        }
+        FormatError::Truncated { what: what.into(), needed, available }
     }
 }
 

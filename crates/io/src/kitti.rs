@@ -7,7 +7,7 @@ pub fn parse_kitti_bin(bytes: &[u8]) -> Result<Vec<[f32; 3]>, FormatError> {
     if bytes.is_empty() {
         return Err(FormatError::Empty);
     }
-    if bytes.len() % 16 != 0 {
+    if !bytes.len().is_multiple_of(16) {
         return Err(FormatError::Invalid(format!(
             "size {} is not a multiple of 16 bytes (x, y, z, reflectance as f32); the file is truncated or not a KITTI scan",
             bytes.len()

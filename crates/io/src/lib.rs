@@ -26,8 +26,8 @@ pub mod transform;
 pub mod xyz;
 
 pub use cloud::{
-    detect_format, parse_point_cloud, read_point_cloud, read_point_cloud_with, write_ply, Format,
-    PointCloud, ReadOptions,
+    detect_format, parse_point_cloud, read_point_cloud, read_point_cloud_with, write_ply, Format, PointCloud,
+    ReadOptions,
 };
 pub use error::{Error, FormatError};
 pub use transform::{parse_transform_text, read_transform, write_transform, TransformFormat};
@@ -40,15 +40,9 @@ pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), Error> {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => std::path::PathBuf::from("."),
     };
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let io_err = |source| Error::Write {
-        path: path.to_path_buf(),
-        source,
-    };
+    let io_err = |source| Error::Write { path: path.to_path_buf(), source };
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;

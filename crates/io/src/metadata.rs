@@ -77,13 +77,17 @@ fn numbers(line: &str, ln: usize) -> Result<Vec<f64>, FormatError> {
         .collect()
 }
 
+/// A block of `gt.log`/`gt.info`: the three header numbers and the matrix rows.
+type Block = ([usize; 3], Vec<Vec<f64>>);
+
 /// Splits a `gt.log`/`gt.info` text into blocks of a 3-number header and `rows` rows of `cols`.
-fn blocks(text: &str, rows: usize, cols: usize) -> Result<Vec<([usize; 3], Vec<Vec<f64>>)>, FormatError> {
-    let lines: Vec<(usize, &str)> = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty()).collect();
+fn blocks(text: &str, rows: usize, cols: usize) -> Result<Vec<Block>, FormatError> {
+    let lines: Vec<(usize, &str)> =
+        text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty()).collect();
     if lines.is_empty() {
         return Err(FormatError::Empty);
     }
-    if lines.len() % (rows + 1) != 0 {
+    if !lines.len().is_multiple_of(rows + 1) {
         return Err(FormatError::Invalid(format!(
             "{} non-empty lines is not a whole number of {}-line blocks (header + {rows} rows)",
             lines.len(),
@@ -227,7 +231,11 @@ pub fn parse_kitti_pkl(bytes: &[u8]) -> Result<Vec<KittiPair>, FormatError> {
         .collect()
 }
 
-fn read_with<T>(path: &Path, format: &'static str, f: impl FnOnce(&[u8]) -> Result<T, FormatError>) -> Result<T, Error> {
+fn read_with<T>(
+    path: &Path,
+    format: &'static str,
+    f: impl FnOnce(&[u8]) -> Result<T, FormatError>,
+) -> Result<T, Error> {
     let bytes = std::fs::read(path).map_err(|source| Error::Read { path: path.to_path_buf(), source })?;
     f(&bytes).map_err(|source| Error::Format { path: path.to_path_buf(), format, source })
 }

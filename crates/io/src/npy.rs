@@ -52,7 +52,13 @@ impl DType {
     }
 
     fn descr(&self) -> String {
-        let order = if self.size == 1 { '|' } else if self.big_endian { '>' } else { '<' };
+        let order = if self.size == 1 {
+            '|'
+        } else if self.big_endian {
+            '>'
+        } else {
+            '<'
+        };
         let k = match self.kind {
             Kind::Float => 'f',
             Kind::Int => 'i',
@@ -231,10 +237,9 @@ pub fn parse_npy(bytes: &[u8]) -> Result<NdArray, FormatError> {
         .checked_add(hlen)
         .filter(|&e| e <= bytes.len())
         .ok_or_else(|| FormatError::truncated("npy header", hlen, bytes.len() - start))?;
-    let header = std::str::from_utf8(&bytes[start..end])
-        .map_err(|_| FormatError::Header("header is not text".into()))?;
-    let descr = dict_value(header, "descr")
-        .ok_or_else(|| FormatError::Header("no 'descr' key".into()))?;
+    let header =
+        std::str::from_utf8(&bytes[start..end]).map_err(|_| FormatError::Header("header is not text".into()))?;
+    let descr = dict_value(header, "descr").ok_or_else(|| FormatError::Header("no 'descr' key".into()))?;
     let descr = descr.trim().trim_matches(|c| c == '\'' || c == '"');
     let dtype = DType::parse(descr, false)?;
     let fortran = dict_value(header, "fortran_order")
@@ -279,10 +284,7 @@ fn dict_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
 pub fn to_npy_bytes(array: &NdArray) -> Vec<u8> {
     let shape = match array.shape.len() {
         1 => format!("({},)", array.shape[0]),
-        _ => format!(
-            "({})",
-            array.shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")
-        ),
+        _ => format!("({})", array.shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")),
     };
     let mut header = format!(
         "{{'descr': '{}', 'fortran_order': {}, 'shape': {}, }}",

@@ -40,10 +40,7 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<[f32; 3]>, FormatError> {
     let data_kind;
     loop {
         let rest = &bytes[pos..];
-        let n = rest
-            .iter()
-            .position(|&c| c == b'\n')
-            .ok_or_else(|| FormatError::Header("no DATA line".into()))?;
+        let n = rest.iter().position(|&c| c == b'\n').ok_or_else(|| FormatError::Header("no DATA line".into()))?;
         let line = std::str::from_utf8(&rest[..n]).map_err(|_| FormatError::Header("header is not text".into()))?;
         pos += n + 1;
         let line = line.trim();
@@ -91,12 +88,17 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<[f32; 3]>, FormatError> {
             f.count = c;
         }
         if value(f.ty, f.size, &[0u8; 8]).is_none() {
-            return Err(FormatError::Header(format!("field {}: unsupported TYPE/SIZE {}{}", f.name, f.ty as char, f.size)));
+            return Err(FormatError::Header(format!(
+                "field {}: unsupported TYPE/SIZE {}{}",
+                f.name, f.ty as char, f.size
+            )));
         }
     }
     let n = match (points, width, height) {
         (Some(p), _, _) => p,
-        (None, Some(w), h) => w.checked_mul(h.unwrap_or(1)).ok_or_else(|| FormatError::Header("WIDTH*HEIGHT overflows".into()))?,
+        (None, Some(w), h) => {
+            w.checked_mul(h.unwrap_or(1)).ok_or_else(|| FormatError::Header("WIDTH*HEIGHT overflows".into()))?
+        }
         _ => return Err(FormatError::Header("neither POINTS nor WIDTH given".into())),
     };
     let xyz: Vec<usize> = ["x", "y", "z"]
@@ -204,7 +206,9 @@ fn parse_ascii(body: &[u8], fields: &[Field], xyz: &[usize], n: usize) -> Result
             let s = t[cols[xyz[k]]];
             match s.to_ascii_lowercase().as_str() {
                 "nan" => Ok(f32::NAN),
-                _ => s.parse::<f64>().map(|v| v as f32).map_err(|_| FormatError::Number { line: ln + 1, text: s.into() }),
+                _ => {
+                    s.parse::<f64>().map(|v| v as f32).map_err(|_| FormatError::Number { line: ln + 1, text: s.into() })
+                }
             }
         };
         out.push([g(0)?, g(1)?, g(2)?]);

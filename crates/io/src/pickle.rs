@@ -21,9 +21,16 @@ pub enum Value {
     List(Vec<Value>),
     Tuple(Vec<Value>),
     Dict(Vec<(Value, Value)>),
-    Global { module: String, name: String },
+    Global {
+        module: String,
+        name: String,
+    },
     /// `callable(*args)` with the state given to `BUILD`, if any.
-    Object { callable: Box<Value>, args: Box<Value>, state: Option<Box<Value>> },
+    Object {
+        callable: Box<Value>,
+        args: Box<Value>,
+        state: Option<Box<Value>>,
+    },
     /// A persistent id (torch zip archives refer to tensor storages this way).
     PersId(Box<Value>),
 }
@@ -104,11 +111,7 @@ impl<'a> Machine<'a> {
         }
     }
     fn pop_mark(&mut self) -> Result<Vec<Value>, FormatError> {
-        let m = self
-            .stack
-            .iter()
-            .rposition(|i| matches!(i, Item::Mark))
-            .ok_or_else(|| bad("MARK not found"))?;
+        let m = self.stack.iter().rposition(|i| matches!(i, Item::Mark)).ok_or_else(|| bad("MARK not found"))?;
         let items = self.stack.split_off(m + 1);
         self.stack.pop();
         Ok(items.into_iter().map(|i| if let Item::V(v) = i { v } else { Value::None }).collect())
@@ -393,7 +396,7 @@ fn long_value(s: &[u8]) -> Value {
 }
 
 fn pairs(items: Vec<Value>) -> Result<Vec<(Value, Value)>, FormatError> {
-    if items.len() % 2 != 0 {
+    if !items.len().is_multiple_of(2) {
         return Err(bad("odd number of dict items"));
     }
     let mut it = items.into_iter();

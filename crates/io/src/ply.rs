@@ -124,8 +124,9 @@ pub fn parse_ply(bytes: &[u8]) -> Result<Vec<[f32; 3]>, FormatError> {
                     .last_mut()
                     .ok_or_else(|| FormatError::Header(format!("line {}: property before any element", ln + 1)))?;
                 let ty = |s: Option<&&str>| {
-                    s.and_then(|s| Scalar::parse(s))
-                        .ok_or_else(|| FormatError::Header(format!("line {}: unknown property type in {line:?}", ln + 1)))
+                    s.and_then(|s| Scalar::parse(s)).ok_or_else(|| {
+                        FormatError::Header(format!("line {}: unknown property type in {line:?}", ln + 1))
+                    })
                 };
                 if t.get(1) == Some(&"list") {
                     let (c, i) = (ty(t.get(2))?, ty(t.get(3))?);
@@ -133,7 +134,9 @@ pub fn parse_ply(bytes: &[u8]) -> Result<Vec<[f32; 3]>, FormatError> {
                     el.props.push(Property::List(c, i));
                 } else {
                     let s = ty(t.get(1))?;
-                    let name = t.get(2).ok_or_else(|| FormatError::Header(format!("line {}: property without name", ln + 1)))?;
+                    let name = t
+                        .get(2)
+                        .ok_or_else(|| FormatError::Header(format!("line {}: property without name", ln + 1)))?;
                     el.props.push(Property::Scalar(name.to_string(), s));
                 }
             }
@@ -166,7 +169,13 @@ fn find(h: &[u8], n: &[u8]) -> Option<usize> {
     h.windows(n.len()).position(|w| w == n)
 }
 
-fn read_binary(data: &[u8], elements: &[Element], vi: usize, xyz: &[usize], big: bool) -> Result<Vec<[f32; 3]>, FormatError> {
+fn read_binary(
+    data: &[u8],
+    elements: &[Element],
+    vi: usize,
+    xyz: &[usize],
+    big: bool,
+) -> Result<Vec<[f32; 3]>, FormatError> {
     let mut pos = 0usize;
     for el in &elements[..vi] {
         pos = skip_binary(data, pos, el, big)?;
@@ -211,9 +220,9 @@ fn read_binary(data: &[u8], elements: &[Element], vi: usize, xyz: &[usize], big:
         for (k, p) in el.props.iter().enumerate() {
             match p {
                 Property::Scalar(_, s) => {
-                    let b = data
-                        .get(pos..pos + s.size())
-                        .ok_or_else(|| FormatError::truncated("vertex property", s.size(), data.len().saturating_sub(pos)))?;
+                    let b = data.get(pos..pos + s.size()).ok_or_else(|| {
+                        FormatError::truncated("vertex property", s.size(), data.len().saturating_sub(pos))
+                    })?;
                     if let Some(j) = xyz.iter().position(|&x| x == k) {
                         vals[j] = s.read(b, big) as f32;
                     }
@@ -260,7 +269,13 @@ fn skip_binary(data: &[u8], mut pos: usize, el: &Element, big: bool) -> Result<u
     Ok(pos)
 }
 
-fn read_ascii(data: &[u8], elements: &[Element], vi: usize, xyz: &[usize], first_line: usize) -> Result<Vec<[f32; 3]>, FormatError> {
+fn read_ascii(
+    data: &[u8],
+    elements: &[Element],
+    vi: usize,
+    xyz: &[usize],
+    first_line: usize,
+) -> Result<Vec<[f32; 3]>, FormatError> {
     let text = std::str::from_utf8(data).map_err(|_| FormatError::Invalid("ascii body is not text".into()))?;
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
     let skip: usize = elements[..vi].iter().map(|e| e.count).sum();
@@ -277,14 +292,14 @@ fn read_ascii(data: &[u8], elements: &[Element], vi: usize, xyz: &[usize], first
         let mut tokens = line.split_whitespace();
         let mut vals = [0f32; 3];
         for (pi, p) in el.props.iter().enumerate() {
-            let mut next = || {
-                tokens.next().ok_or(FormatError::Columns { line: line_no, expected: el.props.len(), found: pi })
-            };
+            let mut next =
+                || tokens.next().ok_or(FormatError::Columns { line: line_no, expected: el.props.len(), found: pi });
             match p {
                 Property::Scalar(..) => {
                     let t = next()?;
                     if let Some(j) = xyz.iter().position(|&x| x == pi) {
-                        vals[j] = t.parse::<f64>().map_err(|_| FormatError::Number { line: line_no, text: t.into() })? as f32;
+                        vals[j] =
+                            t.parse::<f64>().map_err(|_| FormatError::Number { line: line_no, text: t.into() })? as f32;
                     }
                 }
                 Property::List(..) => {

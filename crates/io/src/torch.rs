@@ -58,12 +58,9 @@ fn parse_zip(bytes: &[u8]) -> Result<NdArray, FormatError> {
         .ok_or_else(|| FormatError::Invalid("torch zip archive without data.pkl".into()))?;
     let prefix = pkl_name.trim_end_matches("data.pkl").to_string();
     let mut read_entry = |name: &str| -> Result<Vec<u8>, FormatError> {
-        let mut f = zip
-            .by_name(name)
-            .map_err(|e| FormatError::Invalid(format!("torch zip entry {name}: {e}")))?;
+        let mut f = zip.by_name(name).map_err(|e| FormatError::Invalid(format!("torch zip entry {name}: {e}")))?;
         let mut out = Vec::new();
-        f.read_to_end(&mut out)
-            .map_err(|e| FormatError::Invalid(format!("torch zip entry {name}: {e}")))?;
+        f.read_to_end(&mut out).map_err(|e| FormatError::Invalid(format!("torch zip entry {name}: {e}")))?;
         Ok(out)
     };
     let pkl = read_entry(&pkl_name)?;
@@ -73,7 +70,10 @@ fn parse_zip(bytes: &[u8]) -> Result<NdArray, FormatError> {
 
 /// Finds the array in `obj`: an ndarray, a tensor, or a dict holding exactly one of them (or one
 /// under a conventional key).
-fn array_in(obj: &Value, storage: &mut dyn FnMut(&str) -> Result<Vec<u8>, FormatError>) -> Result<NdArray, FormatError> {
+fn array_in(
+    obj: &Value,
+    storage: &mut dyn FnMut(&str) -> Result<Vec<u8>, FormatError>,
+) -> Result<NdArray, FormatError> {
     if let Ok(a) = obj.to_ndarray() {
         return Ok(a);
     }
@@ -86,11 +86,7 @@ fn array_in(obj: &Value, storage: &mut dyn FnMut(&str) -> Result<Vec<u8>, Format
                 return array_in(v, storage);
             }
         }
-        let arrays: Vec<&Value> = d
-            .iter()
-            .map(|(_, v)| v)
-            .filter(|v| matches!(v, Value::Object { .. }))
-            .collect();
+        let arrays: Vec<&Value> = d.iter().map(|(_, v)| v).filter(|v| matches!(v, Value::Object { .. })).collect();
         if arrays.len() == 1 {
             return array_in(arrays[0], storage);
         }
@@ -100,16 +96,25 @@ fn array_in(obj: &Value, storage: &mut dyn FnMut(&str) -> Result<Vec<u8>, Format
     ))
 }
 
-fn rebuild_tensor(obj: &Value, storage: &mut dyn FnMut(&str) -> Result<Vec<u8>, FormatError>) -> Result<NdArray, FormatError> {
+fn rebuild_tensor(
+    obj: &Value,
+    storage: &mut dyn FnMut(&str) -> Result<Vec<u8>, FormatError>,
+) -> Result<NdArray, FormatError> {
     let Value::Object { args, .. } = obj else { unreachable!() };
     let Value::Tuple(a) = args.as_ref() else {
         return Err(FormatError::Invalid("tensor arguments".into()));
     };
     let bad = || FormatError::Invalid("malformed torch tensor record".into());
-    let Some(Value::PersId(pid)) = a.first() else { return Err(bad()) };
-    let Value::Tuple(p) = pid.as_ref() else { return Err(bad()) };
+    let Some(Value::PersId(pid)) = a.first() else {
+        return Err(bad());
+    };
+    let Value::Tuple(p) = pid.as_ref() else {
+        return Err(bad());
+    };
     // ('storage', torch.FloatStorage, key, location, numel)
-    let (Some(Value::Global { name: stype, .. }), Some(key)) = (p.get(1), p.get(2)) else { return Err(bad()) };
+    let (Some(Value::Global { name: stype, .. }), Some(key)) = (p.get(1), p.get(2)) else {
+        return Err(bad());
+    };
     let key = match key {
         Value::Str(s) => s.clone(),
         Value::Int(i) => i.to_string(),

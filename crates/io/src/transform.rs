@@ -67,8 +67,7 @@ pub fn parse_transform_text(text: &str) -> Result<Matrix4, FormatError> {
 }
 
 fn parse_json(bytes: &[u8]) -> Result<Matrix4, FormatError> {
-    let v: serde_json::Value =
-        serde_json::from_slice(bytes).map_err(|e| FormatError::Invalid(format!("JSON: {e}")))?;
+    let v: serde_json::Value = serde_json::from_slice(bytes).map_err(|e| FormatError::Invalid(format!("JSON: {e}")))?;
     let m = v.get("transform").unwrap_or(&v);
     let rows = m.as_array().ok_or_else(|| FormatError::Invalid("expected a nested 4×4 list".into()))?;
     let mut vals = Vec::new();
@@ -100,10 +99,9 @@ pub fn read_transform(path: impl AsRef<Path>) -> Result<Matrix4, Error> {
 /// Text: four rows with round-trip precision. JSON: `{"transform": [[..] x4]}`.
 pub fn transform_to_string(m: &Matrix4, format: TransformFormat) -> String {
     match format {
-        TransformFormat::Text => m
-            .iter()
-            .map(|r| r.iter().map(|v| format!("{v:.17e}")).collect::<Vec<_>>().join(" ") + "\n")
-            .collect(),
+        TransformFormat::Text => {
+            m.iter().map(|r| r.iter().map(|v| format!("{v:.17e}")).collect::<Vec<_>>().join(" ") + "\n").collect()
+        }
         TransformFormat::Json => serde_json::json!({ "transform": m }).to_string() + "\n",
     }
 }

@@ -16,7 +16,8 @@ pub fn parse_xyz(bytes: &[u8]) -> Result<Vec<[f32; 3]>, FormatError> {
         if line.is_empty() || line.starts_with('#') || line.starts_with("//") {
             continue;
         }
-        let tokens: Vec<&str> = line.split(|c: char| c == ',' || c == ';' || c.is_whitespace()).filter(|t| !t.is_empty()).collect();
+        let tokens: Vec<&str> =
+            line.split(|c: char| c == ',' || c == ';' || c.is_whitespace()).filter(|t| !t.is_empty()).collect();
         let parsed: Vec<Option<f64>> = tokens.iter().take(3).map(|t| t.parse::<f64>().ok()).collect();
         if !seen_data && parsed.iter().all(Option::is_none) {
             continue; // a header line

@@ -62,7 +62,10 @@ fn truncated_binaries() {
 
 #[test]
 fn wrong_headers() {
-    let e = format_err(read_point_cloud(tmp("bad.ply", b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n")));
+    let e = format_err(read_point_cloud(tmp(
+        "bad.ply",
+        b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n",
+    )));
     assert!(e.to_string().contains("'y'"), "{e}");
     let e = format_err(read_point_cloud(tmp("bad2.ply", b"ply\nformat binary_middle_endian 1.0\nend_header\n")));
     assert!(matches!(e, FormatError::Header(_)), "{e}");
@@ -77,7 +80,13 @@ fn wrong_headers() {
     let r = read_point_cloud(tmp("photo.jpg", b"\xff\xd8\xff\xe0JFIF"));
     assert!(matches!(r, Err(Error::UnknownFormat { .. })), "{r:?}");
     // a (N, 2) array has no z
-    let a = sgnet_io::npy::NdArray::new(sgnet_io::npy::DType::parse("<f4", false).unwrap(), vec![2, 2], false, vec![0u8; 16]).unwrap();
+    let a = sgnet_io::npy::NdArray::new(
+        sgnet_io::npy::DType::parse("<f4", false).unwrap(),
+        vec![2, 2],
+        false,
+        vec![0u8; 16],
+    )
+    .unwrap();
     let e = format_err(read_point_cloud(tmp("twocols.npy", &sgnet_io::npy::to_npy_bytes(&a))));
     assert!(e.to_string().contains("3 columns"), "{e}");
 }
@@ -101,6 +110,10 @@ fn atomic_write_leaves_no_partial_file() {
     let bad = dir.join("missing/b.ply");
     assert!(matches!(sgnet_io::write_ply(&bad, &[[0.0; 3]]), Err(Error::Write { .. })));
     assert!(!bad.exists());
-    let leftovers: Vec<_> = std::fs::read_dir(&dir).unwrap().filter_map(|e| e.ok()).filter(|e| e.file_name().to_string_lossy().contains(".tmp")).collect();
+    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
+        .collect();
     assert!(leftovers.is_empty());
 }

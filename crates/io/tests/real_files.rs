@@ -87,7 +87,10 @@ fn gt_log_and_info_parse_for_all_scenes() {
                 // information matrices are symmetric
                 for a in 0..6 {
                     for b in 0..6 {
-                        assert!((i.information[a][b] - i.information[b][a]).abs() <= 1e-6 * i.information[a][b].abs().max(1.0));
+                        assert!(
+                            (i.information[a][b] - i.information[b][a]).abs()
+                                <= 1e-6 * i.information[a][b].abs().max(1.0)
+                        );
                     }
                 }
             }

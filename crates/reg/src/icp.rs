@@ -71,7 +71,12 @@ pub fn estimate_normals(points: &[[f32; 3]], k: usize) -> Vec<[f32; 3]> {
 }
 
 /// Refines `init` (src → tgt) by point-to-plane ICP.
-pub fn icp_point_to_plane(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg: &IcpConfig) -> Result<IcpResult, IcpError> {
+pub fn icp_point_to_plane(
+    src: &[[f32; 3]],
+    tgt: &[[f32; 3]],
+    init: &Rigid,
+    cfg: &IcpConfig,
+) -> Result<IcpResult, IcpError> {
     if src.len() < 6 || tgt.len() < 6 {
         return Err(IcpError::TooFewPoints { src: src.len(), tgt: tgt.len() });
     }
@@ -110,7 +115,9 @@ pub fn icp_point_to_plane(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg:
         if count < 6 {
             return Err(IcpError::TooFewCorrespondences { found: count, radius: cfg.max_correspondence_distance });
         }
-        let Some(x) = jtj.cholesky().map(|c| c.solve(&(-jtr))) else { break };
+        let Some(x) = jtj.cholesky().map(|c| c.solve(&(-jtr))) else {
+            break;
+        };
         let w = Vector3::new(x[0], x[1], x[2]);
         let step = if w.norm() > 0.0 {
             Rigid::from_axis_angle(w, w.norm(), Vector3::new(x[3], x[4], x[5]))
@@ -158,7 +165,8 @@ mod tests {
     #[test]
     fn recovers_a_small_perturbation() {
         let tgt = room();
-        let gt = Rigid::from_axis_angle(Vector3::new(0.2, -0.5, 1.0), 3f64.to_radians(), Vector3::new(0.03, -0.02, 0.01));
+        let gt =
+            Rigid::from_axis_angle(Vector3::new(0.2, -0.5, 1.0), 3f64.to_radians(), Vector3::new(0.03, -0.02, 0.01));
         let src = gt.inverse().apply_all(&tgt); // gt maps src onto tgt
         let cfg = IcpConfig { max_correspondence_distance: 0.15, ..Default::default() };
         let r = icp_point_to_plane(&src, &tgt, &Rigid::identity(), &cfg).unwrap();

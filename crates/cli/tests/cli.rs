@@ -1,0 +1,87 @@
+//! End-to-end runs of the `sgnet` binary.
+
+use std::process::Command;
+
+fn sgnet(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_sgnet")).args(args).output().expect("run sgnet");
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+#[test]
+fn info_prints_points_bounds_and_spacing_for_every_pair_file() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let pairs = s.join("data/pairs");
+    let cases = [
+        ("3dm_kitchen_6to0_geotr/src.npy", 15953, Some(0.025)),
+        ("3dm_kitchen_6to0_geotr/ref.npy", 18977, Some(0.025)),
+        ("3dm_kitchen_6to5/cloud_bin_5.pth", 19084, Some(0.025)),
+        ("3dlm_kitchen_34to21_predator/cloud_bin_34.pth", 14602, Some(0.025)),
+        ("3dlm_kitchen_34to21_predator/cloud_bin_21.pth", 25337, Some(0.025)),
+        ("smallgicp_source_to_target/source.ply", 69792, None),
+        ("smallgicp_source_to_target/target.ply", 69088, None),
+        ("bunny_045to000/bun045.ply", 40097, None),
+        ("bunny_045to000/bun000.ply", 40256, None),
+        ("pcl_bun0to4/bun0.pcd", 397, None),
+        ("pcl_bun0to4/bun4.pcd", 361, None),
+    ];
+    for (f, n, spacing) in cases {
+        let path = pairs.join(f);
+        let (code, out, err) = sgnet(&["info", "--json", path.to_str().unwrap()]);
+        assert_eq!(code, 0, "{f}: {err}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        assert_eq!(v["points"], n, "{f}");
+        let sp = v["spacing"].as_f64().unwrap();
+        assert!(sp > 0.0);
+        if let Some(want) = spacing {
+            // barycentres of neighbouring 2.5 cm voxels sit closer than one voxel apart
+            assert!(sp > 0.4 * want && sp < want, "{f}: spacing {sp}");
+        }
+        let (lo, hi) = (v["min"].as_array().unwrap(), v["max"].as_array().unwrap());
+        assert!((0..3).all(|k| lo[k].as_f64() <= hi[k].as_f64()));
+        // human-readable form too
+        let (code, out, _) = sgnet(&["info", path.to_str().unwrap()]);
+        assert_eq!(code, 0);
+        assert!(out.contains(&format!("points   {n}")) && out.contains("spacing"), "{out}");
+    }
+}
+
+#[test]
+fn bad_input_is_a_clear_error_with_exit_code_1() {
+    let dir = std::env::temp_dir().join(format!("sgnet-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let nan = dir.join("nan.xyz");
+    std::fs::write(&nan, "1 2 3\nnan 1 1\n").unwrap();
+    let (code, _, err) = sgnet(&["info", nan.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    assert!(err.contains("NaN") && err.contains("--drop-invalid"), "{err}");
+    let (code, out, _) = sgnet(&["info", "--drop-invalid", nan.to_str().unwrap()]);
+    assert_eq!(code, 0);
+    assert!(out.contains("points   1"));
+    let (code, _, err) = sgnet(&["info", "/no/such/file.ply"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("/no/such/file.ply") && err.contains("cannot read"), "{err}");
+    let empty = dir.join("empty.ply");
+    std::fs::write(&empty, "").unwrap();
+    let (code, _, err) = sgnet(&["info", empty.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    assert!(err.contains("empty"), "{err}");
+}
+
+#[test]
+fn bench_prep_json_reports_total_and_steps() {
+    let (code, out, err) = sgnet(&["bench", "prep", "--json", "--runs", "1"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert!(v["total_s"].as_f64().unwrap() > 0.0);
+    for k in ["subsample_s", "neighbors_s", "subsampling_s", "upsampling_s"] {
+        assert!(v["steps"][k].as_f64().is_some(), "{k}");
+    }
+    assert_eq!(v["points_per_level"], serde_json::json!([34930, 9222, 2571, 710]));
+}
+
+#[test]
+fn commands_of_later_stages_say_so() {
+    let (code, _, err) = sgnet(&["register", "a.ply", "b.ply"]);
+    assert_eq!(code, 3);
+    assert!(err.contains("network"), "{err}");
+}
