@@ -110,6 +110,9 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<[f32; 3]>, FormatError> {
                 .ok_or_else(|| FormatError::Header(format!("no field '{n}' (FIELDS must include x y z)")))
         })
         .collect::<Result<_, _>>()?;
+    if let Some(&k) = xyz.iter().find(|&&k| fields[k].count == 0) {
+        return Err(FormatError::Header(format!("field {} has COUNT 0", fields[k].name)));
+    }
     let body = &bytes[pos..];
     match data_kind.as_str() {
         "ascii" => parse_ascii(body, &fields, &xyz, n),

@@ -117,3 +117,14 @@ fn atomic_write_leaves_no_partial_file() {
         .collect();
     assert!(leftovers.is_empty());
 }
+
+/// Inputs that crashed a fuzz target once; each must now be a clean error.
+#[test]
+fn fuzz_regressions() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions");
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        let r = read_point_cloud(&p);
+        assert!(r.is_err(), "{}: {r:?}", p.display());
+    }
+}

@@ -1,0 +1,268 @@
+//! The GeoTransformer configuration (SPEC §2.1, §4–§7; GeoTransformer's `config.py`), read from TOML
+//! with 3DMatch defaults: a file names only what differs, unknown keys are errors.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BackboneConfig {
+    pub num_stages: usize,
+    pub init_voxel_size: f64,
+    pub kernel_size: usize,
+    pub base_radius: f64,
+    pub base_sigma: f64,
+    pub group_norm: usize,
+    pub input_dim: usize,
+    pub init_dim: usize,
+    pub output_dim: usize,
+}
+
+impl Default for BackboneConfig {
+    fn default() -> Self {
+        BackboneConfig {
+            num_stages: 4,
+            init_voxel_size: 0.025,
+            kernel_size: 15,
+            base_radius: 2.5,
+            base_sigma: 2.0,
+            group_norm: 32,
+            input_dim: 1,
+            init_dim: 64,
+            output_dim: 256,
+        }
+    }
+}
+
+impl BackboneConfig {
+    pub fn init_radius(&self) -> f64 {
+        self.base_radius * self.init_voxel_size
+    }
+    pub fn init_sigma(&self) -> f64 {
+        self.base_sigma * self.init_voxel_size
+    }
+    /// Width of the coarsest (superpoint) features: init_dim · 2^S.
+    pub fn coarse_dim(&self) -> usize {
+        self.init_dim << self.num_stages
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BlockKind {
+    #[serde(rename = "self")]
+    SelfAttention,
+    Cross,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AngleReduction {
+    Max,
+    Mean,
+}
+
+/// How the geometric structure embedding is evaluated (SPEC §5.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EmbeddingMode {
+    /// SinEmb(x)·W + b evaluated for every pair, as the reference does.
+    Exact,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GeoTransformerConfig {
+    pub input_dim: usize,
+    pub hidden_dim: usize,
+    pub output_dim: usize,
+    pub num_heads: usize,
+    pub blocks: Vec<BlockKind>,
+    pub sigma_d: f64,
+    pub sigma_a: f64,
+    pub angle_k: usize,
+    pub reduction_a: AngleReduction,
+    pub embedding: EmbeddingMode,
+}
+
+impl Default for GeoTransformerConfig {
+    fn default() -> Self {
+        use BlockKind::*;
+        GeoTransformerConfig {
+            input_dim: 1024,
+            hidden_dim: 256,
+            output_dim: 256,
+            num_heads: 4,
+            blocks: vec![SelfAttention, Cross, SelfAttention, Cross, SelfAttention, Cross],
+            sigma_d: 0.2,
+            sigma_a: 15.0,
+            angle_k: 3,
+            reduction_a: AngleReduction::Max,
+            embedding: EmbeddingMode::Exact,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MatchingConfig {
+    /// GT patch matching radius (SPEC §6.2).
+    pub ground_truth_matching_radius: f64,
+    /// K points per patch (SPEC §6.1).
+    pub num_points_in_patch: usize,
+    pub num_sinkhorn_iterations: usize,
+    /// Superpoint correspondences kept (SPEC §6.3).
+    pub num_correspondences: usize,
+    pub dual_normalization: bool,
+    /// Training targets (SPEC §6.4).
+    pub num_targets: usize,
+    pub overlap_threshold: f64,
+}
+
+impl Default for MatchingConfig {
+    fn default() -> Self {
+        MatchingConfig {
+            ground_truth_matching_radius: 0.05,
+            num_points_in_patch: 64,
+            num_sinkhorn_iterations: 100,
+            num_correspondences: 256,
+            dual_normalization: true,
+            num_targets: 128,
+            overlap_threshold: 0.1,
+        }
+    }
+}
+
+/// Local-to-global registration (SPEC §7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FineMatchingConfig {
+    pub topk: usize,
+    pub acceptance_radius: f64,
+    pub mutual: bool,
+    pub confidence_threshold: f64,
+    pub use_dustbin: bool,
+    pub use_global_score: bool,
+    pub correspondence_threshold: usize,
+    pub correspondence_limit: Option<usize>,
+    pub num_refinement_steps: usize,
+}
+
+impl Default for FineMatchingConfig {
+    fn default() -> Self {
+        FineMatchingConfig {
+            topk: 3,
+            acceptance_radius: 0.1,
+            mutual: true,
+            confidence_threshold: 0.05,
+            use_dustbin: false,
+            use_global_score: false,
+            correspondence_threshold: 3,
+            correspondence_limit: None,
+            num_refinement_steps: 5,
+        }
+    }
+}
+
+/// A whole GEO-mode model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelConfig {
+    pub name: String,
+    pub backbone: BackboneConfig,
+    pub geotransformer: GeoTransformerConfig,
+    pub matching: MatchingConfig,
+    pub fine_matching: FineMatchingConfig,
+    /// Per-level neighbour limits (SPEC §2.4).
+    pub neighbor_limits: Vec<usize>,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            name: "3dmatch".into(),
+            backbone: BackboneConfig::default(),
+            geotransformer: GeoTransformerConfig::default(),
+            matching: MatchingConfig::default(),
+            fine_matching: FineMatchingConfig::default(),
+            neighbor_limits: vec![38, 36, 36, 38],
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: cannot read: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("{path}: {source}")]
+    Parse { path: String, source: toml::de::Error },
+    #[error("{path}: {msg}")]
+    Invalid { path: String, msg: String },
+    #[error("unknown configuration {0:?}; use one of 3dmatch, kitti, small, or a path to a .toml file")]
+    Unknown(String),
+}
+
+const BUILTIN: &[(&str, &str)] = &[
+    ("3dmatch", include_str!("../../../configs/3dmatch.toml")),
+    ("kitti", include_str!("../../../configs/kitti.toml")),
+    ("small", include_str!("../../../configs/small.toml")),
+];
+
+impl ModelConfig {
+    /// Parses TOML text; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: ModelConfig =
+            toml::from_str(text).map_err(|source| ConfigError::Parse { path: origin.into(), source })?;
+        cfg.validate().map_err(|msg| ConfigError::Invalid { path: origin.into(), msg })?;
+        Ok(cfg)
+    }
+
+    /// A built-in name (`3dmatch`, `kitti`, `small`) or a TOML file.
+    pub fn load(name_or_path: &str) -> Result<Self, ConfigError> {
+        if let Some((_, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_path) {
+            return Self::from_toml(text, name_or_path);
+        }
+        let p = std::path::Path::new(name_or_path);
+        if p.extension().is_some_and(|e| e == "toml") || p.exists() {
+            let text =
+                std::fs::read_to_string(p).map_err(|source| ConfigError::Read { path: name_or_path.into(), source })?;
+            return Self::from_toml(&text, name_or_path);
+        }
+        Err(ConfigError::Unknown(name_or_path.into()))
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        let b = &self.backbone;
+        if b.num_stages < 2 {
+            return Err("backbone.num_stages must be at least 2".into());
+        }
+        if self.neighbor_limits.len() != b.num_stages {
+            return Err(format!("neighbor_limits needs {} entries (one per stage)", b.num_stages));
+        }
+        if b.group_norm == 0 || (b.init_dim / 2) % b.group_norm != 0 {
+            return Err(format!("group_norm {} must divide the bottleneck width {}", b.group_norm, b.init_dim / 2));
+        }
+        let g = &self.geotransformer;
+        if g.input_dim != b.coarse_dim() {
+            return Err(format!(
+                "geotransformer.input_dim {} must equal init_dim·2^num_stages = {}",
+                g.input_dim,
+                b.coarse_dim()
+            ));
+        }
+        if g.hidden_dim % g.num_heads != 0 || g.hidden_dim % 2 != 0 {
+            return Err("geotransformer.hidden_dim must be even and divisible by num_heads".into());
+        }
+        Ok(())
+    }
+
+    /// The preprocessing geometry this model expects.
+    pub fn pyramid(&self) -> sgnet_geom::PyramidConfig {
+        sgnet_geom::PyramidConfig {
+            num_stages: self.backbone.num_stages,
+            init_voxel_size: self.backbone.init_voxel_size,
+            init_radius: self.backbone.init_radius(),
+            neighbor_limits: self.neighbor_limits.clone(),
+            voxel_order: sgnet_geom::VoxelOrder::Reference,
+        }
+    }
+}

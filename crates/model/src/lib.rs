@@ -1,0 +1,12 @@
+//! The networks (SPEC §3–§7): GeoTransformer-exact GEO mode in burn.
+//!
+//! - [`config`] — TOML configurations (3dmatch, kitti, small).
+//! - [`kpconv`], [`backbone`] — rigid KPConv and the KPConv-FPN (SPEC §3, §4).
+//! - [`nn`] — GroupNorm over a stacked batch, unary blocks, tensor helpers.
+//! - [`weights`] — official checkpoints (`.pth.tar`, safetensors) and our own format (SPEC §10).
+
+pub mod backbone;
+pub mod config;
+pub mod kpconv;
+pub mod nn;
+pub mod weights;

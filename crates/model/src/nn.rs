@@ -1,0 +1,117 @@
+//! Small building blocks shared by the networks (SPEC §0, §4.1): GroupNorm over a stacked (N, C)
+//! batch, unary blocks, tensor helpers.
+
+use burn::module::Param;
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::leaky_relu;
+
+/// LeakyReLU slope of the backbone.
+pub const LEAKY_SLOPE: f64 = 0.1;
+
+/// GroupNorm on an (N, C) matrix treated as one instance (1, C, N): the statistics of each group
+/// run over all N points of the stacked pair (ref and src together, SPEC §4.1 quirk). Not named
+/// `GroupNorm` so burn's PyTorch adapter leaves `weight`/`bias` as they are.
+#[derive(Module, Debug)]
+pub struct PointGroupNorm {
+    pub weight: Param<Tensor<1>>,
+    pub bias: Param<Tensor<1>>,
+    groups: usize,
+}
+
+impl PointGroupNorm {
+    pub fn new(groups: usize, channels: usize, device: &Device) -> Self {
+        PointGroupNorm {
+            weight: Param::from_tensor(Tensor::ones([channels], device)),
+            bias: Param::from_tensor(Tensor::zeros([channels], device)),
+            groups,
+        }
+    }
+
+    /// (N, C) → (N, C)
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let [n, c] = x.dims();
+        let g = self.groups;
+        // statistics in f64: an f32 running sum over ~10⁵ points drifts by ~1e-5 relative
+        let xg = x.reshape([n, g, c / g]).cast(burn::tensor::FloatDType::F64);
+        let mean = xg.clone().mean_dim(2).mean_dim(0); // (1, G, 1)
+        let centered = xg - mean;
+        let var = centered.clone().square().mean_dim(2).mean_dim(0);
+        let y = (centered / (var + 1e-5).sqrt()).cast(burn::tensor::FloatDType::F32).reshape([n, c]);
+        y * self.weight.val().unsqueeze_dim(0) + self.bias.val().unsqueeze_dim(0)
+    }
+}
+
+/// `GroupNorm` wrapper of the reference (`norm.norm.*` in checkpoints).
+#[derive(Module, Debug)]
+pub struct NormWrapper {
+    pub norm: PointGroupNorm,
+}
+
+/// Linear → GroupNorm → (LeakyReLU).
+#[derive(Module, Debug)]
+pub struct UnaryBlock {
+    pub mlp: Linear,
+    pub norm: NormWrapper,
+    relu: bool,
+}
+
+impl UnaryBlock {
+    pub fn new(d_in: usize, d_out: usize, groups: usize, relu: bool, device: &Device) -> Self {
+        UnaryBlock {
+            mlp: LinearConfig::new(d_in, d_out).init(device),
+            norm: NormWrapper { norm: PointGroupNorm::new(groups, d_out, device) },
+            relu,
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let y = self.norm.norm.forward(self.mlp.forward(x));
+        if self.relu {
+            leaky_relu(y, LEAKY_SLOPE)
+        } else {
+            y
+        }
+    }
+}
+
+/// Linear only (`LastUnaryBlock`).
+#[derive(Module, Debug)]
+pub struct LastUnaryBlock {
+    pub mlp: Linear,
+}
+
+impl LastUnaryBlock {
+    pub fn new(d_in: usize, d_out: usize, device: &Device) -> Self {
+        LastUnaryBlock { mlp: LinearConfig::new(d_in, d_out).init(device) }
+    }
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        self.mlp.forward(x)
+    }
+}
+
+/// (N, 3) f32 points as a tensor.
+pub fn points_tensor(points: &[[f32; 3]], device: &Device) -> Tensor<2> {
+    let flat: Vec<f32> = points.iter().flatten().copied().collect();
+    Tensor::from_data(TensorData::new(flat, [points.len(), 3]), device)
+}
+
+pub fn float_tensor<const D: usize>(data: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(data, shape), device)
+}
+
+pub fn int_tensor<const D: usize>(data: Vec<i64>, shape: [usize; D], device: &Device) -> Tensor<D, Int> {
+    Tensor::from_data(TensorData::new(data, shape), device)
+}
+
+/// Rows of `x` (N, C) gathered by `index` (M·H flattened) after appending a zero shadow row.
+pub fn gather_padded(x: Tensor<2>, index: Tensor<1, Int>) -> Tensor<2> {
+    let [_, c] = x.dims();
+    let device = x.device();
+    Tensor::cat(vec![x, Tensor::zeros([1, c], &device)], 0).select(0, index)
+}
+
+/// Reads a tensor back as f32 values.
+pub fn to_vec<const D: usize>(x: Tensor<D>) -> Vec<f32> {
+    x.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor")
+}

@@ -1,0 +1,7 @@
+//! Fuzz target: the npy parser must return Ok or a typed error on any input, never panic.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    if let Ok(a) = sgnet_io::npy::parse_npy(data) { let _ = a.to_points(); let _ = a.to_f64_vec(); }
+});
