@@ -9,4 +9,5 @@ pub mod backbone;
 pub mod config;
 pub mod kpconv;
 pub mod nn;
+pub mod transformer;
 pub mod weights;

@@ -92,3 +92,29 @@ fn backbone_matches_reference() {
     assert_close("decoder3", to_vec(out.decoders[0].clone()), &d.join("bb_feats_list_1.npy"), FEATURE_TOL);
     assert_close("feats_f", to_vec(out.feats_f), &d.join("bb_feats_list_0.npy"), FEATURE_TOL);
 }
+
+fn rows(v: Vec<f32>, cols: usize, range: std::ops::Range<usize>) -> Vec<f32> {
+    v[range.start * cols..range.end * cols].to_vec()
+}
+
+#[test]
+fn transformer_matches_reference() {
+    let Some(d) = small_dir() else { return };
+    let device = Device::flex();
+    let cfg = ModelConfig::load("small").unwrap();
+    let mut tr = sgnet_model::transformer::GeometricTransformer::new(&cfg.geotransformer, &device);
+    sgnet_model::weights::load_into(&mut tr, &d.join("small_model.pth.tar"), Some("transformer."), "small").unwrap();
+    let pts = read_npy(&d.join("in_points_3.npy")).unwrap().to_points().unwrap();
+    let len = read_npy(&d.join("in_lengths_3.npy")).unwrap().to_i64_vec();
+    let (nr, ns) = (len[0] as usize, len[1] as usize);
+    let fc = read_npy(&d.join("bb_feats_list_2.npy")).unwrap();
+    let c = fc.shape[1];
+    let fc = fc.to_f32_vec();
+    let rf = sgnet_model::nn::float_tensor(rows(fc.clone(), c, 0..nr), [nr, c], &device);
+    let sf = sgnet_model::nn::float_tensor(rows(fc, c, nr..nr + ns), [ns, c], &device);
+    let out = tr.forward(&pts[..nr], &pts[nr..], rf, sf);
+    assert_close("tr_ref_feats_raw", to_vec(out.ref_feats), &d.join("tr_ref_feats_raw.npy"), FEATURE_TOL);
+    assert_close("tr_src_feats_raw", to_vec(out.src_feats), &d.join("tr_src_feats_raw.npy"), FEATURE_TOL);
+    assert_close("ref_feats_c", to_vec(out.ref_feats_norm), &d.join("ref_feats_c.npy"), FEATURE_TOL);
+    assert_close("src_feats_c", to_vec(out.src_feats_norm), &d.join("src_feats_c.npy"), FEATURE_TOL);
+}

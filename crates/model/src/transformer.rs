@@ -1,0 +1,315 @@
+//! Geometric Transformer (SPEC §5): interleaved sinusoidal embedding, geometric structure
+//! embedding r_ij = proj_d(SinEmb(ρ_ij)) + max_m proj_a(SinEmb(α_ijm)), RPE self-attention
+//! (score (q·k + q·p)/√d_h), sequential cross-attention (ref first, src sees the updated ref),
+//! post-LayerNorm, ReLU feed-forward 2×, out_proj. Embedding indices are geometry (no gradient)
+//! and are computed on the host in the reference's f32 formulas.
+
+use crate::config::{AngleReduction, BlockKind, GeoTransformerConfig};
+use crate::nn::float_tensor;
+use burn::module::Param;
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::{relu, softmax};
+use rayon::prelude::*;
+
+/// Interleaved sin/cos embedding (SPEC §5.1): channel 2i = sin(x·div_i), 2i+1 = cos(x·div_i).
+#[derive(Module, Debug)]
+pub struct SinusoidalEmbedding {
+    /// (d/2) frequencies, a checkpoint buffer.
+    pub div_term: Param<Tensor<1>>,
+}
+
+impl SinusoidalEmbedding {
+    pub fn new(d: usize, device: &Device) -> Self {
+        let div: Vec<f32> = (0..d / 2).map(|i| ((2 * i) as f32 * (-(10000f32.ln()) / d as f32)).exp()).collect();
+        SinusoidalEmbedding { div_term: Param::from_tensor(float_tensor(div, [d / 2], device)).set_require_grad(false) }
+    }
+
+    /// (P,) indices → (P, d)
+    pub fn forward(&self, x: Tensor<1>) -> Tensor<2> {
+        let [p] = x.dims();
+        let div = self.div_term.val().detach();
+        let [h] = div.dims();
+        let omegas = x.reshape([p, 1]) * div.reshape([1, h]); // (P, d/2)
+        Tensor::stack::<3>(vec![omegas.clone().sin(), omegas.cos()], 2).reshape([p, 2 * h]).detach()
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct GeometricStructureEmbedding {
+    pub embedding: SinusoidalEmbedding,
+    pub proj_d: Linear,
+    pub proj_a: Linear,
+    sigma_d: f64,
+    sigma_a: f64,
+    angle_k: usize,
+    reduction_max: bool,
+}
+
+/// Distance and angle indices of one cloud (SPEC §5.2): ρ (N·N) and α (N·N·k), row-major.
+pub struct EmbeddingIndices {
+    pub n: usize,
+    pub k: usize,
+    pub d: Vec<f32>,
+    pub a: Vec<f32>,
+}
+
+/// ‖a‖² − 2a·b + ‖b‖², clamped at 0 (GeoTransformer `pairwise_distance`). The dot product is
+/// the fused multiply-add chain the reference's BLAS evaluates (matched on shared/ref: the
+/// diagonal's rounding residue, which the sinusoidal embedding sees, is then identical).
+pub fn pairwise_sq_distance(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+    let aa = a[0] * a[0] + a[1] * a[1] + a[2] * a[2];
+    let bb = b[0] * b[0] + b[1] * b[1] + b[2] * b[2];
+    let ab = a[2].mul_add(b[2], a[1].mul_add(b[1], a[0] * b[0]));
+    (aa - 2.0 * ab + bb).max(0.0)
+}
+
+pub fn embedding_indices(points: &[[f32; 3]], sigma_d: f64, sigma_a: f64, k: usize) -> EmbeddingIndices {
+    let n = points.len();
+    let dist: Vec<f32> =
+        (0..n * n).into_par_iter().map(|ij| pairwise_sq_distance(&points[ij / n], &points[ij % n]).sqrt()).collect();
+    let sd = sigma_d as f32;
+    let d: Vec<f32> = dist.iter().map(|&x| x / sd).collect();
+    let factor_a = (180.0 / (sigma_a * std::f64::consts::PI)) as f32;
+    let kk = k.min(n.saturating_sub(1));
+    let a: Vec<f32> = (0..n)
+        .into_par_iter()
+        .flat_map_iter(|i| {
+            let row = &dist[i * n..(i + 1) * n];
+            let mut order: Vec<u32> = (0..n as u32).collect();
+            order.sort_by(|&x, &y| row[x as usize].total_cmp(&row[y as usize]).then(x.cmp(&y)));
+            let p = points[i];
+            let knn: Vec<[f32; 3]> = order[1..=kk]
+                .iter()
+                .map(|&m| {
+                    let q = points[m as usize];
+                    [q[0] - p[0], q[1] - p[1], q[2] - p[2]]
+                })
+                .collect();
+            let mut out = Vec::with_capacity(n * kk);
+            for j in 0..n {
+                let q = points[j];
+                let w = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+                for u in &knn {
+                    let c = [u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0]];
+                    let sin = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+                    // a reduction starting from +0, as torch.sum: −0 would turn atan2 into π
+                    let cos = 0.0 + u[0] * w[0] + u[1] * w[1] + u[2] * w[2];
+                    out.push(sin.atan2(cos) * factor_a);
+                }
+            }
+            out
+        })
+        .collect();
+    EmbeddingIndices { n, k: kk, d, a }
+}
+
+impl GeometricStructureEmbedding {
+    pub fn new(cfg: &GeoTransformerConfig, device: &Device) -> Self {
+        let h = cfg.hidden_dim;
+        GeometricStructureEmbedding {
+            embedding: SinusoidalEmbedding::new(h, device),
+            proj_d: LinearConfig::new(h, h).init(device),
+            proj_a: LinearConfig::new(h, h).init(device),
+            sigma_d: cfg.sigma_d,
+            sigma_a: cfg.sigma_a,
+            angle_k: cfg.angle_k,
+            reduction_max: cfg.reduction_a == AngleReduction::Max,
+        }
+    }
+
+    /// (N, 3) superpoints → (N, N, d) embedding.
+    pub fn forward(&self, points: &[[f32; 3]], device: &Device) -> Tensor<3> {
+        let idx = embedding_indices(points, self.sigma_d, self.sigma_a, self.angle_k);
+        self.forward_indices(&idx, device)
+    }
+
+    pub fn forward_indices(&self, idx: &EmbeddingIndices, device: &Device) -> Tensor<3> {
+        let (n, k) = (idx.n, idx.k);
+        let d_emb = self.proj_d.forward(self.embedding.forward(float_tensor(idx.d.clone(), [n * n], device)));
+        let [_, h] = d_emb.dims();
+        let mut out = d_emb.reshape([n, n, h]);
+        if k == 0 {
+            return out;
+        }
+        let a = float_tensor(idx.a.clone(), [n * n, k], device);
+        let mut acc: Option<Tensor<2>> = None;
+        for m in 0..k {
+            let col = a.clone().slice([0..n * n, m..m + 1]).reshape([n * n]);
+            let e = self.proj_a.forward(self.embedding.forward(col));
+            acc = Some(match acc {
+                None => e,
+                Some(prev) if self.reduction_max => prev.max_pair(e),
+                Some(prev) => prev + e,
+            });
+        }
+        let mut a_emb = acc.expect("k > 0");
+        if !self.reduction_max {
+            a_emb = a_emb / k as f64;
+        }
+        out = out + a_emb.reshape([n, n, h]);
+        out
+    }
+}
+
+/// Multi-head attention, with the relative position term when `proj_p` is present.
+#[derive(Module, Debug)]
+pub struct MultiHeadAttention {
+    pub proj_q: Linear,
+    pub proj_k: Linear,
+    pub proj_v: Linear,
+    pub proj_p: Option<Linear>,
+    num_heads: usize,
+}
+
+impl MultiHeadAttention {
+    /// x_q (N, d), x_kv (M, d), pos (N, M, d) → (N, d)
+    pub fn forward(&self, x_q: Tensor<2>, x_kv: Tensor<2>, pos: Option<Tensor<3>>) -> Tensor<2> {
+        let [n, d] = x_q.dims();
+        let [m, _] = x_kv.dims();
+        let h = self.num_heads;
+        let c = d / h;
+        let heads = |t: Tensor<2>, rows: usize| t.reshape([rows, h, c]).swap_dims(0, 1); // (H, rows, c)
+        let q = heads(self.proj_q.forward(x_q), n);
+        let k = heads(self.proj_k.forward(x_kv.clone()), m);
+        let v = heads(self.proj_v.forward(x_kv), m);
+        let mut scores = q.clone().matmul(k.swap_dims(1, 2)); // (H, N, M)
+        if let (Some(pp), Some(pos)) = (&self.proj_p, pos) {
+            let p = pp.forward(pos).reshape([n, m, h, c]).permute([2, 0, 1, 3]).reshape([h * n, m, c]);
+            let sp = p.matmul(q.reshape([h * n, c, 1])).reshape([h, n, m]);
+            scores = scores + sp;
+        }
+        let attn = softmax(scores / (c as f64).sqrt(), 2);
+        attn.matmul(v).swap_dims(0, 1).reshape([n, d])
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct AttentionLayer {
+    pub attention: MultiHeadAttention,
+    pub linear: Linear,
+    pub norm: LayerNorm,
+}
+
+#[derive(Module, Debug)]
+pub struct AttentionOutput {
+    pub expand: Linear,
+    pub squeeze: Linear,
+    pub norm: LayerNorm,
+}
+
+/// One transformer layer: attention + residual + LN, then FFN + residual + LN.
+#[derive(Module, Debug)]
+pub struct TransformerLayer {
+    pub attention: AttentionLayer,
+    pub output: AttentionOutput,
+}
+
+impl TransformerLayer {
+    pub fn new(d: usize, heads: usize, positional: bool, device: &Device) -> Self {
+        let lin = |a, b| LinearConfig::new(a, b).init(device);
+        TransformerLayer {
+            attention: AttentionLayer {
+                attention: MultiHeadAttention {
+                    proj_q: lin(d, d),
+                    proj_k: lin(d, d),
+                    proj_v: lin(d, d),
+                    proj_p: positional.then(|| lin(d, d)),
+                    num_heads: heads,
+                },
+                linear: lin(d, d),
+                norm: LayerNormConfig::new(d).init(device),
+            },
+            output: AttentionOutput {
+                expand: lin(d, 2 * d),
+                squeeze: lin(2 * d, d),
+                norm: LayerNormConfig::new(d).init(device),
+            },
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<2>, memory: Tensor<2>, pos: Option<Tensor<3>>) -> Tensor<2> {
+        let hdn = self.attention.attention.forward(x.clone(), memory, pos);
+        let y = self.attention.norm.forward(self.attention.linear.forward(hdn) + x);
+        let z = self.output.squeeze.forward(relu(self.output.expand.forward(y.clone())));
+        self.output.norm.forward(y + z)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct LayerStack {
+    pub layers: Vec<TransformerLayer>,
+}
+
+#[derive(Module, Debug)]
+pub struct GeometricTransformer {
+    pub embedding: GeometricStructureEmbedding,
+    pub in_proj: Linear,
+    pub transformer: LayerStack,
+    pub out_proj: Linear,
+    blocks: Vec<bool>,
+}
+
+/// Transformer outputs of both clouds (before and after L2 normalisation).
+pub struct TransformerOutput {
+    pub ref_feats: Tensor<2>,
+    pub src_feats: Tensor<2>,
+    pub ref_feats_norm: Tensor<2>,
+    pub src_feats_norm: Tensor<2>,
+}
+
+pub fn l2_normalize(x: Tensor<2>) -> Tensor<2> {
+    // F.normalize: x / max(‖x‖, 1e-12)
+    let n = x.clone().square().sum_dim(1).sqrt().clamp_min(1e-12);
+    x / n
+}
+
+impl GeometricTransformer {
+    pub fn new(cfg: &GeoTransformerConfig, device: &Device) -> Self {
+        let h = cfg.hidden_dim;
+        GeometricTransformer {
+            embedding: GeometricStructureEmbedding::new(cfg, device),
+            in_proj: LinearConfig::new(cfg.input_dim, h).init(device),
+            transformer: LayerStack {
+                layers: cfg
+                    .blocks
+                    .iter()
+                    .map(|b| TransformerLayer::new(h, cfg.num_heads, *b == BlockKind::SelfAttention, device))
+                    .collect(),
+            },
+            out_proj: LinearConfig::new(h, cfg.output_dim).init(device),
+            blocks: cfg.blocks.iter().map(|b| *b == BlockKind::SelfAttention).collect(),
+        }
+    }
+
+    pub fn forward(
+        &self,
+        ref_points: &[[f32; 3]],
+        src_points: &[[f32; 3]],
+        ref_feats: Tensor<2>,
+        src_feats: Tensor<2>,
+    ) -> TransformerOutput {
+        let device = ref_feats.device();
+        let ref_emb = self.embedding.forward(ref_points, &device);
+        let src_emb = self.embedding.forward(src_points, &device);
+        let mut r = self.in_proj.forward(ref_feats);
+        let mut s = self.in_proj.forward(src_feats);
+        for (layer, &is_self) in self.transformer.layers.iter().zip(&self.blocks) {
+            if is_self {
+                r = layer.forward(r.clone(), r, Some(ref_emb.clone()));
+                s = layer.forward(s.clone(), s, Some(src_emb.clone()));
+            } else {
+                r = layer.forward(r, s.clone(), None);
+                s = layer.forward(s, r.clone(), None);
+            }
+        }
+        let r = self.out_proj.forward(r);
+        let s = self.out_proj.forward(s);
+        TransformerOutput {
+            ref_feats_norm: l2_normalize(r.clone()),
+            src_feats_norm: l2_normalize(s.clone()),
+            ref_feats: r,
+            src_feats: s,
+        }
+    }
+}
