@@ -8,6 +8,8 @@
 pub mod backbone;
 pub mod config;
 pub mod kpconv;
+pub mod matching;
 pub mod nn;
+pub mod sinkhorn;
 pub mod transformer;
 pub mod weights;

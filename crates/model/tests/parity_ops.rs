@@ -72,3 +72,91 @@ fn geometric_structure_embedding() {
     eprintln!("embedding {e:.3e}");
     assert!(e <= FEATURE_TOL, "embedding error {e}");
 }
+
+fn bools(p: &Path) -> Vec<bool> {
+    read_npy(p).unwrap().to_bool_vec()
+}
+
+#[test]
+fn sinkhorn_cases() {
+    let Some(d) = ops("sinkhorn") else { return };
+    let device = Device::flex();
+    let (_, alpha) = f32s(&d.join("alpha.npy"));
+    let mut ot = sgnet_model::sinkhorn::LearnableLogOptimalTransport::new(100, &device);
+    ot.set_alpha(alpha[0], &device);
+    for case in ["A", "B"] {
+        let (shape, scores) = f32s(&d.join(format!("{case}_scores.npy")));
+        let (b, m, n) = (shape[0], shape[1], shape[2]);
+        let (rm, cm) = if case == "B" {
+            (bools(&d.join("B_row_masks.npy")), bools(&d.join("B_col_masks.npy")))
+        } else {
+            (vec![true; b * m], vec![true; b * n])
+        };
+        let to_mask = |v: Vec<bool>, s: [usize; 2]| Tensor::<2, Bool>::from_data(TensorData::new(v, s), &device);
+        let out = ot.forward(
+            float_tensor(scores, [b, m, n], &device),
+            to_mask(rm.clone(), [b, m]),
+            to_mask(cm.clone(), [b, n]),
+        );
+        let out = to_vec(out);
+        let (_, want) = f32s(&d.join(format!("{case}_output.npy")));
+        // masked rows/columns are ~ −1e12 with f32 cancellation: compare valid entries only
+        let mut worst = 0f32;
+        for bi in 0..b {
+            for i in 0..=m {
+                for j in 0..=n {
+                    let row_ok = i == m || rm[bi * m + i];
+                    let col_ok = j == n || cm[bi * n + j];
+                    if row_ok && col_ok {
+                        let k = (bi * (m + 1) + i) * (n + 1) + j;
+                        worst = worst.max((out[k] - want[k]).abs() / (1.0 + want[k].abs()));
+                    } else {
+                        assert!(out[(bi * (m + 1) + i) * (n + 1) + j] < -1e11);
+                    }
+                }
+            }
+        }
+        eprintln!("sinkhorn {case}: {worst:.3e}");
+        assert!(worst <= FEATURE_TOL, "sinkhorn {case}: {worst}");
+    }
+}
+
+#[test]
+fn superpoint_matching_and_partition() {
+    let Some(d) = ops("superpoint_matching") else { return };
+    let (_, rf) = f32s(&d.join("ref_feats.npy"));
+    let (_, sf) = f32s(&d.join("src_feats.npy"));
+    let c = rf.len() / 40;
+    let out = sgnet_model::matching::superpoint_matching(
+        &rf,
+        &sf,
+        c,
+        &bools(&d.join("ref_masks.npy")),
+        &bools(&d.join("src_masks.npy")),
+        64,
+        true,
+    );
+    let want_r = read_npy(&d.join("out_ref_corr_indices.npy")).unwrap().to_i64_vec();
+    let want_s = read_npy(&d.join("out_src_corr_indices.npy")).unwrap().to_i64_vec();
+    let (_, want_c) = f32s(&d.join("out_corr_scores.npy"));
+    assert_eq!(out.ref_indices.iter().map(|&x| x as i64).collect::<Vec<_>>(), want_r, "coarse indices exact");
+    assert_eq!(out.src_indices.iter().map(|&x| x as i64).collect::<Vec<_>>(), want_s);
+    assert!(max_err(&out.scores, &want_c) <= FEATURE_TOL);
+
+    let pts: Vec<[f32; 3]> = f32s(&d.join("p2n_points.npy")).1.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let nodes: Vec<[f32; 3]> = f32s(&d.join("p2n_nodes.npy")).1.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let p = sgnet_model::matching::point_to_node_partition(&pts, &nodes, 16);
+    let want_p2n = read_npy(&d.join("p2n_point_to_node.npy")).unwrap().to_i64_vec();
+    assert_eq!(p.point_to_node.iter().map(|&x| x as i64).collect::<Vec<_>>(), want_p2n);
+    assert_eq!(p.node_masks, bools(&d.join("p2n_node_masks.npy")));
+    let want_idx = read_npy(&d.join("p2n_node_knn_indices.npy")).unwrap().to_i64_vec();
+    let want_m = bools(&d.join("p2n_node_knn_masks.npy"));
+    assert_eq!(p.knn_masks, want_m);
+    for j in 0..nodes.len() {
+        let mut a: Vec<i64> = p.knn_indices[j * 16..(j + 1) * 16].iter().map(|&x| x as i64).collect();
+        let mut b = want_idx[j * 16..(j + 1) * 16].to_vec();
+        a.sort_unstable();
+        b.sort_unstable();
+        assert_eq!(a, b, "patch {j} as a set");
+    }
+}

@@ -1,9 +1,11 @@
 //! Registration back end without learned parameters.
 //!
+//! - [`lgr`] — local-to-global registration from patch-pair assignments (SPEC §7).
 //! - [`icp`] — point-to-plane ICP, the optional refinement after LGR (`--refine icp`).
-//!
-//! LGR (SPEC §7) joins this crate with the network (it consumes the model's correspondences).
 
 pub mod icp;
+pub mod lgr;
+
+pub use lgr::{local_to_global_registration, LgrConfig, LgrOutput, PatchPairs};
 
 pub use icp::{estimate_normals, icp_point_to_plane, IcpConfig, IcpError, IcpResult};
