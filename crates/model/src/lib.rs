@@ -7,6 +7,7 @@
 
 pub mod backbone;
 pub mod config;
+pub mod geotr;
 pub mod kpconv;
 pub mod matching;
 pub mod nn;

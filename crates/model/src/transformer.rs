@@ -289,9 +289,27 @@ impl GeometricTransformer {
         ref_feats: Tensor<2>,
         src_feats: Tensor<2>,
     ) -> TransformerOutput {
+        let (mut a, mut b) = (0.0, 0.0);
+        self.forward_timed(ref_points, src_points, ref_feats, src_feats, &mut a, &mut b)
+    }
+
+    /// [`Self::forward`] adding the seconds spent in the embedding and in attention.
+    pub fn forward_timed(
+        &self,
+        ref_points: &[[f32; 3]],
+        src_points: &[[f32; 3]],
+        ref_feats: Tensor<2>,
+        src_feats: Tensor<2>,
+        embedding_s: &mut f64,
+        attention_s: &mut f64,
+    ) -> TransformerOutput {
         let device = ref_feats.device();
+        let t = std::time::Instant::now();
         let ref_emb = self.embedding.forward(ref_points, &device);
         let src_emb = self.embedding.forward(src_points, &device);
+        let _ = crate::nn::to_vec(src_emb.clone().slice([0..1, 0..1, 0..1]));
+        *embedding_s += t.elapsed().as_secs_f64();
+        let t = std::time::Instant::now();
         let mut r = self.in_proj.forward(ref_feats);
         let mut s = self.in_proj.forward(src_feats);
         for (layer, &is_self) in self.transformer.layers.iter().zip(&self.blocks) {
@@ -305,6 +323,8 @@ impl GeometricTransformer {
         }
         let r = self.out_proj.forward(r);
         let s = self.out_proj.forward(s);
+        let _ = crate::nn::to_vec(s.clone().slice([0..1, 0..1]));
+        *attention_s += t.elapsed().as_secs_f64();
         TransformerOutput {
             ref_feats_norm: l2_normalize(r.clone()),
             src_feats_norm: l2_normalize(s.clone()),

@@ -118,3 +118,189 @@ fn transformer_matches_reference() {
     assert_close("ref_feats_c", to_vec(out.ref_feats_norm), &d.join("ref_feats_c.npy"), FEATURE_TOL);
     assert_close("src_feats_c", to_vec(out.src_feats_norm), &d.join("src_feats_c.npy"), FEATURE_TOL);
 }
+
+fn bools(p: &Path) -> Vec<bool> {
+    read_npy(p).unwrap().to_bool_vec()
+}
+
+fn set_of(points: &[[f32; 3]]) -> Vec<(u32, u32, u32)> {
+    let mut v: Vec<(u32, u32, u32)> = points.iter().map(|p| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits())).collect();
+    v.sort_unstable();
+    v
+}
+
+fn pts3(v: Vec<f32>) -> Vec<[f32; 3]> {
+    v.chunks(3).map(|c| [c[0], c[1], c[2]]).collect()
+}
+
+/// The full inference path on the saved pyramid, with either checkpoint format.
+fn full_pipeline(weights: &str) {
+    let Some(d) = small_dir() else { return };
+    let device = Device::flex();
+    let cfg = ModelConfig::load("small").unwrap();
+    let model = sgnet_model::geotr::GeoTransformer::load(&cfg, &d.join(weights), &device).unwrap();
+    let pyr = ref_pyramid(&d);
+    let out = model.forward(&cfg, &pyr, &device);
+    let k = out.k;
+
+    // partitions: masks exact, patch members as sets (SPEC §11.2: near-tied distances reorder slots)
+    for (name, p) in [("ref", &out.ref_partition), ("src", &out.src_partition)] {
+        assert_eq!(p.node_masks, bools(&d.join(format!("{name}_node_masks.npy"))), "{name} node masks");
+        assert_eq!(p.knn_masks, bools(&d.join(format!("{name}_node_knn_masks.npy"))), "{name} knn masks");
+        let want = read_npy(&d.join(format!("{name}_node_knn_indices.npy"))).unwrap().to_i64_vec();
+        for j in 0..p.num_nodes() {
+            let mut a: Vec<i64> = p.knn_indices[j * k..(j + 1) * k].iter().map(|&x| x as i64).collect();
+            let mut b = want[j * k..(j + 1) * k].to_vec();
+            a.sort_unstable();
+            b.sort_unstable();
+            assert_eq!(a, b, "{name} patch {j}");
+        }
+    }
+    // GT patch correspondences (diagnostic; the inference path above never used the pose)
+    let [nr_c, _] = pyr.lengths[3];
+    let [nr_f, _] = pyr.lengths[1];
+    let t = read_npy(&d.join("in_transform.npy")).unwrap().to_f64_vec();
+    let rows: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| t[i * 4 + j]));
+    let gt = sgnet_model::matching::gt_node_correspondences(
+        &pyr.points[3][..nr_c],
+        &pyr.points[3][nr_c..],
+        &out.ref_partition,
+        &out.src_partition,
+        &pyr.points[1][..nr_f],
+        &pyr.points[1][nr_f..],
+        &sgnet_geom::Rigid::from_rows(&rows),
+        cfg.matching.ground_truth_matching_radius as f32,
+    );
+    let want = read_npy(&d.join("gt_node_corr_indices.npy")).unwrap().to_i64_vec();
+    let want_o = read_npy(&d.join("gt_node_corr_overlaps.npy")).unwrap().to_f32_vec();
+    let mut ours: Vec<(i64, i64, i32)> = (0..gt.ref_indices.len())
+        .map(|i| (gt.ref_indices[i] as i64, gt.src_indices[i] as i64, (gt.overlaps[i] * 1e4).round() as i32))
+        .collect();
+    let mut theirs: Vec<(i64, i64, i32)> =
+        (0..want_o.len()).map(|i| (want[2 * i], want[2 * i + 1], (want_o[i] * 1e4).round() as i32)).collect();
+    ours.sort_unstable();
+    theirs.sort_unstable();
+    // The pose is applied in f64 here and in f32 (BLAS) there: a patch point at exactly τ can flip,
+    // moving one overlap a little. Same pairs; overlaps equal but for ≤ 1% of them, within 0.05.
+    let key = |v: &[(i64, i64, i32)]| v.iter().map(|x| (x.0, x.1)).collect::<Vec<_>>();
+    assert_eq!(key(&ours), key(&theirs), "GT node correspondence pairs");
+    let moved: Vec<_> = ours.iter().zip(&theirs).filter(|(a, b)| a.2 != b.2).collect();
+    eprintln!("GT overlaps differing (boundary points): {moved:?}");
+    assert!(moved.len() * 100 <= ours.len() && moved.iter().all(|(a, b)| (a.2 - b.2).abs() <= 500), "{moved:?}");
+
+    // superpoint correspondences: exact indices
+    let want_r = read_npy(&d.join("ref_node_corr_indices.npy")).unwrap().to_i64_vec();
+    let want_s = read_npy(&d.join("src_node_corr_indices.npy")).unwrap().to_i64_vec();
+    assert_eq!(out.node_corr.ref_indices.iter().map(|&x| x as i64).collect::<Vec<_>>(), want_r);
+    assert_eq!(out.node_corr.src_indices.iter().map(|&x| x as i64).collect::<Vec<_>>(), want_s);
+    let want_sc = read_npy(&d.join("node_corr_scores.npy")).unwrap().to_f32_vec();
+    for (a, b) in out.node_corr.scores.iter().zip(&want_sc) {
+        assert!((a - b).abs() <= FEATURE_TOL * (1.0 + b.abs()), "node score {a} vs {b}");
+    }
+
+    // Sinkhorn output: per patch pair, map our slots to the reference's by point identity
+    let ms = to_vec(out.matching_scores.clone());
+    let want_ms = read_npy(&d.join("matching_scores.npy")).unwrap().to_f32_vec();
+    let want_rp = pts3(read_npy(&d.join("ref_node_corr_knn_points.npy")).unwrap().to_f32_vec());
+    let want_sp = pts3(read_npy(&d.join("src_node_corr_knn_points.npy")).unwrap().to_f32_vec());
+    let want_rm = bools(&d.join("ref_node_corr_knn_masks.npy"));
+    let want_sm = bools(&d.join("src_node_corr_knn_masks.npy"));
+    let b = out.node_corr.ref_indices.len();
+    let k1 = k + 1;
+    let mut worst = 0f32;
+    for p in 0..b {
+        assert_eq!(
+            set_of(&out.ref_knn_points[p * k..(p + 1) * k]),
+            set_of(&want_rp[p * k..(p + 1) * k]),
+            "ref patch {p}"
+        );
+        assert_eq!(
+            set_of(&out.src_knn_points[p * k..(p + 1) * k]),
+            set_of(&want_sp[p * k..(p + 1) * k]),
+            "src patch {p}"
+        );
+        let map = |ours: &[[f32; 3]], mo: &[bool], theirs: &[[f32; 3]], mt: &[bool]| -> Vec<Option<usize>> {
+            (0..k)
+                .map(|i| {
+                    if mo[p * k + i] {
+                        (0..k).find(|&j| mt[p * k + j] && theirs[p * k + j] == ours[p * k + i])
+                    } else {
+                        None
+                    }
+                })
+                .collect()
+        };
+        let rmap = map(&out.ref_knn_points, &out.ref_knn_masks, &want_rp, &want_rm);
+        let smap = map(&out.src_knn_points, &out.src_knn_masks, &want_sp, &want_sm);
+        for i in 0..k1 {
+            let ti = if i == k { Some(k) } else { rmap[i] };
+            for j in 0..k1 {
+                let tj = if j == k { Some(k) } else { smap[j] };
+                if let (Some(ti), Some(tj)) = (ti, tj) {
+                    let a = ms[(p * k1 + i) * k1 + j];
+                    let w = want_ms[(p * k1 + ti) * k1 + tj];
+                    worst = worst.max((a - w).abs() / (1.0 + w.abs()));
+                }
+            }
+        }
+    }
+    eprintln!("matching_scores (valid entries, slot-matched): max scaled error {worst:.3e}");
+    assert!(worst <= FEATURE_TOL, "matching scores {worst}");
+
+    // LGR: the same dense correspondences (as a set) and transform
+    let mut scores = Vec::with_capacity(b * k * k);
+    for p in 0..b {
+        for i in 0..k {
+            scores.extend_from_slice(&ms[(p * k1 + i) * k1..(p * k1 + i) * k1 + k]);
+        }
+    }
+    let pairs = sgnet_reg::PatchPairs {
+        b,
+        k_ref: k,
+        k_src: k,
+        ref_points: &out.ref_knn_points,
+        src_points: &out.src_knn_points,
+        ref_masks: &out.ref_knn_masks,
+        src_masks: &out.src_knn_masks,
+        log_scores: &scores,
+    };
+    let fm = &cfg.fine_matching;
+    let lgr_cfg = sgnet_reg::LgrConfig {
+        topk: fm.topk,
+        acceptance_radius: fm.acceptance_radius,
+        mutual: fm.mutual,
+        confidence_threshold: fm.confidence_threshold,
+        correspondence_threshold: fm.correspondence_threshold,
+        correspondence_limit: fm.correspondence_limit,
+        num_refinement_steps: fm.num_refinement_steps,
+    };
+    let lgr = sgnet_reg::local_to_global_registration(&pairs, &lgr_cfg);
+    let want_rc = pts3(read_npy(&d.join("ref_corr_points.npy")).unwrap().to_f32_vec());
+    let want_sc = pts3(read_npy(&d.join("src_corr_points.npy")).unwrap().to_f32_vec());
+    let pairs_of = |r: &[[f32; 3]], s: &[[f32; 3]]| {
+        let mut v: Vec<_> = r.iter().zip(s).map(|(a, b)| (a.map(f32::to_bits), b.map(f32::to_bits))).collect();
+        v.sort_unstable();
+        v
+    };
+    assert_eq!(lgr.ref_corr_points.len(), want_rc.len(), "number of dense correspondences");
+    assert_eq!(
+        pairs_of(&lgr.ref_corr_points, &lgr.src_corr_points),
+        pairs_of(&want_rc, &want_sc),
+        "dense correspondences"
+    );
+    let want_t = read_npy(&d.join("estimated_transform.npy")).unwrap().to_f64_vec();
+    let t = lgr.transform.to_rows();
+    let te = (0..16).map(|i| (t[i / 4][i % 4] - want_t[i]).abs()).fold(0.0, f64::max);
+    eprintln!("estimated_transform max abs error {te:.3e}");
+    assert!(te <= 1e-5, "transform error {te}");
+}
+
+#[test]
+fn full_pipeline_from_pth_tar() {
+    full_pipeline("small_model.pth.tar");
+}
+
+#[test]
+fn full_pipeline_from_safetensors() {
+    full_pipeline("small_model.safetensors");
+}
