@@ -93,3 +93,78 @@ pub fn prep(pair: Option<&Path>, runs: usize, json: bool) -> Result<(), CliError
     }
     Ok(())
 }
+
+/// Peak resident set size of this process in MB (Linux `VmHWM`), if known.
+pub fn peak_rss_mb() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// shared/ref/README.md: the PyTorch reference, full-size 3DMatch config, 2 threads.
+const REFERENCE_INFER_S: f64 = 7.43;
+
+/// `sgnet bench [--config C]`: the full network with random weights (fixed seed) on the demo pair.
+pub fn network(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
+    use burn::prelude::*;
+    let cfg = sgnet_model::config::ModelConfig::load(config)?;
+    let device = Device::flex();
+    device.seed(7351);
+    let model = sgnet_model::geotr::GeoTransformer::new(&cfg, &device);
+    let (ref_, src) = demo_pair();
+    let v0 = cfg.backbone.init_voxel_size;
+    let (ref_, src) = (sgnet::prepare_cloud(&ref_, v0), sgnet::prepare_cloud(&src, v0));
+    sgnet::register(&model, &cfg, &ref_, &src, &device)?; // warm-up
+    let mut all = Vec::new();
+    for _ in 0..runs.max(1) {
+        all.push(sgnet::register(&model, &cfg, &ref_, &src, &device)?.timings);
+    }
+    let med = |f: fn(&sgnet::Timings) -> f64| median(all.iter().map(f).collect());
+    let stages = [
+        ("preprocess", med(|t| t.preprocess)),
+        ("backbone", med(|t| t.backbone)),
+        ("geometric_embedding", med(|t| t.geometric_embedding)),
+        ("attention", med(|t| t.attention)),
+        ("matching", med(|t| t.matching)),
+        ("sinkhorn", med(|t| t.sinkhorn)),
+        ("lgr", med(|t| t.lgr)),
+    ];
+    let total = med(|t| t.total);
+    let rss = peak_rss_mb();
+    if json {
+        let st: serde_json::Map<String, serde_json::Value> =
+            stages.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect();
+        let v = serde_json::json!({
+            "config": cfg.name,
+            "total_s": total,
+            "stages": st,
+            "peak_rss_mb": rss,
+            "runs": runs.max(1),
+            "threads": rayon::current_num_threads(),
+            "reference_s": REFERENCE_INFER_S,
+            "ratio_to_reference": total / REFERENCE_INFER_S,
+        });
+        println!("{v}");
+    } else {
+        println!(
+            "network benchmark: config {}, random weights, demo pair ({} + {} points), median of {}:",
+            cfg.name,
+            ref_.len(),
+            src.len(),
+            runs.max(1)
+        );
+        for (k, v) in stages {
+            println!("  {k:<20} {v:8.3} s");
+        }
+        println!(
+            "  {:<20} {total:8.3} s  ({:.2}× the PyTorch reference's {REFERENCE_INFER_S} s)",
+            "total",
+            total / REFERENCE_INFER_S
+        );
+        if let Some(r) = rss {
+            println!("  peak RSS             {r:8.0} MB");
+        }
+    }
+    Ok(())
+}

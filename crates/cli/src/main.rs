@@ -3,6 +3,7 @@
 
 mod bench;
 mod info;
+mod register_cmd;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -29,13 +30,23 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Benchmarks (median of several runs).
+    /// Benchmarks: the network on the demo pair (default) or `prep` (pyramid only).
+    #[command(args_conflicts_with_subcommands = true)]
     Bench {
         #[command(subcommand)]
-        what: BenchWhat,
+        what: Option<BenchWhat>,
+        /// Model configuration: 3dmatch, kitti, small or a TOML file (random weights, fixed seed).
+        #[arg(long, default_value = "3dmatch")]
+        config: String,
+        /// Number of timed runs (after one warm-up).
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Print a JSON object with `total_s`, `stages` and `peak_rss_mb`.
+        #[arg(long)]
+        json: bool,
     },
-    /// Register SRC onto TGT with a trained model.
-    Register { src: PathBuf, tgt: PathBuf },
+    /// Register SRC onto TGT: prints the 4×4 transform mapping SRC into TGT's frame.
+    Register(register_cmd::RegisterArgs),
     /// Evaluate on a benchmark or on pairs folders.
     Eval,
     /// Train a model.
@@ -68,6 +79,12 @@ pub enum CliError {
     Io(#[from] sgnet_io::Error),
     #[error(transparent)]
     Pyramid(#[from] sgnet_geom::PyramidError),
+    #[error(transparent)]
+    Pipeline(#[from] sgnet::PipelineError),
+    #[error(transparent)]
+    Config(#[from] sgnet_model::config::ConfigError),
+    #[error(transparent)]
+    Weights(#[from] sgnet_model::weights::WeightsError),
     #[error("{0}")]
     Usage(String),
     #[error("`sgnet {0}` needs the network, which this build does not contain yet (see the README's status table)")]
@@ -79,7 +96,7 @@ impl CliError {
         match self {
             CliError::Usage(_) => 2,
             CliError::NotAvailable(_) => 3,
-            CliError::Io(_) | CliError::Pyramid(_) => 1,
+            _ => 1,
         }
     }
 }
@@ -87,8 +104,11 @@ impl CliError {
 fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Info { files, drop_invalid, json } => info::run(&files, drop_invalid, json),
-        Command::Bench { what: BenchWhat::Prep { pair, runs, json } } => bench::prep(pair.as_deref(), runs, json),
-        Command::Register { .. } => Err(CliError::NotAvailable("register")),
+        Command::Bench { what: Some(BenchWhat::Prep { pair, runs, json }), .. } => {
+            bench::prep(pair.as_deref(), runs, json)
+        }
+        Command::Bench { what: None, config, runs, json } => bench::network(&config, runs, json),
+        Command::Register(args) => register_cmd::run(args),
         Command::Eval => Err(CliError::NotAvailable("eval")),
         Command::Train => Err(CliError::NotAvailable("train")),
         Command::Demo => Err(CliError::NotAvailable("demo")),

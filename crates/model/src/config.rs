@@ -67,6 +67,9 @@ pub enum AngleReduction {
 pub enum EmbeddingMode {
     /// SinEmb(x)·W + b evaluated for every pair, as the reference does.
     Exact,
+    /// The same function of a scalar, tabulated per forward pass at step 1/512 and linearly
+    /// interpolated (error ≤ h²/8·max|g''| ≈ 4e-6; gradients reach W through the table).
+    Table,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -97,7 +100,7 @@ impl Default for GeoTransformerConfig {
             sigma_a: 15.0,
             angle_k: 3,
             reduction_a: AngleReduction::Max,
-            embedding: EmbeddingMode::Exact,
+            embedding: EmbeddingMode::Table,
         }
     }
 }

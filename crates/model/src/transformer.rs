@@ -4,7 +4,7 @@
 //! post-LayerNorm, ReLU feed-forward 2×, out_proj. Embedding indices are geometry (no gradient)
 //! and are computed on the host in the reference's f32 formulas.
 
-use crate::config::{AngleReduction, BlockKind, GeoTransformerConfig};
+use crate::config::{AngleReduction, BlockKind, EmbeddingMode, GeoTransformerConfig};
 use crate::nn::float_tensor;
 use burn::module::Param;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
@@ -44,7 +44,11 @@ pub struct GeometricStructureEmbedding {
     sigma_a: f64,
     angle_k: usize,
     reduction_max: bool,
+    tabulated: bool,
 }
+
+/// Table step of [`EmbeddingMode::Table`] in index units.
+pub const TABLE_STEP: f32 = 1.0 / 512.0;
 
 /// Distance and angle indices of one cloud (SPEC §5.2): ρ (N·N) and α (N·N·k), row-major.
 pub struct EmbeddingIndices {
@@ -115,7 +119,34 @@ impl GeometricStructureEmbedding {
             sigma_a: cfg.sigma_a,
             angle_k: cfg.angle_k,
             reduction_max: cfg.reduction_a == AngleReduction::Max,
+            tabulated: cfg.embedding == EmbeddingMode::Table,
         }
+    }
+
+    /// `proj(SinEmb(x))` for many scalars x ≥ 0: exactly, or by interpolation in a table built
+    /// for this call (rows at multiples of TABLE_STEP up to max x).
+    fn embed(&self, x: &[f32], proj: &Linear, device: &Device) -> Tensor<2> {
+        if !self.tabulated || x.is_empty() {
+            return proj.forward(self.embedding.forward(float_tensor(x.to_vec(), [x.len()], device)));
+        }
+        let max = x.iter().copied().fold(0.0f32, f32::max);
+        let rows = (max / TABLE_STEP).floor() as usize + 2;
+        let grid: Vec<f32> = (0..rows).map(|i| i as f32 * TABLE_STEP).collect();
+        let table = proj.forward(self.embedding.forward(float_tensor(grid, [rows], device)));
+        let mut lo = Vec::with_capacity(x.len());
+        let mut w = Vec::with_capacity(x.len());
+        for &v in x {
+            let t = v / TABLE_STEP;
+            let i = (t.floor() as usize).min(rows - 2);
+            lo.push(i as i64);
+            w.push(t - i as f32);
+        }
+        let hi: Vec<i64> = lo.iter().map(|i| i + 1).collect();
+        let n = x.len();
+        let w = float_tensor(w, [n, 1], device);
+        let a = table.clone().select(0, crate::nn::int_tensor(lo, [n], device));
+        let b = table.select(0, crate::nn::int_tensor(hi, [n], device));
+        a.clone() + (b - a) * w
     }
 
     /// (N, 3) superpoints → (N, N, d) embedding.
@@ -125,18 +156,20 @@ impl GeometricStructureEmbedding {
     }
 
     pub fn forward_indices(&self, idx: &EmbeddingIndices, device: &Device) -> Tensor<3> {
+        if self.tabulated && !self.proj_d.weight.val().is_require_grad() && idx.k > 0 && self.reduction_max {
+            return self.forward_indices_host(idx, device);
+        }
         let (n, k) = (idx.n, idx.k);
-        let d_emb = self.proj_d.forward(self.embedding.forward(float_tensor(idx.d.clone(), [n * n], device)));
+        let d_emb = self.embed(&idx.d, &self.proj_d, device);
         let [_, h] = d_emb.dims();
-        let mut out = d_emb.reshape([n, n, h]);
+        let out = d_emb.reshape([n, n, h]);
         if k == 0 {
             return out;
         }
-        let a = float_tensor(idx.a.clone(), [n * n, k], device);
         let mut acc: Option<Tensor<2>> = None;
         for m in 0..k {
-            let col = a.clone().slice([0..n * n, m..m + 1]).reshape([n * n]);
-            let e = self.proj_a.forward(self.embedding.forward(col));
+            let col: Vec<f32> = idx.a.iter().skip(m).step_by(k).copied().collect();
+            let e = self.embed(&col, &self.proj_a, device);
             acc = Some(match acc {
                 None => e,
                 Some(prev) if self.reduction_max => prev.max_pair(e),
@@ -147,8 +180,49 @@ impl GeometricStructureEmbedding {
         if !self.reduction_max {
             a_emb = a_emb / k as f64;
         }
-        out = out + a_emb.reshape([n, n, h]);
-        out
+        out + a_emb.reshape([n, n, h])
+    }
+}
+
+impl GeometricStructureEmbedding {
+    /// Inference fast path of the table mode: tables on the device, interpolation and the max
+    /// over angles fused in one host pass (no (N², d) temporaries); same numbers as the graph path.
+    fn forward_indices_host(&self, idx: &EmbeddingIndices, device: &Device) -> Tensor<3> {
+        let (n, k) = (idx.n, idx.k);
+        let table = |x: &[f32], proj: &Linear| -> (Vec<f32>, usize, usize) {
+            let max = x.iter().copied().fold(0.0f32, f32::max);
+            let rows = (max / TABLE_STEP).floor() as usize + 2;
+            let grid: Vec<f32> = (0..rows).map(|i| i as f32 * TABLE_STEP).collect();
+            let t = proj.forward(self.embedding.forward(float_tensor(grid, [rows], device)));
+            let [_, h] = t.dims();
+            (crate::nn::to_vec(t), rows, h)
+        };
+        let (td, rd, h) = table(&idx.d, &self.proj_d);
+        let (ta, ra, _) = table(&idx.a, &self.proj_a);
+        let lerp = |t: &[f32], rows: usize, x: f32, out: &mut [f32], first: bool| {
+            let u = x / TABLE_STEP;
+            let i = (u.floor() as usize).min(rows - 2);
+            let w = u - i as f32;
+            let (a, b) = (&t[i * h..(i + 1) * h], &t[(i + 1) * h..(i + 2) * h]);
+            for c in 0..h {
+                let v = a[c] + (b[c] - a[c]) * w;
+                out[c] = if first { v } else { out[c].max(v) };
+            }
+        };
+        let mut out = vec![0f32; n * n * h];
+        out.par_chunks_mut(h).enumerate().for_each_init(
+            || vec![0f32; h],
+            |buf, (ij, row)| {
+                for m in 0..k {
+                    lerp(&ta, ra, idx.a[ij * k + m], buf, m == 0);
+                }
+                lerp(&td, rd, idx.d[ij], row, true);
+                for c in 0..h {
+                    row[c] += buf[c];
+                }
+            },
+        );
+        float_tensor(out, [n, n, h], device)
     }
 }
 
@@ -175,8 +249,17 @@ impl MultiHeadAttention {
         let v = heads(self.proj_v.forward(x_kv), m);
         let mut scores = q.clone().matmul(k.swap_dims(1, 2)); // (H, N, M)
         if let (Some(pp), Some(pos)) = (&self.proj_p, pos) {
-            let p = pp.forward(pos).reshape([n, m, h, c]).permute([2, 0, 1, 3]).reshape([h * n, m, c]);
-            let sp = p.matmul(q.reshape([h * n, c, 1])).reshape([h, n, m]);
+            // q_h·(W_p r + b_p)_h = (W_p,hᵀ q_h)·r + q_h·b_p,h: never materialise W_p r (N, M, d)
+            let wp = pp.weight.val(); // (d_in, d_out), y = x·W
+            let [dr, _] = wp.dims();
+            let wh = wp.reshape([dr, h, c]).swap_dims(0, 1); // (H, d_in, c)
+            let qt = q.clone().matmul(wh.swap_dims(1, 2)); // (H, N, d_in)
+            let sp = qt.swap_dims(0, 1).matmul(pos.swap_dims(1, 2)); // (N, H, d_in)·(N, d_in, M) → (N, H, M)
+            let mut sp = sp.swap_dims(0, 1); // (H, N, M)
+            if let Some(bp) = &pp.bias {
+                let qb = (q.clone() * bp.val().reshape([h, 1, c])).sum_dim(2); // (H, N, 1)
+                sp = sp + qb;
+            }
             scores = scores + sp;
         }
         let attn = softmax(scores / (c as f64).sqrt(), 2);

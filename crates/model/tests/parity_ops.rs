@@ -59,18 +59,24 @@ fn geometric_structure_embedding() {
         }
     }
     assert!(ed <= FEATURE_TOL && ea <= 1e-4, "indices: d {ed} a {ea}");
-    let mut cfg = sgnet_model::config::GeoTransformerConfig::default();
-    cfg.hidden_dim = 32;
-    let mut emb = sgnet_model::transformer::GeometricStructureEmbedding::new(&cfg, &device);
-    emb.proj_d = linear(&d.join("w_proj_d_weight.npy"), &d.join("w_proj_d_bias.npy"), &device);
-    emb.proj_a = linear(&d.join("w_proj_a_weight.npy"), &d.join("w_proj_a_bias.npy"), &device);
-    let (_, div) = f32s(&d.join("w_embedding_div_term.npy"));
-    assert!(max_err(&to_vec(emb.embedding.div_term.val()), &div) < 1e-7, "div_term formula");
-    let out = to_vec(emb.forward(&pts, &device));
     let (_, want) = f32s(&d.join("output.npy"));
-    let e = max_err(&out, &want);
-    eprintln!("embedding {e:.3e}");
-    assert!(e <= FEATURE_TOL, "embedding error {e}");
+    let mut outputs = Vec::new();
+    for mode in [sgnet_model::config::EmbeddingMode::Exact, sgnet_model::config::EmbeddingMode::Table] {
+        let cfg = sgnet_model::config::GeoTransformerConfig { hidden_dim: 32, embedding: mode, ..Default::default() };
+        let mut emb = sgnet_model::transformer::GeometricStructureEmbedding::new(&cfg, &device);
+        emb.proj_d = linear(&d.join("w_proj_d_weight.npy"), &d.join("w_proj_d_bias.npy"), &device);
+        emb.proj_a = linear(&d.join("w_proj_a_weight.npy"), &d.join("w_proj_a_bias.npy"), &device);
+        let (_, div) = f32s(&d.join("w_embedding_div_term.npy"));
+        assert!(max_err(&to_vec(emb.embedding.div_term.val()), &div) < 1e-7, "div_term formula");
+        let out = to_vec(emb.forward(&pts, &device));
+        let e = max_err(&out, &want);
+        eprintln!("embedding {mode:?}: {e:.3e}");
+        assert!(e <= FEATURE_TOL, "embedding {mode:?} error {e}");
+        outputs.push(out);
+    }
+    let e = outputs[0].iter().zip(&outputs[1]).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    eprintln!("embedding table vs exact: {e:.3e}");
+    assert!(e <= FEATURE_TOL, "table vs exact {e}");
 }
 
 fn bools(p: &Path) -> Vec<bool> {
@@ -116,8 +122,9 @@ fn sinkhorn_cases() {
                 }
             }
         }
-        eprintln!("sinkhorn {case}: {worst:.3e}");
-        assert!(worst <= FEATURE_TOL, "sinkhorn {case}: {worst}");
+        eprintln!("sinkhorn {case} {path}: {worst:.3e}");
+        assert!(worst <= FEATURE_TOL, "sinkhorn {case} {path}: {worst}");
+        }
     }
 }
 

@@ -1,0 +1,86 @@
+//! `sgnet register SRC TGT`: read any format, bring both clouds to the model's input resolution,
+//! register, print (and optionally write) the transform.
+
+use crate::CliError;
+use sgnet_io::{read_point_cloud_with, write_ply, write_transform, ReadOptions, TransformFormat};
+use sgnet_model::config::ModelConfig;
+use sgnet_model::geotr::GeoTransformer;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct RegisterArgs {
+    /// Source cloud (the one that moves).
+    pub src: PathBuf,
+    /// Target cloud (the reference frame).
+    pub tgt: PathBuf,
+    /// Checkpoint: official GeoTransformer .pth.tar, safetensors with official keys, or .bpk.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Model configuration: 3dmatch, kitti, small or a TOML file.
+    #[arg(long, default_value = "3dmatch")]
+    pub config: String,
+    /// Write the 4×4 transform here (text; `.json` for JSON).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write the source moved into the target frame as binary PLY.
+    #[arg(long)]
+    pub aligned: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Skip points with NaN/inf coordinates instead of failing.
+    #[arg(long)]
+    pub drop_invalid: bool,
+}
+
+pub fn run(a: RegisterArgs) -> Result<(), CliError> {
+    let cfg = ModelConfig::load(&a.config)?;
+    let weights = a.weights.ok_or_else(|| {
+        CliError::Usage(
+            "--weights is required: pass a GeoTransformer checkpoint (.pth.tar, .safetensors or .bpk)".into(),
+        )
+    })?;
+    let opts = ReadOptions { drop_non_finite: a.drop_invalid, ..Default::default() };
+    let src = read_point_cloud_with(&a.src, opts)?;
+    let tgt = read_point_cloud_with(&a.tgt, opts)?;
+    let device = burn::prelude::Device::flex();
+    let model = GeoTransformer::load(&cfg, &weights, &device)?;
+    let v0 = cfg.backbone.init_voxel_size;
+    let src_in = sgnet::prepare_cloud(&src.points, v0);
+    let tgt_in = sgnet::prepare_cloud(&tgt.points, v0);
+    let r = sgnet::register(&model, &cfg, &tgt_in, &src_in, &device)?;
+    let m = r.transform.to_rows();
+    if let Some(out) = &a.out {
+        let fmt =
+            if out.extension().is_some_and(|e| e == "json") { TransformFormat::Json } else { TransformFormat::Text };
+        write_transform(out, &m, fmt)?;
+    }
+    if let Some(p) = &a.aligned {
+        write_ply(p, &r.transform.apply_all(&src.points))?;
+    }
+    if a.json {
+        let v = serde_json::json!({
+            "transform": m,
+            "num_correspondences": r.ref_corr_points.len(),
+            "num_superpoint_correspondences": r.num_superpoint_correspondences,
+            "confidence": r.confidence,
+            "time_s": r.timings.total,
+            "timings": r.timings,
+            "input_points": { "src": src_in.len(), "tgt": tgt_in.len() },
+        });
+        println!("{v}");
+    } else {
+        println!("transform (src → tgt):");
+        for row in &m {
+            println!("  {:>12.8} {:>12.8} {:>12.8} {:>12.8}", row[0], row[1], row[2], row[3]);
+        }
+        println!(
+            "correspondences  {} (from {} superpoint pairs)",
+            r.ref_corr_points.len(),
+            r.num_superpoint_correspondences
+        );
+        println!("confidence       {:.3}", r.confidence);
+        println!("time             {:.2} s", r.timings.total);
+    }
+    Ok(())
+}
