@@ -99,31 +99,30 @@ fn sinkhorn_cases() {
             (vec![true; b * m], vec![true; b * n])
         };
         let to_mask = |v: Vec<bool>, s: [usize; 2]| Tensor::<2, Bool>::from_data(TensorData::new(v, s), &device);
-        let out = ot.forward(
-            float_tensor(scores, [b, m, n], &device),
-            to_mask(rm.clone(), [b, m]),
-            to_mask(cm.clone(), [b, n]),
-        );
-        let out = to_vec(out);
         let (_, want) = f32s(&d.join(format!("{case}_output.npy")));
-        // masked rows/columns are ~ −1e12 with f32 cancellation: compare valid entries only
-        let mut worst = 0f32;
-        for bi in 0..b {
-            for i in 0..=m {
-                for j in 0..=n {
-                    let row_ok = i == m || rm[bi * m + i];
-                    let col_ok = j == n || cm[bi * n + j];
-                    if row_ok && col_ok {
-                        let k = (bi * (m + 1) + i) * (n + 1) + j;
-                        worst = worst.max((out[k] - want[k]).abs() / (1.0 + want[k].abs()));
-                    } else {
-                        assert!(out[(bi * (m + 1) + i) * (n + 1) + j] < -1e11);
+        let input = || float_tensor(scores.clone(), [b, m, n], &device);
+        // the host fast path (inference) and the differentiable graph (training) must both match
+        let host = to_vec(ot.forward(input(), to_mask(rm.clone(), [b, m]), to_mask(cm.clone(), [b, n])));
+        let graph = to_vec(ot.forward_graph(input(), to_mask(rm.clone(), [b, m]), to_mask(cm.clone(), [b, n])));
+        for (path, out) in [("host", host), ("graph", graph)] {
+            // masked rows/columns are ~ −1e12 with f32 cancellation: compare valid entries only
+            let mut worst = 0f32;
+            for bi in 0..b {
+                for i in 0..=m {
+                    for j in 0..=n {
+                        let row_ok = i == m || rm[bi * m + i];
+                        let col_ok = j == n || cm[bi * n + j];
+                        if row_ok && col_ok {
+                            let k = (bi * (m + 1) + i) * (n + 1) + j;
+                            worst = worst.max((out[k] - want[k]).abs() / (1.0 + want[k].abs()));
+                        } else {
+                            assert!(out[(bi * (m + 1) + i) * (n + 1) + j] < -1e11);
+                        }
                     }
                 }
             }
-        }
-        eprintln!("sinkhorn {case} {path}: {worst:.3e}");
-        assert!(worst <= FEATURE_TOL, "sinkhorn {case} {path}: {worst}");
+            eprintln!("sinkhorn {case} {path}: {worst:.3e}");
+            assert!(worst <= FEATURE_TOL, "sinkhorn {case} {path}: {worst}");
         }
     }
 }
