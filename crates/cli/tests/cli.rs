@@ -85,7 +85,96 @@ fn bench_prep_json_reports_total_and_steps() {
 
 #[test]
 fn commands_of_later_stages_say_so() {
-    let (code, _, err) = sgnet(&["register", "a.ply", "b.ply"]);
+    let (code, _, err) = sgnet(&["train"]);
     assert_eq!(code, 3);
     assert!(err.contains("network"), "{err}");
+}
+
+fn rotation_angle_deg(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> f64 {
+    // angle of Raᵀ·Rb
+    let tr: f64 = (0..3).map(|i| (0..3).map(|k| a[k][i] * b[k][i]).sum::<f64>()).sum();
+    ((tr - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// `sgnet register` from files with our own pyramid reproduces the reference transform of
+/// shared/ref/small. Remaining difference: 115 + 5 rows of the level-0 neighbour matrices where
+/// equidistant grid points tie at the truncation limit (the reference keeps nanoflann's order,
+/// we keep (distance, index); see geom's parity test). With the reference's neighbours fed in,
+/// model's parity test gets 2e-7.
+#[test]
+fn register_demo_pair_reproduces_the_reference_transform() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let pair = s.join("data/pairs/3dm_kitchen_6to0_geotr");
+    let dir = std::env::temp_dir().join(format!("sgnet-reg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("t.txt");
+    let aligned = dir.join("aligned.ply");
+    let w = s.join("ref/small/small_model.pth.tar");
+    let args = [
+        "register",
+        pair.join("src.npy").to_str().unwrap(),
+        pair.join("ref.npy").to_str().unwrap(),
+        "--weights",
+        w.to_str().unwrap(),
+        "--config",
+        "small",
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+        "--aligned",
+        aligned.to_str().unwrap(),
+    ]
+    .map(String::from);
+    let (code, stdout, err) = sgnet(&args.iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    let t: [[f64; 4]; 4] = serde_json::from_value(v["transform"].clone()).unwrap();
+    assert_eq!(t, sgnet_io::read_transform(&out).unwrap(), "--out holds the printed transform");
+    assert_eq!(sgnet_io::read_point_cloud(&aligned).unwrap().len(), 15953);
+    assert!(v["num_correspondences"].as_u64().unwrap() > 1000 && v["time_s"].as_f64().unwrap() > 0.0);
+    let want = sgnet_io::read_transform(s.join("ref/small/estimated_transform.npy")).unwrap();
+    let rre = rotation_angle_deg(&t, &want);
+    let rte = (0..3).map(|i| (t[i][3] - want[i][3]).powi(2)).sum::<f64>().sqrt();
+    let max = (0..16).map(|i| (t[i / 4][i % 4] - want[i / 4][i % 4]).abs()).fold(0.0, f64::max);
+    eprintln!("vs reference: max entry {max:.2e}, rotation {rre:.4}°, translation {:.3} mm", rte * 1e3);
+    assert!(rre < 0.02 && rte < 1e-3 && max < 5e-4, "rre {rre} rte {rte} max {max}");
+}
+
+#[test]
+fn register_errors_are_clear() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let pair = s.join("data/pairs/3dm_kitchen_6to0_geotr");
+    let (src, tgt) = (pair.join("src.npy"), pair.join("ref.npy"));
+    let (src, tgt) = (src.to_str().unwrap(), tgt.to_str().unwrap());
+    let (code, _, err) = sgnet(&["register", src, tgt]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--weights"), "{err}");
+    // small weights into the full-size 3DMatch model: every misfit is listed
+    let w = s.join("ref/small/small_model.pth.tar");
+    let (code, _, err) = sgnet(&["register", src, tgt, "--weights", w.to_str().unwrap(), "--config", "3dmatch"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("does not fit") && err.contains("backbone.encoder1_1") && err.contains("--config"), "{err}");
+    // a corrupt checkpoint
+    let dir = std::env::temp_dir().join(format!("sgnet-badw-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.pth.tar");
+    std::fs::write(&bad, b"PK\x03\x04 this is not a checkpoint").unwrap();
+    let (code, _, err) = sgnet(&["register", src, tgt, "--weights", bad.to_str().unwrap(), "--config", "small"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("bad.pth.tar"), "{err}");
+    let (code, _, err) = sgnet(&["register", src, tgt, "--weights", w.to_str().unwrap(), "--config", "nope"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("unknown configuration"), "{err}");
+}
+
+#[test]
+fn network_bench_json() {
+    let (code, out, err) = sgnet(&["bench", "--config", "small", "--json", "--runs", "1"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert!(v["total_s"].as_f64().unwrap() > 0.0);
+    for k in ["preprocess", "backbone", "geometric_embedding", "attention", "matching", "sinkhorn", "lgr"] {
+        assert!(v["stages"][k].as_f64().is_some(), "{k}");
+    }
+    assert!(v["peak_rss_mb"].as_f64().unwrap() > 0.0);
 }

@@ -35,6 +35,29 @@ pub struct ResidualBlock {
 }
 
 impl ResidualBlock {
+    /// a → b with bottleneck b/4, GroupNorm groups, KPConv radius/sigma, kernel rotated by `angle`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        a: usize,
+        b: usize,
+        groups: usize,
+        radius: f64,
+        sigma: f64,
+        strided: bool,
+        angle: f64,
+        device: &Device,
+    ) -> Self {
+        let m = b / 4;
+        ResidualBlock {
+            unary1: UnaryBlock::new(a, m, groups, true, device),
+            kpconv: KpConv::new(m, m, radius, sigma, angle, device),
+            norm_conv: NormWrapper { norm: PointGroupNorm::new(groups, m, device) },
+            unary2: UnaryBlock::new(m, b, groups, false, device),
+            unary_shortcut: (a != b).then(|| UnaryBlock::new(a, b, groups, false, device)),
+            strided,
+        }
+    }
+
     pub fn forward(&self, x: Tensor<2>, g: &Conv) -> Tensor<2> {
         let y = self.unary1.forward(x.clone());
         let y = self.kpconv.forward(y, g.q, g.s, g.nb, g.nb_index.clone());
@@ -154,15 +177,7 @@ impl KpConvFpn {
             (angle_seed as f64 * 2.399963229728653) % std::f64::consts::TAU
         };
         let mut res = |a: usize, b: usize, l: usize, strided: bool| {
-            let m = b / 4;
-            ResidualBlock {
-                unary1: UnaryBlock::new(a, m, g, true, device),
-                kpconv: KpConv::new(m, m, r(l), s(l), angle(), device),
-                norm_conv: NormWrapper { norm: PointGroupNorm::new(g, m, device) },
-                unary2: UnaryBlock::new(m, b, g, false, device),
-                unary_shortcut: (a != b).then(|| UnaryBlock::new(a, b, g, false, device)),
-                strided,
-            }
+            ResidualBlock::new(a, b, g, r(l), s(l), strided, angle(), device)
         };
         let encoder1_2 = res(d, 2 * d, 0, false);
         let (e21, e22, e23) = (res(2 * d, 2 * d, 0, true), res(2 * d, 4 * d, 1, false), res(4 * d, 4 * d, 1, false));

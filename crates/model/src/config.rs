@@ -241,7 +241,7 @@ impl ModelConfig {
         if self.neighbor_limits.len() != b.num_stages {
             return Err(format!("neighbor_limits needs {} entries (one per stage)", b.num_stages));
         }
-        if b.group_norm == 0 || (b.init_dim / 2) % b.group_norm != 0 {
+        if b.group_norm == 0 || !(b.init_dim / 2).is_multiple_of(b.group_norm) {
             return Err(format!("group_norm {} must divide the bottleneck width {}", b.group_norm, b.init_dim / 2));
         }
         let g = &self.geotransformer;
@@ -252,7 +252,7 @@ impl ModelConfig {
                 b.coarse_dim()
             ));
         }
-        if g.hidden_dim % g.num_heads != 0 || g.hidden_dim % 2 != 0 {
+        if g.num_heads == 0 || !g.hidden_dim.is_multiple_of(g.num_heads) || !g.hidden_dim.is_multiple_of(2) {
             return Err("geotransformer.hidden_dim must be even and divisible by num_heads".into());
         }
         Ok(())

@@ -131,6 +131,7 @@ pub struct GtNodeCorrespondences {
     pub overlaps: Vec<f32>,
 }
 
+#[allow(clippy::too_many_arguments)]
 pub fn gt_node_correspondences(
     ref_nodes: &[[f32; 3]],
     src_nodes: &[[f32; 3]],

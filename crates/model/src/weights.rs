@@ -91,9 +91,27 @@ pub fn load_into<M: Module + ModuleSnapshot>(
     let kind = checkpoint_kind(path).ok_or_else(|| WeightsError::UnknownType { path: path.to_path_buf() })?;
     let read_err = |msg: String| WeightsError::Read { path: path.to_path_buf(), msg };
     let strip = prefix.map(|p| format!("^{}", regex_escape(p)));
+    let mismatch_or_read = |msg: String| {
+        if msg.contains("Shape mismatch") || msg.contains("Missing") || msg.contains("missing") {
+            // burn names module paths; show the official key spelling
+            WeightsError::Mismatch {
+                path: path.to_path_buf(),
+                config: config.into(),
+                details: msg.replace(".kpconv.", ".KPConv."),
+            }
+        } else {
+            read_err(msg)
+        }
+    };
     let r = match kind {
         CheckpointKind::Pytorch => {
-            let mut store = PytorchStore::from_file(path).with_top_level_key("model").allow_partial(false);
+            // a training snapshot {epoch, iteration, model} or a bare state dict
+            use burn::store::pytorch_reader::PytorchReader;
+            let nested = PytorchReader::with_top_level_key(path, "model").is_ok();
+            let mut store = PytorchStore::from_file(path).allow_partial(false);
+            if nested {
+                store = store.with_top_level_key("model");
+            }
             for &(a, b) in KEY_MAP {
                 store = store.with_key_remapping(a, b);
             }
@@ -101,21 +119,7 @@ pub fn load_into<M: Module + ModuleSnapshot>(
             if let Some(s) = &strip {
                 store = store.with_key_remapping(s, "");
             }
-            // `model` missing means a bare state dict: retry without the top-level key
-            match module.load_from(&mut store) {
-                Ok(r) => r,
-                Err(e) => {
-                    let mut store = PytorchStore::from_file(path).allow_partial(false);
-                    for &(a, b) in KEY_MAP {
-                        store = store.with_key_remapping(a, b);
-                    }
-                    store = store.with_predicate(|p, _| !p.ends_with(ALPHA_KEY));
-                    if let Some(s) = &strip {
-                        store = store.with_key_remapping(s, "");
-                    }
-                    module.load_from(&mut store).map_err(|e2| read_err(format!("{e}; as a bare state dict: {e2}")))?
-                }
-            }
+            module.load_from(&mut store).map_err(|e| mismatch_or_read(e.to_string()))?
         }
         CheckpointKind::Safetensors => {
             let mut store =
@@ -127,7 +131,7 @@ pub fn load_into<M: Module + ModuleSnapshot>(
             if let Some(s) = &strip {
                 store = store.with_key_remapping(s, "");
             }
-            module.load_from(&mut store).map_err(|e| read_err(e.to_string()))?
+            module.load_from(&mut store).map_err(|e| mismatch_or_read(e.to_string()))?
         }
         CheckpointKind::Burnpack => {
             let mut store = burn::store::BurnpackStore::from_file(path);

@@ -166,3 +166,77 @@ fn superpoint_matching_and_partition() {
         assert_eq!(a, b, "patch {j} as a set");
     }
 }
+
+fn matrix(p: &Path, shadow: usize) -> sgnet_geom::NeighborMatrix {
+    let a = read_npy(p).unwrap();
+    sgnet_geom::NeighborMatrix {
+        rows: a.shape[0],
+        cols: a.shape[1],
+        shadow: shadow as u32,
+        data: a.to_i64_vec().into_iter().map(|v| v as u32).collect(),
+    }
+}
+
+fn flat_index(m: &sgnet_geom::NeighborMatrix, device: &Device) -> Tensor<1, Int> {
+    sgnet_model::nn::int_tensor(m.data.iter().map(|&x| x as i64).collect(), [m.data.len()], device)
+}
+
+fn param<const D: usize>(p: &Path, device: &Device) -> Param<Tensor<D>> {
+    let (shape, v) = f32s(p);
+    let shape: [usize; D] = shape.try_into().unwrap();
+    Param::from_tensor(float_tensor(v, shape, device))
+}
+
+#[test]
+fn kpconv_and_residual_block() {
+    let Some(d) = ops("kpconv") else { return };
+    let device = Device::flex();
+    let pts = |f: &str| f32s(&d.join(f)).1.chunks(3).map(|c| [c[0], c[1], c[2]]).collect::<Vec<[f32; 3]>>();
+    let s_points = pts("s_points.npy");
+    let q_strided = pts("q_points_strided.npy");
+    let (fs, fv) = f32s(&d.join("s_feats.npy"));
+    let feats = || float_tensor(fv.clone(), [fs[0], fs[1]], &device);
+    let mut conv = sgnet_model::kpconv::KpConv::new(8, 16, 0.0625, 0.05, 0.0, &device);
+    conv.weights = param(&d.join("kpconv_weights.npy"), &device);
+    conv.bias = param(&d.join("kpconv_bias.npy"), &device);
+    conv.kernel_points = param::<2>(&d.join("kpconv_kernel_points.npy"), &device).set_require_grad(false);
+    let n = s_points.len();
+    for (case, q, nb) in [("same", &s_points, "neighbors_same.npy"), ("strided", &q_strided, "neighbors_strided.npy")] {
+        let m = matrix(&d.join(nb), n);
+        let out = to_vec(conv.forward(feats(), q, &s_points, &m, flat_index(&m, &device)));
+        let (_, want) = f32s(&d.join(format!("kpconv_output_{case}.npy")));
+        let e = max_err(&out, &want);
+        eprintln!("kpconv {case}: {e:.3e}");
+        assert!(e <= FEATURE_TOL, "kpconv {case}: {e}");
+    }
+    let mut rb = sgnet_model::backbone::ResidualBlock::new(8, 16, 4, 0.0625, 0.05, true, 0.0, &device);
+    let lin = |name: &str| {
+        linear(
+            &d.join(format!("resblock_{name}_mlp_weight.npy")),
+            &d.join(format!("resblock_{name}_mlp_bias.npy")),
+            &device,
+        )
+    };
+    let gn = |name: &str, g: &mut sgnet_model::nn::PointGroupNorm| {
+        g.weight = param(&d.join(format!("resblock_{name}_norm_weight.npy")), &device);
+        g.bias = param(&d.join(format!("resblock_{name}_norm_bias.npy")), &device);
+    };
+    rb.unary1.mlp = lin("unary1");
+    gn("unary1_norm", &mut rb.unary1.norm.norm);
+    rb.unary2.mlp = lin("unary2");
+    gn("unary2_norm", &mut rb.unary2.norm.norm);
+    let sc = rb.unary_shortcut.as_mut().unwrap();
+    sc.mlp = lin("unary_shortcut");
+    gn("unary_shortcut_norm", &mut sc.norm.norm);
+    gn("norm_conv", &mut rb.norm_conv.norm);
+    rb.kpconv.weights = param(&d.join("resblock_KPConv_weights.npy"), &device);
+    rb.kpconv.bias = param(&d.join("resblock_KPConv_bias.npy"), &device);
+    rb.kpconv.kernel_points = param::<2>(&d.join("resblock_KPConv_kernel_points.npy"), &device).set_require_grad(false);
+    let m = matrix(&d.join("neighbors_strided.npy"), n);
+    let g = sgnet_model::backbone::Conv { q: &q_strided, s: &s_points, nb: &m, nb_index: flat_index(&m, &device) };
+    let out = to_vec(rb.forward(feats(), &g));
+    let (_, want) = f32s(&d.join("resblock_output_strided.npy"));
+    let e = max_err(&out, &want);
+    eprintln!("residual block (strided): {e:.3e}");
+    assert!(e <= FEATURE_TOL, "resblock: {e}");
+}
