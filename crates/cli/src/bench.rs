@@ -23,7 +23,7 @@ pub fn demo_pair() -> Pair {
     (parse(DEMO_REF), parse(DEMO_SRC))
 }
 
-fn load_pair(dir: &Path) -> Result<Pair, CliError> {
+pub fn load_pair(dir: &Path) -> Result<Pair, CliError> {
     let pick = |names: &[&str]| names.iter().map(|n| dir.join(n)).find(|p| p.exists());
     let r = pick(&["ref.npy", "tgt_xyz.ply"])
         .ok_or_else(|| CliError::Usage(format!("{}: no ref.npy or tgt_xyz.ply", dir.display())))?;
@@ -166,5 +166,22 @@ pub fn network(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
             println!("  peak RSS             {r:8.0} MB");
         }
     }
+    Ok(())
+}
+
+/// `sgnet calibrate`: neighbour limits of the model's pyramid on the given pairs, each brought to
+/// the input resolution first (GeoTransformer calibrates on its augmented training set).
+pub fn calibrate(pairs: &[std::path::PathBuf], config: &str) -> Result<(), CliError> {
+    let cfg = sgnet_model::config::ModelConfig::load(config)?;
+    let v0 = cfg.backbone.init_voxel_size;
+    let mut data = Vec::new();
+    for p in pairs {
+        let (r, s) = load_pair(p)?;
+        data.push((sgnet::prepare_cloud(&r, v0), sgnet::prepare_cloud(&s, v0)));
+    }
+    let mut pc = cfg.pyramid();
+    pc.neighbor_limits = vec![0; pc.num_stages];
+    let limits = sgnet_geom::calibrate_neighbor_limits(data, &pc, 0.8, 2000)?;
+    println!("neighbor_limits = {limits:?}");
     Ok(())
 }

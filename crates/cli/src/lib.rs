@@ -4,6 +4,7 @@
 //! src → ref transform with its correspondences. The binary (`main.rs`) only parses arguments and
 //! writes output.
 
+pub mod device;
 pub mod pipeline;
 
 pub use pipeline::{prepare_cloud, register, PipelineError, Registration, Timings};

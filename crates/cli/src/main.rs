@@ -47,6 +47,15 @@ enum Command {
     },
     /// Register SRC onto TGT: prints the 4×4 transform mapping SRC into TGT's frame.
     Register(register_cmd::RegisterArgs),
+    /// Calibrate the per-level neighbour limits on pairs (SPEC §2.4) and print them.
+    Calibrate {
+        /// Pairs folders (src/tgt files as in shared/data/pairs: src.npy/ref.npy or src_xyz.ply/tgt_xyz.ply).
+        #[arg(required = true)]
+        pairs: Vec<PathBuf>,
+        /// Model configuration whose pyramid is calibrated.
+        #[arg(long, default_value = "3dmatch")]
+        config: String,
+    },
     /// Evaluate on a benchmark or on pairs folders.
     Eval,
     /// Train a model.
@@ -109,6 +118,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         }
         Command::Bench { what: None, config, runs, json } => bench::network(&config, runs, json),
         Command::Register(args) => register_cmd::run(args),
+        Command::Calibrate { pairs, config } => bench::calibrate(&pairs, &config),
         Command::Eval => Err(CliError::NotAvailable("eval")),
         Command::Train => Err(CliError::NotAvailable("train")),
         Command::Demo => Err(CliError::NotAvailable("demo")),

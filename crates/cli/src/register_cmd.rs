@@ -31,6 +31,9 @@ pub struct RegisterArgs {
     /// Skip points with NaN/inf coordinates instead of failing.
     #[arg(long)]
     pub drop_invalid: bool,
+    /// Compute backend: flex (CPU), or wgpu / cuda / tch when compiled in.
+    #[arg(long, default_value = "flex")]
+    pub backend: String,
 }
 
 pub fn run(a: RegisterArgs) -> Result<(), CliError> {
@@ -43,7 +46,7 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     let opts = ReadOptions { drop_non_finite: a.drop_invalid, ..Default::default() };
     let src = read_point_cloud_with(&a.src, opts)?;
     let tgt = read_point_cloud_with(&a.tgt, opts)?;
-    let device = burn::prelude::Device::flex();
+    let device = sgnet::device::device(&a.backend).map_err(CliError::Usage)?;
     let model = GeoTransformer::load(&cfg, &weights, &device)?;
     let v0 = cfg.backbone.init_voxel_size;
     let src_in = sgnet::prepare_cloud(&src.points, v0);

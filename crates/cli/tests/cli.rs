@@ -178,3 +178,26 @@ fn network_bench_json() {
     }
     assert!(v["peak_rss_mb"].as_f64().unwrap() > 0.0);
 }
+
+/// SPEC §2.4: calibrating on real 3DMatch pairs lands on the released limits [38, 36, 36, 38]
+/// (the coarsest level sees only ~700 rows per pair, far from the 2,000-row stopping rule).
+#[test]
+fn calibrate_on_3dmatch_pairs_finds_the_released_limits() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let p = s.join("data/pairs");
+    let dirs = ["3dm_kitchen_6to0_geotr", "3dm_kitchen_6to5", "3dlm_kitchen_34to21_predator"]
+        .map(|d| p.join(d).to_string_lossy().into_owned());
+    let mut args = vec!["calibrate", "--config", "3dmatch"];
+    args.extend(dirs.iter().map(|s| s.as_str()));
+    let (code, out, err) = sgnet(&args);
+    assert_eq!(code, 0, "{err}");
+    let limits: Vec<i64> = out
+        .trim()
+        .trim_start_matches("neighbor_limits = ")
+        .trim_matches(|c| c == '[' || c == ']')
+        .split(", ")
+        .map(|x| x.parse().unwrap())
+        .collect();
+    assert_eq!(&limits[..3], &[38, 36, 36], "{out}");
+    assert!((limits[3] - 38).abs() <= 3, "{out}");
+}

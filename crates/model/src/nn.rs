@@ -32,12 +32,17 @@ impl PointGroupNorm {
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let [n, c] = x.dims();
         let g = self.groups;
-        // statistics in f64: an f32 running sum over ~10⁵ points drifts by ~1e-5 relative
-        let xg = x.reshape([n, g, c / g]).cast(burn::tensor::FloatDType::F64);
+        // statistics in f64 where the device has it: an f32 running sum over ~10⁵ points drifts by
+        // ~1e-5 relative (GPU backends without f64 keep f32)
+        let wide = x.device().supports_dtype(burn::tensor::DType::F64);
+        let xg = x.reshape([n, g, c / g]);
+        let xg = if wide { xg.cast(burn::tensor::FloatDType::F64) } else { xg };
         let mean = xg.clone().mean_dim(2).mean_dim(0); // (1, G, 1)
         let centered = xg - mean;
         let var = centered.clone().square().mean_dim(2).mean_dim(0);
-        let y = (centered / (var + 1e-5).sqrt()).cast(burn::tensor::FloatDType::F32).reshape([n, c]);
+        let y = centered / (var + 1e-5).sqrt();
+        let y = if wide { y.cast(burn::tensor::FloatDType::F32) } else { y };
+        let y = y.reshape([n, c]);
         y * self.weight.val().unsqueeze_dim(0) + self.bias.val().unsqueeze_dim(0)
     }
 }
