@@ -1,0 +1,62 @@
+//! Our own checkpoint format and the 5-stage (KITTI) architecture.
+
+use burn::prelude::*;
+use sgnet_model::config::ModelConfig;
+use sgnet_model::geotr::GeoTransformer;
+use sgnet_model::nn::to_vec;
+
+#[test]
+fn burnpack_roundtrip_keeps_every_output() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let device = Device::flex();
+    let cfg = ModelConfig::load("small").unwrap();
+    let a = GeoTransformer::load(&cfg, &s.join("ref/small/small_model.safetensors"), &device).unwrap();
+    let dir = std::env::temp_dir().join(format!("sgnet-bpk-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("small.bpk");
+    a.save(&cfg, &path).unwrap();
+    let b = GeoTransformer::load(&cfg, &path, &device).unwrap();
+    let pair = s.join("data/pairs/3dm_kitchen_6to0_geotr");
+    let r = sgnet_io::read_point_cloud(pair.join("ref.npy")).unwrap().points;
+    let src = sgnet_io::read_point_cloud(pair.join("src.npy")).unwrap().points;
+    let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
+    let (oa, ob) = (a.forward(&cfg, &pyr, &device), b.forward(&cfg, &pyr, &device));
+    assert_eq!(to_vec(oa.matching_scores), to_vec(ob.matching_scores), "bit-identical after save/load");
+    assert_eq!(to_vec(oa.transformer.ref_feats_norm), to_vec(ob.transformer.ref_feats_norm));
+    // a truncated burnpack is an error, not a panic
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.join("cut.bpk");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    assert!(GeoTransformer::load(&cfg, &cut, &device).is_err());
+}
+
+#[test]
+fn kitti_architecture_runs_on_a_lidar_pair() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let device = Device::flex();
+    device.seed(7);
+    let mut cfg = ModelConfig::load("kitti").unwrap();
+    // same 5-stage structure at CPU-test widths
+    cfg.backbone.init_dim = 16;
+    cfg.backbone.group_norm = 8;
+    cfg.backbone.output_dim = 32;
+    cfg.geotransformer.input_dim = 16 << 5;
+    cfg.geotransformer.hidden_dim = 32;
+    cfg.geotransformer.output_dim = 32;
+    cfg.validate().unwrap();
+    let model = GeoTransformer::new(&cfg, &device);
+    let pair = s.join("data/pairs/smallgicp_source_to_target");
+    let v = cfg.backbone.init_voxel_size as f32;
+    let vox = |f: &str| {
+        sgnet_geom::grid_subsample(&sgnet_io::read_point_cloud(pair.join(f)).unwrap().points, v, Default::default())
+    };
+    let (r, src) = (vox("tgt_xyz.ply"), vox("src_xyz.ply"));
+    let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
+    assert_eq!(pyr.points.len(), 5);
+    let out = model.forward(&cfg, &pyr, &device);
+    let [_, c] = out.backbone.feats_c.dims();
+    assert_eq!(c, 16 << 5, "2048-d pattern: init_dim·2^5");
+    assert_eq!(out.k, 128);
+    let ms = to_vec(out.matching_scores);
+    assert!(ms.iter().all(|x| x.is_finite()));
+}
