@@ -9,6 +9,7 @@ use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct IssConfig {
     pub salient_radius: f32,
     pub non_max_radius: f32,
@@ -17,6 +18,12 @@ pub struct IssConfig {
     /// λ₂₁: bound on e₂/e₁.
     pub gamma_21: f32,
     pub min_neighbors: usize,
+}
+
+impl Default for IssConfig {
+    fn default() -> Self {
+        IssConfig::indoor()
+    }
 }
 
 impl IssConfig {

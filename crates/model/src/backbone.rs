@@ -218,6 +218,14 @@ impl KpConvFpn {
     }
 
     pub fn forward(&self, feats: Tensor<2>, b: &BatchTensors) -> BackboneOutput {
+        let (e11, stages) = self.encode(feats, b);
+        let top = stages.len() - 1;
+        let (feats_f, decoders) = self.decode(stages[top].clone(), &stages, b, None);
+        BackboneOutput { feats_c: stages[top].clone(), feats_f, encoder1_1: e11, stages, decoders }
+    }
+
+    /// Encoder: the output of `encoder1_1` and the last output of every stage (level s).
+    pub fn encode(&self, feats: Tensor<2>, b: &BatchTensors) -> (Tensor<2>, Vec<Tensor<2>>) {
         let e11 = self.encoder1_1.forward(feats, &b.same(0));
         let s1 = self.encoder1_2.forward(e11.clone(), &b.same(0));
         let mut stages = vec![s1];
@@ -238,8 +246,20 @@ impl KpConvFpn {
             let x = b2.forward(x, &b.same(l));
             stages.push(b3.forward(x, &b.same(l)));
         }
+        (e11, stages)
+    }
+
+    /// Decoder from (possibly fused) coarse features down to level 1; `first_up` replaces the
+    /// nearest-coarse-point index of the first upsampling step (SGN mode's snapped nodes).
+    pub fn decode(
+        &self,
+        coarse: Tensor<2>,
+        stages: &[Tensor<2>],
+        b: &BatchTensors,
+        first_up: Option<Tensor<1, Int>>,
+    ) -> (Tensor<2>, Vec<Tensor<2>>) {
         let top = stages.len() - 1;
-        let mut latent = stages[top].clone();
+        let mut latent = coarse;
         let mut decoders = Vec::new();
         let mut decs: Vec<&dyn Fn(Tensor<2>) -> Tensor<2>> = Vec::new();
         let d4 = |x| self.decoder4.as_ref().expect("5-stage decoder").forward(x);
@@ -250,12 +270,14 @@ impl KpConvFpn {
         }
         decs.push(&d3);
         decs.push(&d2);
+        let mut first_up = first_up;
         for (i, dec) in decs.into_iter().enumerate() {
             let l = top - 1 - i; // target level
-            let up = gather_padded(latent, b.upsampling[l].clone());
+            let idx = first_up.take().unwrap_or_else(|| b.upsampling[l].clone());
+            let up = gather_padded(latent, idx);
             latent = dec(Tensor::cat(vec![up, stages[l].clone()], 1));
             decoders.push(latent.clone());
         }
-        BackboneOutput { feats_c: stages[top].clone(), feats_f: latent, encoder1_1: e11, stages, decoders }
+        (latent, decoders)
     }
 }

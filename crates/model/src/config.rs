@@ -177,6 +177,8 @@ pub struct ModelConfig {
     pub fine_matching: FineMatchingConfig,
     /// Per-level neighbour limits (SPEC §2.4).
     pub neighbor_limits: Vec<usize>,
+    /// SGNet's modules (SPEC §12); all off = GeoTransformer.
+    pub sgn: crate::sgn::SgnConfig,
 }
 
 impl Default for ModelConfig {
@@ -188,6 +190,7 @@ impl Default for ModelConfig {
             matching: MatchingConfig::default(),
             fine_matching: FineMatchingConfig::default(),
             neighbor_limits: vec![38, 36, 36, 38],
+            sgn: crate::sgn::SgnConfig::default(),
         }
     }
 }
@@ -200,7 +203,7 @@ pub enum ConfigError {
     Parse { path: String, source: toml::de::Error },
     #[error("{path}: {msg}")]
     Invalid { path: String, msg: String },
-    #[error("unknown configuration {0:?}; use one of 3dmatch, kitti, small, or a path to a .toml file")]
+    #[error("unknown configuration {0:?}; use one of 3dmatch, kitti, small, sgnet-3dmatch, sgnet-kitti, sgnet-small, or a path to a .toml file")]
     Unknown(String),
 }
 
@@ -208,6 +211,9 @@ const BUILTIN: &[(&str, &str)] = &[
     ("3dmatch", include_str!("../../../configs/3dmatch.toml")),
     ("kitti", include_str!("../../../configs/kitti.toml")),
     ("small", include_str!("../../../configs/small.toml")),
+    ("sgnet-3dmatch", include_str!("../../../configs/sgnet-3dmatch.toml")),
+    ("sgnet-kitti", include_str!("../../../configs/sgnet-kitti.toml")),
+    ("sgnet-small", include_str!("../../../configs/sgnet-small.toml")),
 ];
 
 impl ModelConfig {
@@ -245,11 +251,12 @@ impl ModelConfig {
             return Err(format!("group_norm {} must divide the bottleneck width {}", b.group_norm, b.init_dim / 2));
         }
         let g = &self.geotransformer;
-        if g.input_dim != b.coarse_dim() {
+        let want = b.coarse_dim() + if self.sgn.use_hse { self.sgn.hse.dim } else { 0 };
+        if g.input_dim != want {
             return Err(format!(
-                "geotransformer.input_dim {} must equal init_dim·2^num_stages = {}",
+                "geotransformer.input_dim {} must equal init_dim·2^num_stages{} = {want}",
                 g.input_dim,
-                b.coarse_dim()
+                if self.sgn.use_hse { " + sgn.hse.dim" } else { "" }
             ));
         }
         if g.num_heads == 0 || !g.hidden_dim.is_multiple_of(g.num_heads) || !g.hidden_dim.is_multiple_of(2) {

@@ -4,8 +4,9 @@
 
 use crate::backbone::{BackboneOutput, BatchTensors, KpConvFpn};
 use crate::config::ModelConfig;
-use crate::matching::{point_to_node_partition, superpoint_matching, NodeCorrespondences, Partition};
+use crate::matching::{point_to_node_partition, NodeCorrespondences, Partition};
 use crate::nn::{gather_padded, int_tensor, to_vec};
+use crate::sgn::{augment, nearest_nodes, Fusion, HighOrderTransformer, SemanticEncoder};
 use crate::sinkhorn::LearnableLogOptimalTransport;
 use crate::transformer::{GeometricTransformer, TransformerOutput};
 use crate::weights::{self, WeightsError, ALPHA_KEY};
@@ -20,12 +21,20 @@ pub struct GeoTransformer {
     pub backbone: KpConvFpn,
     pub transformer: GeometricTransformer,
     pub optimal_transport: LearnableLogOptimalTransport,
+    /// SGNet's semantic encoder (SPEC §12.2), when `sgn.use_hse`.
+    pub hse: Option<SemanticEncoder>,
+    /// SGNet's high-order transformer (SPEC §12.6), when `sgn.use_hotr`.
+    pub hotr: Option<HighOrderTransformer>,
+    pub fusion: Option<Fusion>,
 }
 
 /// Wall time of each stage of one forward pass (seconds).
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct StageTimes {
     pub backbone: f64,
+    pub aug: f64,
+    pub hse: f64,
+    pub hotr: f64,
     pub geometric_embedding: f64,
     pub attention: f64,
     pub matching: f64,
@@ -47,6 +56,12 @@ pub struct GeoOutput {
     pub ref_knn_masks: Vec<bool>,
     pub src_knn_masks: Vec<bool>,
     pub k: usize,
+    /// Superpoint coordinates actually used (snapped under AUG), ref and src.
+    pub ref_nodes: Vec<[f32; 3]>,
+    pub src_nodes: Vec<[f32; 3]>,
+    /// Salient scores γ per superpoint (AUG on).
+    pub ref_gamma: Option<Vec<f32>>,
+    pub src_gamma: Option<Vec<f32>>,
     pub times: StageTimes,
 }
 
@@ -90,10 +105,17 @@ fn safetensors_scalar(bytes: &[u8], key: &str) -> Option<f32> {
 impl GeoTransformer {
     /// Random initialisation (training from scratch, benchmarks).
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
+        let c_c = cfg.backbone.coarse_dim();
+        let sp_voxel = cfg.backbone.init_voxel_size * (1u64 << (cfg.backbone.num_stages - 1)) as f64;
+        let sp_radius = cfg.backbone.init_radius() * (1u64 << (cfg.backbone.num_stages - 1)) as f64;
+        let sgn = &cfg.sgn;
         GeoTransformer {
             backbone: KpConvFpn::new(&cfg.backbone, device),
             transformer: GeometricTransformer::new(&cfg.geotransformer, device),
             optimal_transport: LearnableLogOptimalTransport::new(cfg.matching.num_sinkhorn_iterations, device),
+            hse: sgn.use_hse.then(|| SemanticEncoder::new(&sgn.hse, c_c, sp_voxel, sp_radius, device)),
+            hotr: sgn.use_hotr.then(|| HighOrderTransformer::new(&sgn.hotr, cfg.geotransformer.output_dim, device)),
+            fusion: sgn.use_hotr.then(|| Fusion::new(c_c, sgn.hotr.out_dim, device)),
         }
     }
 
@@ -117,7 +139,8 @@ impl GeoTransformer {
         self.save_into(&mut store).map_err(|e| WeightsError::Read { path: path.to_path_buf(), msg: e.to_string() })
     }
 
-    /// Inference on a collated pair. `features` defaults to ones.
+    /// One pass on a collated pair (GEO mode, or SGN mode with the modules the config switches
+    /// on; every step below is the identity for a module that is off). No ground truth is used.
     pub fn forward(&self, cfg: &ModelConfig, pyramid: &Pyramid, device: &Device) -> GeoOutput {
         let s = cfg.backbone.num_stages;
         let n0 = pyramid.points[0].len();
@@ -125,35 +148,62 @@ impl GeoTransformer {
         let mut times = StageTimes::default();
         let t = Instant::now();
         let feats = Tensor::<2>::ones([n0, cfg.backbone.input_dim], device);
-        let bb = self.backbone.forward(feats, &bt);
-        let _ = to_vec(bb.feats_f.clone().slice([0..1, 0..1])); // sync for honest timing
+        let (e11, stages) = self.backbone.encode(feats, &bt);
+        let feats_c = stages[s - 1].clone();
+        let _ = to_vec(feats_c.clone().slice([0..1, 0..1])); // sync for honest timing
         times.backbone = t.elapsed().as_secs_f64();
 
         let [nr_c, ns_c] = pyramid.lengths[s - 1];
         let [nr_f, ns_f] = pyramid.lengths[1];
+        let [nr_0, _] = pyramid.lengths[0];
         let pc = &pyramid.points[s - 1];
         let pf = &pyramid.points[1];
-        let (ref_c, src_c) = (&pc[..nr_c], &pc[nr_c..nr_c + ns_c]);
+        let p0 = &pyramid.points[0];
         let (ref_f, src_f) = (&pf[..nr_f], &pf[nr_f..nr_f + ns_f]);
-        let k = cfg.matching.num_points_in_patch;
-        let ref_partition = point_to_node_partition(ref_f, ref_c, k);
-        let src_partition = point_to_node_partition(src_f, src_c, k);
 
-        let [_, cc] = bb.feats_c.dims();
-        let rfc = bb.feats_c.clone().slice([0..nr_c, 0..cc]);
-        let sfc = bb.feats_c.clone().slice([nr_c..nr_c + ns_c, 0..cc]);
+        // AUG (SPEC §12.3): snap superpoints onto ISS keypoints of the dense clouds
+        let t = Instant::now();
+        let (ref_nodes, src_nodes, ref_gamma, src_gamma) = if cfg.sgn.use_aug {
+            let a = augment(&p0[..nr_0], &pc[..nr_c], &cfg.sgn.iss);
+            let b = augment(&p0[nr_0..], &pc[nr_c..nr_c + ns_c], &cfg.sgn.iss);
+            (a.nodes, b.nodes, Some(a.gamma), Some(b.gamma))
+        } else {
+            (pc[..nr_c].to_vec(), pc[nr_c..nr_c + ns_c].to_vec(), None, None)
+        };
+        times.aug = t.elapsed().as_secs_f64();
+        let k = cfg.matching.num_points_in_patch;
+        let ref_partition = point_to_node_partition(ref_f, &ref_nodes, k);
+        let src_partition = point_to_node_partition(src_f, &src_nodes, k);
+
+        let [_, cc] = feats_c.dims();
+        let rfc = feats_c.clone().slice([0..nr_c, 0..cc]);
+        let sfc = feats_c.clone().slice([nr_c..nr_c + ns_c, 0..cc]);
+        // HSE (SPEC §12.2): semantic features concatenated to the transformer input
+        let t = Instant::now();
+        let (rin, sin) = match &self.hse {
+            Some(hse) => {
+                let (fr, fs) = hse.forward(&ref_nodes, &src_nodes, rfc.clone(), sfc.clone());
+                (Tensor::cat(vec![rfc.clone(), fr], 1), Tensor::cat(vec![sfc.clone(), fs], 1))
+            }
+            None => (rfc.clone(), sfc.clone()),
+        };
+        times.hse = t.elapsed().as_secs_f64();
         let tr = self.transformer.forward_timed(
-            ref_c,
-            src_c,
-            rfc,
-            sfc,
+            &ref_nodes,
+            &src_nodes,
+            rin,
+            sin,
             &mut times.geometric_embedding,
             &mut times.attention,
         );
 
         let t = Instant::now();
         let h = cfg.geotransformer.output_dim;
-        let node_corr = superpoint_matching(
+        let saliency = match (&ref_gamma, &src_gamma) {
+            (Some(a), Some(b)) => Some((a.as_slice(), b.as_slice())),
+            _ => None,
+        };
+        let node_corr = crate::matching::salient_matching(
             &to_vec(tr.ref_feats_norm.clone()),
             &to_vec(tr.src_feats_norm.clone()),
             h,
@@ -161,7 +211,44 @@ impl GeoTransformer {
             &src_partition.node_masks,
             cfg.matching.num_correspondences,
             cfg.matching.dual_normalization,
+            saliency,
         );
+        times.matching = t.elapsed().as_secs_f64();
+
+        // HOTR (SPEC §12.6–12.7): high-order features of the candidates, fused into F̂
+        let t = Instant::now();
+        let coarse = match (&self.hotr, &self.fusion) {
+            (Some(hotr), Some(fusion)) if !node_corr.ref_indices.is_empty() => {
+                let (fo_r, fo_s) = hotr.forward(
+                    &ref_nodes,
+                    &src_nodes,
+                    tr.ref_feats.clone(),
+                    tr.src_feats.clone(),
+                    &node_corr.ref_indices,
+                    &node_corr.src_indices,
+                );
+                let fr = fusion.forward(rfc, fo_r, &node_corr.ref_indices);
+                let fs = fusion.forward(sfc, fo_s, &node_corr.src_indices);
+                Tensor::cat(vec![fr, fs], 0)
+            }
+            _ => feats_c.clone(),
+        };
+        times.hotr = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let first_up = cfg.sgn.use_aug.then(|| {
+            let [nr_u, _] = pyramid.lengths[s - 2];
+            let pu = &pyramid.points[s - 2];
+            let mut idx: Vec<i64> = nearest_nodes(&pu[..nr_u], &ref_nodes).into_iter().map(|x| x as i64).collect();
+            idx.extend(nearest_nodes(&pu[nr_u..], &src_nodes).into_iter().map(|x| (x as usize + nr_c) as i64));
+            let n = idx.len();
+            int_tensor(idx, [n], device)
+        });
+        let (feats_f, decoders) = self.backbone.decode(coarse, &stages, &bt, first_up);
+        let _ = to_vec(feats_f.clone().slice([0..1, 0..1]));
+        times.backbone += t.elapsed().as_secs_f64();
+        let bb = BackboneOutput { feats_c, feats_f, encoder1_1: e11, stages, decoders };
+
+        let t = Instant::now();
         let b = node_corr.ref_indices.len();
         let gather = |p: &Partition, nodes: &[u32]| -> (Vec<u32>, Vec<bool>) {
             let mut idx = Vec::with_capacity(nodes.len() * k);
@@ -186,7 +273,7 @@ impl GeoTransformer {
         let rk = gather_padded(rff, ix(&ri)).reshape([b, k, cf]);
         let sk = gather_padded(sff, ix(&si)).reshape([b, k, cf]);
         let scores = rk.matmul(sk.swap_dims(1, 2)) / (cf as f64).sqrt();
-        times.matching = t.elapsed().as_secs_f64();
+        times.matching += t.elapsed().as_secs_f64();
 
         let t = Instant::now();
         let mask = |m: &[bool]| Tensor::<2, Bool>::from_data(TensorData::new(m.to_vec(), [b, k]), device);
@@ -205,6 +292,10 @@ impl GeoTransformer {
             ref_knn_masks: rm,
             src_knn_masks: sm,
             k,
+            ref_nodes,
+            src_nodes,
+            ref_gamma,
+            src_gamma,
             times,
         }
     }

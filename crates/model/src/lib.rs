@@ -11,6 +11,7 @@ pub mod geotr;
 pub mod kpconv;
 pub mod matching;
 pub mod nn;
+pub mod sgn;
 pub mod sinkhorn;
 pub mod transformer;
 pub mod weights;

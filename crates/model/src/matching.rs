@@ -84,6 +84,22 @@ pub fn superpoint_matching(
     num: usize,
     dual_normalization: bool,
 ) -> NodeCorrespondences {
+    salient_matching(ref_feats, src_feats, c, ref_masks, src_masks, num, dual_normalization, None)
+}
+
+/// SGNet's candidates (SPEC §12.4): S = MS ⊙ γ_ref γ_srcᵀ, top `num` by (S, then MS, then flat
+/// index); `saliency = None` is GeoTransformer's matching. Scores returned are S.
+#[allow(clippy::too_many_arguments)]
+pub fn salient_matching(
+    ref_feats: &[f32],
+    src_feats: &[f32],
+    c: usize,
+    ref_masks: &[bool],
+    src_masks: &[bool],
+    num: usize,
+    dual_normalization: bool,
+    saliency: Option<(&[f32], &[f32])>,
+) -> NodeCorrespondences {
     let ri: Vec<usize> = (0..ref_masks.len()).filter(|&i| ref_masks[i]).collect();
     let si: Vec<usize> = (0..src_masks.len()).filter(|&i| src_masks[i]).collect();
     let (m, n) = (ri.len(), si.len());
@@ -106,9 +122,19 @@ pub fn superpoint_matching(
             }
         }
     }
+    let ms = s.clone();
+    if let Some((gr, gs)) = saliency {
+        for i in 0..m {
+            for j in 0..n {
+                s[i * n + j] *= gr[ri[i]] * gs[si[j]];
+            }
+        }
+    }
     let mut order: Vec<u32> = (0..(m * n) as u32).collect();
     let keep = num.min(order.len());
-    let cmp = |a: &u32, b: &u32| s[*b as usize].total_cmp(&s[*a as usize]).then(a.cmp(b));
+    let cmp = |a: &u32, b: &u32| {
+        s[*b as usize].total_cmp(&s[*a as usize]).then(ms[*b as usize].total_cmp(&ms[*a as usize])).then(a.cmp(b))
+    };
     if keep < order.len() && keep > 0 {
         order.select_nth_unstable_by(keep - 1, cmp);
         order.truncate(keep);

@@ -32,7 +32,7 @@ impl LearnableLogOptimalTransport {
     /// scores (B, M, N), masks (B, M) / (B, N) (true = valid) → (B, M+1, N+1) log assignment.
     /// Without gradients the iterations run fused on the host ([`log_sinkhorn_host`]).
     pub fn forward(&self, scores: Tensor<3>, row_masks: Tensor<2, Bool>, col_masks: Tensor<2, Bool>) -> Tensor<3> {
-        if !scores.is_require_grad() && !self.alpha.val().is_require_grad() {
+        if !scores.device().is_autodiff() {
             let [b, m, n] = scores.dims();
             let device = scores.device();
             let alpha = crate::nn::to_vec(self.alpha.val())[0];

@@ -156,7 +156,7 @@ impl GeometricStructureEmbedding {
     }
 
     pub fn forward_indices(&self, idx: &EmbeddingIndices, device: &Device) -> Tensor<3> {
-        if self.tabulated && !self.proj_d.weight.val().is_require_grad() && idx.k > 0 && self.reduction_max {
+        if self.tabulated && !device.is_autodiff() && idx.k > 0 && self.reduction_max {
             return self.forward_indices_host(idx, device);
         }
         let (n, k) = (idx.n, idx.k);

@@ -1,0 +1,563 @@
+//! SGNet's three modules (SPEC §12): salient superpoint augmentation (AUG, §12.3–12.4), the
+//! high-level semantic encoder (HSE, §12.2) and the high-order transformer (HOTR, §12.5–12.7) with
+//! feature fusion. Each is a switch; with all three off the model is GeoTransformer exactly.
+
+use crate::nn::{float_tensor, int_tensor, to_vec};
+use crate::transformer::{SinusoidalEmbedding, TransformerLayer};
+use burn::module::Param;
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::relu;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use sgnet_geom::iss::{iss_at, iss_keypoints, IssConfig};
+use sgnet_geom::{grid_subsample, radius_search, squared_distance, CloudIndex, VoxelOrder};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HseConfig {
+    /// d_t.
+    pub dim: usize,
+    pub heads: usize,
+    /// Mega-point voxels as multiples of the superpoint voxel (SPEC A3).
+    pub voxel_factors: [f64; 2],
+}
+
+impl Default for HseConfig {
+    fn default() -> Self {
+        HseConfig { dim: 1024, heads: 4, voxel_factors: [2.0, 4.0] }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HotrConfig {
+    /// Farthest anchors per token.
+    pub k: usize,
+    /// Layers, [self, cross] repeated.
+    pub blocks: usize,
+    pub heads: usize,
+    /// Width d of the HO transformer.
+    pub dim: usize,
+    /// Width d_t of its output (fused into the superpoint features).
+    pub out_dim: usize,
+    /// Angle scale σ_a (degrees).
+    pub sigma_a: f64,
+    /// Scale σ_h of the saliency difference.
+    pub sigma_h: f64,
+}
+
+impl Default for HotrConfig {
+    fn default() -> Self {
+        HotrConfig { k: 64, blocks: 6, heads: 4, dim: 1024, out_dim: 1024, sigma_a: 15.0, sigma_h: 1.0 }
+    }
+}
+
+/// The switches of the paper's ablation table and the module settings (SPEC §12.9).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SgnConfig {
+    pub use_aug: bool,
+    pub use_hse: bool,
+    pub use_hotr: bool,
+    pub iss: IssConfig,
+    pub hse: HseConfig,
+    pub hotr: HotrConfig,
+}
+
+impl Default for SgnConfig {
+    fn default() -> Self {
+        SgnConfig {
+            use_aug: false,
+            use_hse: false,
+            use_hotr: false,
+            iss: IssConfig::indoor(),
+            hse: HseConfig::default(),
+            hotr: HotrConfig::default(),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// AUG (SPEC §12.3, PROPOSED "snap")
+
+/// Superpoints after augmentation: coordinates N' and salient scores γ.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Augmented {
+    pub nodes: Vec<[f32; 3]>,
+    pub gamma: Vec<f32>,
+    /// Nodes moved onto a keypoint.
+    pub snapped: usize,
+    pub keypoints: usize,
+}
+
+/// ISS on the dense cloud; every keypoint goes to its nearest node; a node owning keypoints moves
+/// to the one with the largest γ (ties: lowest index) and takes its γ; other nodes keep their
+/// coordinate and get the ISS γ at it.
+pub fn augment(dense: &[[f32; 3]], nodes: &[[f32; 3]], cfg: &IssConfig) -> Augmented {
+    let iss = iss_keypoints(dense, cfg);
+    let node_index = CloudIndex::new(nodes);
+    let mut best: Vec<Option<(f32, usize)>> = vec![None; nodes.len()];
+    for &kp in &iss.keypoints {
+        let Some((n, _)) = node_index.nearest(&dense[kp]) else { continue };
+        let g = iss.per_point[kp].gamma;
+        let slot = &mut best[n as usize];
+        if slot.is_none_or(|(bg, bi)| g > bg || (g == bg && kp < bi)) {
+            *slot = Some((g, kp));
+        }
+    }
+    let dense_index = CloudIndex::new(dense);
+    let out: Vec<([f32; 3], f32)> = nodes
+        .par_iter()
+        .zip(best.par_iter())
+        .map_init(Vec::new, |buf, (p, b)| match b {
+            Some((g, kp)) => (dense[*kp], *g),
+            None => (*p, iss_at(&dense_index, p, cfg, buf).gamma),
+        })
+        .collect();
+    Augmented {
+        snapped: best.iter().filter(|b| b.is_some()).count(),
+        keypoints: iss.keypoints.len(),
+        nodes: out.iter().map(|o| o.0).collect(),
+        gamma: out.iter().map(|o| o.1).collect(),
+    }
+}
+
+/// For every point, the index of its nearest node (SPEC §12.3: the decoder's first upsampling
+/// after snapping, without the radius cut-off).
+pub fn nearest_nodes(points: &[[f32; 3]], nodes: &[[f32; 3]]) -> Vec<u32> {
+    let index = CloudIndex::new(nodes);
+    points.par_iter().map(|p| index.nearest(p).map(|(j, _)| j).unwrap_or(0)).collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// HSE (SPEC §12.2)
+
+/// Linear → InstanceNorm (per cloud, per channel, over the given rows; affine) → ReLU.
+#[derive(Module, Debug)]
+pub struct EdgeMlp {
+    pub linear: Linear,
+    pub norm_weight: Param<Tensor<1>>,
+    pub norm_bias: Param<Tensor<1>>,
+}
+
+impl EdgeMlp {
+    pub fn new(d_in: usize, d_out: usize, device: &Device) -> Self {
+        EdgeMlp {
+            linear: LinearConfig::new(d_in, d_out).init(device),
+            norm_weight: Param::from_tensor(Tensor::ones([d_out], device)),
+            norm_bias: Param::from_tensor(Tensor::zeros([d_out], device)),
+        }
+    }
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let y = self.linear.forward(x);
+        let mean = y.clone().mean_dim(0);
+        let c = y - mean;
+        let var = c.clone().square().mean_dim(0);
+        let y =
+            c / (var + 1e-5).sqrt() * self.norm_weight.val().unsqueeze_dim(0) + self.norm_bias.val().unsqueeze_dim(0);
+        relu(y)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct SemanticEncoder {
+    /// C_c → d_t when they differ (SPEC A7).
+    pub in_proj: Option<Linear>,
+    pub sa_sup: TransformerLayer,
+    pub pool: Vec<EdgeMlp>,
+    pub sa_mega: TransformerLayer,
+    pub ca_mega: TransformerLayer,
+    pub up: Vec<EdgeMlp>,
+    superpoint_voxel: f64,
+    superpoint_radius: f64,
+    voxel_factors: [f64; 2],
+}
+
+/// One cloud's pooling pyramid above the superpoints.
+struct MegaLevels {
+    /// levels[0] = superpoints, [1] = first pooling, [2] = mega points
+    points: Vec<Vec<[f32; 3]>>,
+}
+
+impl SemanticEncoder {
+    pub fn new(
+        cfg: &HseConfig,
+        coarse_dim: usize,
+        superpoint_voxel: f64,
+        superpoint_radius: f64,
+        device: &Device,
+    ) -> Self {
+        let d = cfg.dim;
+        SemanticEncoder {
+            in_proj: (coarse_dim != d).then(|| LinearConfig::new(coarse_dim, d).init(device)),
+            sa_sup: TransformerLayer::new(d, cfg.heads, false, device),
+            pool: (0..2).map(|_| EdgeMlp::new(2 * d, d, device)).collect(),
+            sa_mega: TransformerLayer::new(d, cfg.heads, false, device),
+            ca_mega: TransformerLayer::new(d, cfg.heads, false, device),
+            up: (0..2).map(|_| EdgeMlp::new(2 * d, d, device)).collect(),
+            superpoint_voxel,
+            superpoint_radius,
+            voxel_factors: cfg.voxel_factors,
+        }
+    }
+
+    fn levels(&self, nodes: &[[f32; 3]]) -> MegaLevels {
+        let l1 = grid_subsample(nodes, (self.superpoint_voxel * self.voxel_factors[0]) as f32, VoxelOrder::Reference);
+        let l2 = grid_subsample(&l1, (self.superpoint_voxel * self.voxel_factors[1]) as f32, VoxelOrder::Reference);
+        MegaLevels { points: vec![nodes.to_vec(), l1, l2] }
+    }
+
+    /// Max-pooling of `f` (at `fine`) onto `coarse`: f_i = MAX_j h(cat[f_j, f_j − f_centre(i)]).
+    fn pool_step(&self, mlp: &EdgeMlp, f: Tensor<2>, fine: &[[f32; 3]], coarse: &[[f32; 3]], radius: f64) -> Tensor<2> {
+        let device = f.device();
+        let [_, d] = f.dims();
+        let m = radius_search(coarse, &[coarse.len()], fine, &[fine.len()], radius as f32, 0);
+        let index = CloudIndex::new(fine);
+        let mut rows: Vec<Vec<u32>> =
+            (0..m.rows).map(|i| m.row(i).iter().copied().filter(|&j| j != m.shadow).collect()).collect();
+        for (i, r) in rows.iter_mut().enumerate() {
+            if r.is_empty() {
+                r.push(index.nearest(&coarse[i]).map(|x| x.0).unwrap_or(0));
+            }
+        }
+        let h = rows.iter().map(Vec::len).max().unwrap_or(1);
+        let (mut ej, mut ec, mut slot) = (Vec::new(), Vec::new(), vec![0i64; rows.len() * h]);
+        for (i, r) in rows.iter().enumerate() {
+            for (s, &j) in r.iter().enumerate() {
+                slot[i * h + s] = ej.len() as i64;
+                ej.push(j as i64);
+                ec.push(r[0] as i64); // centre: the nearest finer point (SPEC A1)
+            }
+        }
+        let e = ej.len();
+        for (i, r) in rows.iter().enumerate() {
+            for s in r.len()..h {
+                slot[i * h + s] = e as i64; // the −∞ padding row
+            }
+        }
+        let fj = f.clone().select(0, int_tensor(ej, [e], &device));
+        let fc = f.select(0, int_tensor(ec, [e], &device));
+        let edges = mlp.forward(Tensor::cat(vec![fj.clone(), fj - fc], 1));
+        let padded = Tensor::cat(vec![edges, Tensor::full([1, d], -1e9, &device)], 0);
+        padded
+            .select(0, int_tensor(slot, [rows.len() * h], &device))
+            .reshape([rows.len(), h, d])
+            .max_dim(1)
+            .reshape([rows.len(), d])
+    }
+
+    /// f_j ← h(cat[f_j, f_nearest-coarse(j)]).
+    fn up_step(
+        &self,
+        mlp: &EdgeMlp,
+        skip: Tensor<2>,
+        coarse_f: Tensor<2>,
+        fine: &[[f32; 3]],
+        coarse: &[[f32; 3]],
+    ) -> Tensor<2> {
+        let device = skip.device();
+        let nn: Vec<i64> = nearest_nodes(fine, coarse).into_iter().map(|x| x as i64).collect();
+        let n = nn.len();
+        let up = coarse_f.select(0, int_tensor(nn, [n], &device));
+        mlp.forward(Tensor::cat(vec![skip, up], 1))
+    }
+
+    /// (superpoints, F̂) of both clouds → F̃ (N, d_t) of both.
+    pub fn forward(
+        &self,
+        ref_nodes: &[[f32; 3]],
+        src_nodes: &[[f32; 3]],
+        ref_f: Tensor<2>,
+        src_f: Tensor<2>,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let proj = |x: Tensor<2>| match &self.in_proj {
+            Some(l) => l.forward(x),
+            None => x,
+        };
+        let (r0, s0) = (proj(ref_f), proj(src_f));
+        let r0 = self.sa_sup.forward(r0.clone(), r0, None);
+        let s0 = self.sa_sup.forward(s0.clone(), s0, None);
+        let (lr, ls) = (self.levels(ref_nodes), self.levels(src_nodes));
+        let radius = [self.superpoint_radius, 2.0 * self.superpoint_radius];
+        let down = |x0: Tensor<2>, lv: &MegaLevels| {
+            let x1 = self.pool_step(&self.pool[0], x0, &lv.points[0], &lv.points[1], radius[0]);
+            let x2 = self.pool_step(&self.pool[1], x1.clone(), &lv.points[1], &lv.points[2], radius[1]);
+            (x1, x2)
+        };
+        let (r1, r2) = down(r0.clone(), &lr);
+        let (s1, s2) = down(s0.clone(), &ls);
+        let r2 = self.sa_mega.forward(r2.clone(), r2, None);
+        let s2 = self.sa_mega.forward(s2.clone(), s2, None);
+        let r2 = self.ca_mega.forward(r2, s2.clone(), None);
+        let s2 = self.ca_mega.forward(s2, r2.clone(), None);
+        let upward = |x0: Tensor<2>, x1: Tensor<2>, x2: Tensor<2>, lv: &MegaLevels| {
+            let u1 = self.up_step(&self.up[0], x1, x2, &lv.points[1], &lv.points[2]);
+            self.up_step(&self.up[1], x0, u1, &lv.points[0], &lv.points[1])
+        };
+        (upward(r0, r1, r2, &lr), upward(s0, s1, s2, &ls))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// HOTR (SPEC §12.5–12.7)
+
+/// The K farthest tokens of each token (SPEC §12.5): D(i, m) = ½(‖p_i − p_m‖ + ‖q_i − q_m‖), m ≠ i,
+/// ties lower index. Row-major (N_c, K') with K' = min(K, N_c − 1).
+pub fn farthest_anchors(p: &[[f32; 3]], q: &[[f32; 3]], k: usize) -> (Vec<u32>, usize) {
+    let n = p.len();
+    let kk = k.min(n.saturating_sub(1));
+    let rows: Vec<Vec<u32>> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let mut d: Vec<(f32, u32)> = (0..n)
+                .filter(|&m| m != i)
+                .map(|m| {
+                    (0.5 * (squared_distance(&p[i], &p[m]).sqrt() + squared_distance(&q[i], &q[m]).sqrt()), m as u32)
+                })
+                .collect();
+            d.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            d.into_iter().take(kk).map(|x| x.1).collect()
+        })
+        .collect();
+    (rows.into_iter().flatten().collect(), kk)
+}
+
+/// ∠(u, v) = atan2(‖u × v‖, u·v) ∈ [0, π], 0 for zero-length vectors.
+pub fn vector_angle(u: [f32; 3], v: [f32; 3]) -> f32 {
+    let c = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+    let s = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+    let d = 0.0 + u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+    if s == 0.0 && d == 0.0 {
+        0.0
+    } else {
+        s.atan2(d)
+    }
+}
+
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// Vertex angles (θ₁ at i, θ₂ at j, θ₃ at a) of the triangles (i, j, a ∈ A(i)) of one cloud, in
+/// degrees: (N_c, N_c, K', 3) row-major.
+pub fn triangle_angles(x: &[[f32; 3]], anchors: &[u32], kk: usize) -> Vec<f32> {
+    let n = x.len();
+    (0..n * n)
+        .into_par_iter()
+        .flat_map_iter(|ij| {
+            let (i, j) = (ij / n, ij % n);
+            let (xi, xj) = (x[i], x[j]);
+            anchors[i * kk..(i + 1) * kk].iter().flat_map(move |&a| {
+                let xa = x[a as usize];
+                [
+                    vector_angle(sub(xa, xi), sub(xj, xi)).to_degrees(),
+                    vector_angle(sub(xa, xj), sub(xi, xj)).to_degrees(),
+                    vector_angle(sub(xi, xa), sub(xj, xa)).to_degrees(),
+                ]
+            })
+        })
+        .collect()
+}
+
+/// Table step of the angle embedding (degrees, SPEC §12.6).
+pub const ANGLE_STEP_DEG: f32 = 0.1;
+
+#[derive(Module, Debug)]
+pub struct HighOrderTransformer {
+    pub in_proj: Linear,
+    pub embedding: SinusoidalEmbedding,
+    /// W^A_k, k = 1, 2, 3 (shared by both clouds and all layers).
+    pub angle_proj: Vec<Linear>,
+    pub l_self: Linear,
+    pub l_cross: Linear,
+    pub layers: Vec<TransformerLayer>,
+    pub out_proj: Linear,
+    k: usize,
+    sigma_a: f64,
+    sigma_h: f64,
+}
+
+/// Triangle embeddings g_k of one cloud, k = 1..3, each (N_c², d).
+pub struct TriangleEmbeddings {
+    pub g: Vec<Tensor<2>>,
+}
+
+impl HighOrderTransformer {
+    pub fn new(cfg: &HotrConfig, in_dim: usize, device: &Device) -> Self {
+        let d = cfg.dim;
+        let lin = |a, b| LinearConfig::new(a, b).init(device);
+        HighOrderTransformer {
+            in_proj: lin(in_dim, d),
+            embedding: SinusoidalEmbedding::new(d, device),
+            angle_proj: (0..3).map(|_| lin(d, d)).collect(),
+            l_self: lin(d, d),
+            l_cross: lin(3 * d, d),
+            layers: (0..cfg.blocks).map(|_| TransformerLayer::new(d, cfg.heads, true, device)).collect(),
+            out_proj: lin(d, cfg.out_dim),
+            k: cfg.k,
+            sigma_a: cfg.sigma_a,
+            sigma_h: cfg.sigma_h,
+        }
+    }
+
+    /// g_k(i, j) = max_{a ∈ A(i)} [SinEmb(θ_k/σ_a)·W_k + b_k] by table interpolation: the max is
+    /// taken on the host; with gradients on, the chosen (row, weight) per channel is gathered from
+    /// the table in the graph so that W_k receives the gradient of the maximum.
+    pub fn triangle_embeddings(
+        &self,
+        x: &[[f32; 3]],
+        anchors: &[u32],
+        kk: usize,
+        device: &Device,
+    ) -> TriangleEmbeddings {
+        let n = x.len();
+        let angles = triangle_angles(x, anchors, kk);
+        let rows = (180.0 / ANGLE_STEP_DEG).round() as usize + 2;
+        let scale = (1.0 / self.sigma_a) as f32;
+        let grid: Vec<f32> = (0..rows).map(|b| b as f32 * ANGLE_STEP_DEG * scale).collect();
+        let emb = self.embedding.forward(float_tensor(grid, [rows], device));
+        let mut g = Vec::with_capacity(3);
+        for t in 0..3 {
+            let table = self.angle_proj[t].forward(emb.clone());
+            let [_, d] = table.dims();
+            // gradients wanted: an autodiff device (non-leaf tensors do not report require_grad)
+            let grad = device.is_autodiff();
+            let host = to_vec(table.clone().detach());
+            let lookup = |theta: f32| {
+                let u = theta / ANGLE_STEP_DEG;
+                let lo = (u.floor() as usize).min(rows - 2);
+                (lo, u - lo as f32)
+            };
+            // per (i, j, channel): the value of the max, and (row, weight) of the winning anchor
+            let mut val = vec![f32::NEG_INFINITY; n * n * d];
+            let mut arg: Vec<(u32, f32)> = if grad { vec![(0, 0.0); n * n * d] } else { Vec::new() };
+            let chunks: Vec<(usize, &mut [f32])> = val.chunks_mut(d).enumerate().collect();
+            let args: Vec<&mut [(u32, f32)]> = if grad { arg.chunks_mut(d).collect() } else { Vec::new() };
+            let mut work: Vec<(usize, &mut [f32], Option<&mut [(u32, f32)]>)> = Vec::with_capacity(chunks.len());
+            let mut args = args.into_iter();
+            for (ij, v) in chunks {
+                work.push((ij, v, if grad { args.next() } else { None }));
+            }
+            work.into_par_iter().for_each(|(ij, v, mut a)| {
+                for s in 0..kk {
+                    let (lo, w) = lookup(angles[(ij * kk + s) * 3 + t]);
+                    let (r0, r1) = (&host[lo * d..(lo + 1) * d], &host[(lo + 1) * d..(lo + 2) * d]);
+                    for c in 0..d {
+                        let e = r0[c] + (r1[c] - r0[c]) * w;
+                        if e > v[c] {
+                            v[c] = e;
+                            if let Some(a) = a.as_deref_mut() {
+                                a[c] = (lo as u32, w);
+                            }
+                        }
+                    }
+                }
+            });
+            if kk == 0 {
+                val.iter_mut().for_each(|v| *v = 0.0);
+            }
+            let gt = if grad && kk > 0 {
+                let flat = table.reshape([rows * d]);
+                let i0: Vec<i64> =
+                    arg.iter().enumerate().map(|(e, &(lo, _))| (lo as usize * d + e % d) as i64).collect();
+                let i1: Vec<i64> = i0.iter().map(|&i| i + d as i64).collect();
+                let w = float_tensor(arg.iter().map(|a| a.1).collect(), [n * n * d], device);
+                let a = flat.clone().select(0, int_tensor(i0, [n * n * d], device));
+                let b = flat.select(0, int_tensor(i1, [n * n * d], device));
+                (a.clone() + (b - a) * w).reshape([n * n, d])
+            } else {
+                float_tensor(val, [n * n, d], device)
+            };
+            g.push(gt);
+        }
+        TriangleEmbeddings { g }
+    }
+
+    /// Tokens = candidate correspondences (ref node r_m, src node s_m) with features H (before L2
+    /// normalisation) → F_o of the ref and src side, (N_c, d_t) each.
+    pub fn forward(
+        &self,
+        ref_nodes: &[[f32; 3]],
+        src_nodes: &[[f32; 3]],
+        ref_h: Tensor<2>,
+        src_h: Tensor<2>,
+        ref_idx: &[u32],
+        src_idx: &[u32],
+    ) -> (Tensor<2>, Tensor<2>) {
+        let device = ref_h.device();
+        let n = ref_idx.len();
+        let q: Vec<[f32; 3]> = ref_idx.iter().map(|&r| ref_nodes[r as usize]).collect();
+        let p: Vec<[f32; 3]> = src_idx.iter().map(|&s| src_nodes[s as usize]).collect();
+        let (anchors, kk) = farthest_anchors(&p, &q, self.k);
+        let gs = self.triangle_embeddings(&p, &anchors, kk, &device);
+        let gr = self.triangle_embeddings(&q, &anchors, kk, &device);
+        let d = self.in_proj.weight.dims()[1];
+        let shape = |t: Tensor<2>| t.reshape([n, n, d]);
+        let self_src = shape(self.l_self.forward(gs.g[0].clone() + gs.g[1].clone() + gs.g[2].clone()));
+        let self_ref = shape(self.l_self.forward(gr.g[0].clone() + gr.g[1].clone() + gr.g[2].clone()));
+        let sh = self.sigma_h;
+        let delta: Vec<Tensor<2>> = (0..3).map(|k| (gs.g[k].clone() - gr.g[k].clone()) / sh).collect();
+        let cat = Tensor::cat(delta, 1);
+        let cross_src = shape(self.l_cross.forward(cat.clone()));
+        let cross_ref = shape(self.l_cross.forward(-cat));
+        let ix = |v: &[u32]| int_tensor(v.iter().map(|&x| x as i64).collect(), [v.len()], &device);
+        let mut xs = self.in_proj.forward(src_h.select(0, ix(src_idx)));
+        let mut xr = self.in_proj.forward(ref_h.select(0, ix(ref_idx)));
+        for (l, layer) in self.layers.iter().enumerate() {
+            if l % 2 == 0 {
+                xs = layer.forward(xs.clone(), xs, Some(self_src.clone()));
+                xr = layer.forward(xr.clone(), xr, Some(self_ref.clone()));
+            } else {
+                xr = layer.forward(xr, xs.clone(), Some(cross_ref.clone()));
+                xs = layer.forward(xs, xr.clone(), Some(cross_src.clone()));
+            }
+        }
+        (self.out_proj.forward(xr), self.out_proj.forward(xs))
+    }
+}
+
+/// fused(s) = Linear(cat[F̂(s), F_o(s)]) with F_o(s) the mean over the tokens of node s (0 if none).
+#[derive(Module, Debug)]
+pub struct Fusion {
+    pub linear: Linear,
+}
+
+impl Fusion {
+    /// From scratch: PyTorch's default Linear initialisation (SPEC §13).
+    pub fn new(coarse_dim: usize, ho_dim: usize, device: &Device) -> Self {
+        Fusion { linear: LinearConfig::new(coarse_dim + ho_dim, coarse_dim).init(device) }
+    }
+
+    /// Warm start from a GeoTransformer checkpoint: W = [I | 0], b = 0 (SPEC A20), so the decoder
+    /// first sees F̂ unchanged. (HOTR then gets gradients only once W's second block moves.)
+    pub fn warm_start(coarse_dim: usize, ho_dim: usize, device: &Device) -> Self {
+        let mut w = vec![0f32; (coarse_dim + ho_dim) * coarse_dim];
+        for i in 0..coarse_dim {
+            w[i * coarse_dim + i] = 1.0;
+        }
+        Fusion {
+            linear: Linear {
+                weight: Param::from_tensor(float_tensor(w, [coarse_dim + ho_dim, coarse_dim], device)),
+                bias: Some(Param::from_tensor(Tensor::zeros([coarse_dim], device))),
+            },
+        }
+    }
+
+    /// `coarse` (N, C_c), `fo` (N_c, d_t) with token nodes `idx` → (N, C_c).
+    pub fn forward(&self, coarse: Tensor<2>, fo: Tensor<2>, idx: &[u32]) -> Tensor<2> {
+        let device = coarse.device();
+        let [n, _] = coarse.dims();
+        let nc = idx.len();
+        let mut count = vec![0f32; n];
+        for &s in idx {
+            count[s as usize] += 1.0;
+        }
+        let mut a = vec![0f32; n * nc];
+        for (m, &s) in idx.iter().enumerate() {
+            a[s as usize * nc + m] = 1.0 / count[s as usize];
+        }
+        let per_node = float_tensor(a, [n, nc], &device).matmul(fo);
+        self.linear.forward(Tensor::cat(vec![coarse, per_node], 1))
+    }
+}

@@ -1,0 +1,162 @@
+//! SGNet's modules (SPEC §12): all switches off ≡ GEO, anchor selection, triangle-embedding
+//! invariance, gradients reaching every new parameter, SGN mode end to end.
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::prelude::*;
+use sgnet_geom::Rigid;
+use sgnet_model::config::ModelConfig;
+use sgnet_model::geotr::GeoTransformer;
+use sgnet_model::nn::to_vec;
+use sgnet_model::sgn::{farthest_anchors, HighOrderTransformer, HotrConfig};
+
+fn demo() -> Option<(Vec<[f32; 3]>, Vec<[f32; 3]>, std::path::PathBuf)> {
+    let s = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR"))?;
+    let pair = s.join("data/pairs/3dm_kitchen_6to0_geotr");
+    let r = sgnet_io::read_point_cloud(pair.join("ref.npy")).unwrap().points;
+    let src = sgnet_io::read_point_cloud(pair.join("src.npy")).unwrap().points;
+    Some((r, src, s))
+}
+
+/// The SGN configuration with every switch off, loaded with GeoTransformer's weights, gives the
+/// reference's outputs through the same code path.
+#[test]
+fn all_switches_off_is_geotransformer() {
+    let Some((r, src, s)) = demo() else { return };
+    let device = Device::flex();
+    let mut cfg = ModelConfig::load("sgnet-small").unwrap();
+    cfg.sgn.use_aug = false;
+    cfg.sgn.use_hse = false;
+    cfg.sgn.use_hotr = false;
+    cfg.geotransformer.input_dim = cfg.backbone.coarse_dim();
+    cfg.validate().unwrap();
+    let m = GeoTransformer::load(&cfg, &s.join("ref/small/small_model.pth.tar"), &device).unwrap();
+    let geo_cfg = ModelConfig::load("small").unwrap();
+    let g = GeoTransformer::load(&geo_cfg, &s.join("ref/small/small_model.pth.tar"), &device).unwrap();
+    let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
+    let a = m.forward(&cfg, &pyr, &device);
+    let b = g.forward(&geo_cfg, &pyr, &device);
+    assert_eq!(a.node_corr, b.node_corr);
+    assert_eq!(to_vec(a.matching_scores), to_vec(b.matching_scores));
+    // and the reference's superpoint correspondences on its own pyramid are covered by
+    // parity_small.rs, which runs this same forward
+    assert!(a.ref_gamma.is_none() && m.hse.is_none() && m.hotr.is_none());
+}
+
+#[test]
+fn anchors_are_the_k_farthest() {
+    let p: Vec<[f32; 3]> = (0..20).map(|i| [i as f32, 0.0, 0.0]).collect();
+    let q: Vec<[f32; 3]> = (0..20).map(|i| [0.0, 2.0 * i as f32, 0.0]).collect();
+    let (a, k) = farthest_anchors(&p, &q, 5);
+    assert_eq!(k, 5);
+    // D(i, m) = ½(|i − m| + 2|i − m|): farthest from token 0 are 19, 18, …
+    assert_eq!(&a[0..5], &[19, 18, 17, 16, 15]);
+    // token 10: 0 (D = 15) then 1 and 19 tie at 13.5 → lower index first
+    assert_eq!(&a[50..55], &[0, 1, 19, 2, 18]);
+    let (_, k) = farthest_anchors(&p[..4], &q[..4], 64);
+    assert_eq!(k, 3, "fewer tokens than K: all others");
+}
+
+#[test]
+fn triangle_embeddings_are_rigid_invariant_and_see_deformation() {
+    let device = Device::flex();
+    device.seed(3);
+    let cfg = HotrConfig { k: 8, dim: 16, out_dim: 16, blocks: 2, ..Default::default() };
+    let ho = HighOrderTransformer::new(&cfg, 16, &device);
+    let x: Vec<[f32; 3]> = (0..24)
+        .map(|i| {
+            let t = i as f32;
+            [(t * 0.37).sin() * 2.0, (t * 0.91).cos() * 1.5, (t * 0.13).sin() + t * 0.05]
+        })
+        .collect();
+    let (anchors, kk) = farthest_anchors(&x, &x, 8);
+    let base = ho.triangle_embeddings(&x, &anchors, kk, &device);
+    let t = Rigid::from_axis_angle(nalgebra::Vector3::new(0.3, -1.0, 0.5), 1.1, nalgebra::Vector3::new(5.0, -2.0, 0.7));
+    let moved = ho.triangle_embeddings(&t.apply_all(&x), &anchors, kk, &device);
+    let mut bent = x.clone();
+    for p in bent.iter_mut().take(6) {
+        p[2] += 0.8;
+    }
+    let bent = ho.triangle_embeddings(&bent, &anchors, kk, &device);
+    for k in 0..3 {
+        let a = to_vec(base.g[k].clone());
+        let b = to_vec(moved.g[k].clone());
+        let c = to_vec(bent.g[k].clone());
+        let inv = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        let dev = a.iter().zip(&c).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        eprintln!("g_{}: rigid {inv:.2e}, deformed {dev:.2e}", k + 1);
+        assert!(inv <= 1e-5, "g_{} changes under a rigid motion: {inv}", k + 1);
+        assert!(dev > 1e-2, "g_{} ignores a deformation: {dev}", k + 1);
+    }
+}
+
+struct GradCheck<'a> {
+    grads: &'a burn::optim::GradientsParams,
+    zero: Vec<String>,
+    seen: usize,
+    path: Vec<String>,
+}
+
+impl ModuleVisitor for GradCheck<'_> {
+    fn enter_module(&mut self, name: &str, _container: &str) {
+        self.path.push(name.to_string());
+    }
+    fn exit_module(&mut self, _name: &str, _container: &str) {
+        self.path.pop();
+    }
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let name = self.path.join(".");
+        if !name.starts_with("hse") && !name.starts_with("hotr") && !name.starts_with("fusion") {
+            return;
+        }
+        if !param.val().is_require_grad() {
+            return; // buffers (div_term)
+        }
+        self.seen += 1;
+        let g = self.grads.get::<D>(param.id);
+        let nz = g.map(|g| to_vec(g).iter().any(|v| *v != 0.0)).unwrap_or(false);
+        if !nz {
+            self.zero.push(name);
+        }
+    }
+}
+
+/// One backward pass of SGN mode on the demo pair: every parameter of HSE, HOTR and the fusion
+/// gets a non-zero gradient (the angle-embedding tables included, through the arg-max gather).
+#[test]
+fn gradients_reach_every_new_parameter() {
+    let Some((r, src, _)) = demo() else { return };
+    let device = Device::flex().autodiff();
+    device.seed(11);
+    let cfg = ModelConfig::load("sgnet-small").unwrap();
+    let model = GeoTransformer::new(&cfg, &device);
+    let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
+    let out = model.forward(&cfg, &pyr, &device);
+    let [b, k1, _] = out.matching_scores.dims();
+    // a loss over the valid assignment entries (the fine loss of training has this support)
+    let loss = out.matching_scores.slice([0..b, 0..k1 - 1, 0..k1 - 1]).clamp_min(-50.0).sum();
+    let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &model);
+    let mut v = GradCheck { grads: &grads, zero: Vec::new(), seen: 0, path: Vec::new() };
+    model.visit(&mut v);
+    eprintln!("new parameters checked: {}", v.seen);
+    assert!(v.seen > 40, "visited {}", v.seen);
+    assert!(v.zero.is_empty(), "parameters without gradient: {:?}", v.zero);
+}
+
+#[test]
+fn sgn_mode_runs_end_to_end() {
+    let Some((r, src, _)) = demo() else { return };
+    let device = Device::flex();
+    device.seed(5);
+    let cfg = ModelConfig::load("sgnet-small").unwrap();
+    let model = GeoTransformer::new(&cfg, &device);
+    let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
+    let out = model.forward(&cfg, &pyr, &device);
+    let g = out.ref_gamma.as_ref().unwrap();
+    assert!(g.iter().all(|x| (0.0..=1.0).contains(x)) && g.iter().any(|x| *x > 0.0));
+    // some superpoints moved onto keypoints
+    let moved = out.ref_nodes.iter().zip(&pyr.points[3][..pyr.lengths[3][0]]).filter(|(a, b)| a != b).count();
+    assert!(moved > 0);
+    assert_eq!(out.node_corr.ref_indices.len(), 256);
+    assert!(to_vec(out.matching_scores).iter().all(|x| x.is_finite()));
+    eprintln!("{:?}", out.times);
+}
