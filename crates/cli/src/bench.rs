@@ -123,7 +123,7 @@ pub fn network(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
     let med = |f: fn(&sgnet::Timings) -> f64| median(all.iter().map(f).collect());
     let stages = [
         ("preprocess", med(|t| t.preprocess)),
-        ("backbone", med(|t| t.backbone)),
+        ("backbone", med(|t| t.backbone + t.decoder)),
         ("geometric_embedding", med(|t| t.geometric_embedding)),
         ("attention", med(|t| t.attention)),
         ("matching", med(|t| t.matching)),
@@ -183,5 +183,71 @@ pub fn calibrate(pairs: &[std::path::PathBuf], config: &str) -> Result<(), CliEr
     pc.neighbor_limits = vec![0; pc.num_stages];
     let limits = sgnet_geom::calibrate_neighbor_limits(data, &pc, 0.8, 2000)?;
     println!("neighbor_limits = {limits:?}");
+    Ok(())
+}
+
+/// `sgnet bench --components`: per-component times like the paper's runtime table (AUG, HOTR,
+/// HSE, attention, decoder), SGN mode against GEO mode on the demo pair, random weights.
+pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
+    use burn::prelude::*;
+    let cfg = sgnet_model::config::ModelConfig::load(config)?;
+    let mut geo = cfg.clone();
+    geo.sgn.use_aug = false;
+    geo.sgn.use_hse = false;
+    geo.sgn.use_hotr = false;
+    geo.geotransformer.input_dim = geo.backbone.coarse_dim();
+    let device = Device::flex();
+    let (ref_, src) = demo_pair();
+    let v0 = cfg.backbone.init_voxel_size;
+    let (ref_, src) = (sgnet::prepare_cloud(&ref_, v0), sgnet::prepare_cloud(&src, v0));
+    let time = |c: &sgnet_model::config::ModelConfig| -> Result<sgnet::Timings, CliError> {
+        device.seed(7351);
+        let model = sgnet_model::geotr::GeoTransformer::new(c, &device);
+        sgnet::register(&model, c, &ref_, &src, &device)?;
+        let mut all = Vec::new();
+        for _ in 0..runs.max(1) {
+            all.push(sgnet::register(&model, c, &ref_, &src, &device)?);
+        }
+        all.sort_by(|a, b| a.timings.total.total_cmp(&b.timings.total));
+        Ok(all.swap_remove(all.len() / 2).timings)
+    };
+    let g = time(&geo)?;
+    let s = time(&cfg)?;
+    let extra = s.aug + s.hse + s.hotr;
+    let rows = [
+        ("AUG", s.aug),
+        ("HOTR", s.hotr),
+        ("HSE", s.hse),
+        ("attention", s.attention + s.geometric_embedding),
+        ("decoder", s.decoder),
+        ("backbone", s.backbone),
+        ("sinkhorn+LGR", s.sinkhorn + s.lgr),
+    ];
+    let rss = peak_rss_mb();
+    if json {
+        let comp: serde_json::Map<String, serde_json::Value> =
+            rows.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect();
+        println!(
+            "{}",
+            serde_json::json!({
+                "config": cfg.name, "components": comp, "sgn_total_s": s.total, "geo_total_s": g.total,
+                "added_s": extra, "added_ratio": extra / g.total, "peak_rss_mb": rss,
+            })
+        );
+    } else {
+        println!("components of {} on the demo pair (random weights, median of {}):", cfg.name, runs.max(1));
+        for (k, v) in rows {
+            println!("  {k:<14} {:8.1} ms", v * 1e3);
+        }
+        println!(
+            "  total SGN {:.3} s, GEO {:.3} s: AUG+HOTR+HSE add {:.0}%",
+            s.total,
+            g.total,
+            100.0 * extra / g.total
+        );
+        if let Some(r) = rss {
+            println!("  peak RSS {r:.0} MB");
+        }
+    }
     Ok(())
 }

@@ -44,6 +44,9 @@ enum Command {
         /// Print a JSON object with `total_s`, `stages` and `peak_rss_mb`.
         #[arg(long)]
         json: bool,
+        /// SGN mode: per-component times (AUG, HOTR, HSE, attention, decoder) against GEO mode.
+        #[arg(long)]
+        components: bool,
     },
     /// Register SRC onto TGT: prints the 4×4 transform mapping SRC into TGT's frame.
     Register(register_cmd::RegisterArgs),
@@ -55,6 +58,15 @@ enum Command {
         /// Model configuration whose pyramid is calibrated.
         #[arg(long, default_value = "3dmatch")]
         config: String,
+    },
+    /// Write a freshly initialised model (training from scratch, benchmarks) as a checkpoint.
+    Init {
+        #[arg(long, default_value = "3dmatch")]
+        config: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 7351)]
+        seed: u64,
     },
     /// Evaluate on a benchmark or on pairs folders.
     Eval,
@@ -116,9 +128,21 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Bench { what: Some(BenchWhat::Prep { pair, runs, json }), .. } => {
             bench::prep(pair.as_deref(), runs, json)
         }
-        Command::Bench { what: None, config, runs, json } => bench::network(&config, runs, json),
+        Command::Bench { what: None, config, runs, json, components: false } => bench::network(&config, runs, json),
+        Command::Bench { what: None, config, runs, json, components: true } => {
+            let config = if config == "3dmatch" { "sgnet-3dmatch".to_string() } else { config };
+            bench::components(&config, runs, json)
+        }
         Command::Register(args) => register_cmd::run(args),
         Command::Calibrate { pairs, config } => bench::calibrate(&pairs, &config),
+        Command::Init { config, out, seed } => {
+            let cfg = sgnet_model::config::ModelConfig::load(&config)?;
+            let device = burn::prelude::Device::flex();
+            device.seed(seed);
+            sgnet_model::geotr::GeoTransformer::new(&cfg, &device).save(&cfg, &out)?;
+            println!("{}: {} (random initialisation, seed {seed})", out.display(), cfg.name);
+            Ok(())
+        }
         Command::Eval => Err(CliError::NotAvailable("eval")),
         Command::Train => Err(CliError::NotAvailable("train")),
         Command::Demo => Err(CliError::NotAvailable("demo")),

@@ -18,13 +18,25 @@ pub enum PipelineError {
          (is the cloud in the model's units? try a smaller voxel or a config with fewer stages)"
     )]
     TooFewSuperpoints { cloud: &'static str, nodes: usize, needed: usize },
+    #[error(
+        "the {cloud} cloud has {nodes} superpoints (more than {max}: the N²·d geometric embedding would not \
+         fit in memory); use --scale auto or a smaller --scale, or crop the cloud"
+    )]
+    TooManySuperpoints { cloud: &'static str, nodes: usize, max: usize },
 }
+
+/// Above this many superpoints per cloud the pairwise embedding (N²·d floats) gets too large.
+pub const MAX_SUPERPOINTS: usize = 4000;
 
 /// Seconds per stage (SPEC §6.6 order).
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct Timings {
     pub preprocess: f64,
     pub backbone: f64,
+    pub decoder: f64,
+    pub aug: f64,
+    pub hse: f64,
+    pub hotr: f64,
     pub geometric_embedding: f64,
     pub attention: f64,
     pub matching: f64,
@@ -45,6 +57,55 @@ pub struct Registration {
     /// Fraction of the dense correspondences that the final transform explains (0..1).
     pub confidence: f64,
     pub timings: Timings,
+}
+
+/// Superpoint counts per cloud that the models were trained with (3DMatch fragments give
+/// 300–700 at 20 cm; KITTI sweeps a few hundred at 4.8 m).
+pub const SUPERPOINT_RANGE: (usize, usize) = (100, 1500);
+/// The count [`choose_scale`] aims at when a cloud is outside that range.
+pub const SUPERPOINT_TARGET: usize = 400;
+
+fn superpoints_at(points: &[[f32; 3]], sp_voxel: f64, scale: f64) -> usize {
+    sgnet_geom::grid_subsample(points, (sp_voxel / scale) as f32, sgnet_geom::VoxelOrder::Sorted).len()
+}
+
+/// The factor α by which both clouds are multiplied so that they reach the model at its trained
+/// scale: 1 when the larger cloud's superpoint count is already in [`SUPERPOINT_RANGE`] (3DMatch
+/// fragments for the 3DMatch models, sweeps for KITTI), else the α (log-bisection) that brings it
+/// to [`SUPERPOINT_TARGET`] — objects in millimetres grow, long-range LiDAR shrinks. The transform
+/// found in scaled coordinates maps back exactly: R unchanged, t / α.
+pub fn choose_scale(ref_: &[[f32; 3]], src: &[[f32; 3]], cfg: &ModelConfig) -> f64 {
+    let sp = cfg.backbone.init_voxel_size * (1u64 << (cfg.backbone.num_stages - 1)) as f64;
+    let count = |a: f64| superpoints_at(ref_, sp, a).max(superpoints_at(src, sp, a));
+    // a sparse cloud cannot have more superpoints than ~1/40 of its points (3DMatch: ~1/47)
+    let n_min = ref_.len().min(src.len());
+    let target = SUPERPOINT_TARGET.min((n_min / 40).max(8));
+    let low = SUPERPOINT_RANGE.0.min(target);
+    let n1 = count(1.0);
+    if (low..=SUPERPOINT_RANGE.1).contains(&n1) {
+        return 1.0;
+    }
+    let (mut lo, mut hi) = if n1 < low { (0.0f64, 12.0f64) } else { (-12.0f64, 0.0f64) };
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if count(mid.exp2()) < target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    hi.exp2()
+}
+
+/// Multiplies coordinates by `scale`.
+pub fn scale_points(points: &[[f32; 3]], scale: f64) -> Vec<[f32; 3]> {
+    if scale == 1.0 {
+        return points.to_vec();
+    }
+    points
+        .iter()
+        .map(|p| [(p[0] as f64 * scale) as f32, (p[1] as f64 * scale) as f32, (p[2] as f64 * scale) as f32])
+        .collect()
 }
 
 /// Share of points a v₀ grid may merge before a cloud counts as denser than the model's input.
@@ -90,8 +151,11 @@ pub fn register(
     let s = cfg.backbone.num_stages;
     for (c, name) in [(0, "ref"), (1, "src")] {
         let nodes = pyramid.lengths[s - 1][c];
-        if nodes < 2 {
-            return Err(PipelineError::TooFewSuperpoints { cloud: name, nodes, needed: 2 });
+        if nodes < 1 {
+            return Err(PipelineError::TooFewSuperpoints { cloud: name, nodes, needed: 1 });
+        }
+        if nodes > MAX_SUPERPOINTS {
+            return Err(PipelineError::TooManySuperpoints { cloud: name, nodes, max: MAX_SUPERPOINTS });
         }
     }
     let [nr_f, ns_f] = pyramid.lengths[1];
@@ -139,6 +203,10 @@ pub fn register(
         timings: Timings {
             preprocess,
             backbone: tm.backbone,
+            decoder: tm.decoder,
+            aug: tm.aug,
+            hse: tm.hse,
+            hotr: tm.hotr,
             geometric_embedding: tm.geometric_embedding,
             attention: tm.attention,
             matching: tm.matching,

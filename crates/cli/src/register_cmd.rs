@@ -31,6 +31,10 @@ pub struct RegisterArgs {
     /// Skip points with NaN/inf coordinates instead of failing.
     #[arg(long)]
     pub drop_invalid: bool,
+    /// Scale applied to both clouds before registration: `auto` (bring them to the model's trained
+    /// superpoint density; 1 for data like the training data) or a factor.
+    #[arg(long, default_value = "auto")]
+    pub scale: String,
     /// Compute backend: flex (CPU), or wgpu / cuda / tch when compiled in.
     #[arg(long, default_value = "flex")]
     pub backend: String,
@@ -49,9 +53,18 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     let device = sgnet::device::device(&a.backend).map_err(CliError::Usage)?;
     let model = GeoTransformer::load(&cfg, &weights, &device)?;
     let v0 = cfg.backbone.init_voxel_size;
-    let src_in = sgnet::prepare_cloud(&src.points, v0);
-    let tgt_in = sgnet::prepare_cloud(&tgt.points, v0);
-    let r = sgnet::register(&model, &cfg, &tgt_in, &src_in, &device)?;
+    let scale = match a.scale.as_str() {
+        "auto" => sgnet::pipeline::choose_scale(&tgt.points, &src.points, &cfg),
+        s => s
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite() && *x > 0.0)
+            .ok_or_else(|| CliError::Usage(format!("--scale {s:?}: expected `auto` or a positive number")))?,
+    };
+    let src_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(&src.points, scale), v0);
+    let tgt_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(&tgt.points, scale), v0);
+    let mut r = sgnet::register(&model, &cfg, &tgt_in, &src_in, &device)?;
+    r.transform.translation /= scale;
     let m = r.transform.to_rows();
     if let Some(out) = &a.out {
         let fmt =
@@ -68,6 +81,7 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
             "num_superpoint_correspondences": r.num_superpoint_correspondences,
             "confidence": r.confidence,
             "time_s": r.timings.total,
+            "scale": scale,
             "timings": r.timings,
             "input_points": { "src": src_in.len(), "tgt": tgt_in.len() },
         });
@@ -83,6 +97,9 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
             r.num_superpoint_correspondences
         );
         println!("confidence       {:.3}", r.confidence);
+        if scale != 1.0 {
+            println!("scale            {scale:.4} (clouds multiplied before registration; --scale to override)");
+        }
         println!("time             {:.2} s", r.timings.total);
     }
     Ok(())

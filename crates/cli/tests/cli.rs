@@ -201,3 +201,44 @@ fn calibrate_on_3dmatch_pairs_finds_the_released_limits() {
     assert_eq!(&limits[..3], &[38, 36, 36], "{out}");
     assert!((limits[3] - 38).abs() <= 3, "{out}");
 }
+
+/// `sgnet register --config sgnet-3dmatch` (random weights: random poses are expected) runs on
+/// every pair of shared/data/pairs, objects and LiDAR included (auto scale).
+#[test]
+fn sgnet_register_runs_on_all_six_pairs() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let dir = std::env::temp_dir().join(format!("sgnet-six-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let w = dir.join("sgnet-3dmatch-random.bpk");
+    let (code, _, err) = sgnet(&["init", "--config", "sgnet-3dmatch", "--out", w.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let mut pairs: Vec<_> = std::fs::read_dir(s.join("data/pairs")).unwrap().map(|e| e.unwrap().path()).collect();
+    pairs.sort();
+    assert_eq!(pairs.len(), 6);
+    for p in pairs {
+        let (src, tgt) = (p.join("src_xyz.ply"), p.join("tgt_xyz.ply"));
+        let args = [
+            "register",
+            src.to_str().unwrap(),
+            tgt.to_str().unwrap(),
+            "--weights",
+            w.to_str().unwrap(),
+            "--config",
+            "sgnet-3dmatch",
+            "--json",
+        ];
+        let (code, out, err) = sgnet(&args);
+        assert_eq!(code, 0, "{}: {err}", p.display());
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        let t: [[f64; 4]; 4] = serde_json::from_value(v["transform"].clone()).unwrap();
+        assert!(t.iter().flatten().all(|x| x.is_finite()), "{}", p.display());
+        eprintln!(
+            "{}: scale {} corr {} time {:.1} s",
+            p.file_name().unwrap().to_string_lossy(),
+            v["scale"],
+            v["num_correspondences"],
+            v["time_s"].as_f64().unwrap()
+        );
+    }
+    let _ = std::fs::remove_file(&w);
+}

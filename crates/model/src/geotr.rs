@@ -31,7 +31,9 @@ pub struct GeoTransformer {
 /// Wall time of each stage of one forward pass (seconds).
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct StageTimes {
+    /// Encoder (the KPConv decoder is `decoder`).
     pub backbone: f64,
+    pub decoder: f64,
     pub aug: f64,
     pub hse: f64,
     pub hotr: f64,
@@ -245,7 +247,7 @@ impl GeoTransformer {
         });
         let (feats_f, decoders) = self.backbone.decode(coarse, &stages, &bt, first_up);
         let _ = to_vec(feats_f.clone().slice([0..1, 0..1]));
-        times.backbone += t.elapsed().as_secs_f64();
+        times.decoder = t.elapsed().as_secs_f64();
         let bb = BackboneOutput { feats_c, feats_f, encoder1_1: e11, stages, decoders };
 
         let t = Instant::now();

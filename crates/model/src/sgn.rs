@@ -3,7 +3,7 @@
 //! feature fusion. Each is a switch; with all three off the model is GeoTransformer exactly.
 
 use crate::nn::{float_tensor, int_tensor, to_vec};
-use crate::transformer::{SinusoidalEmbedding, TransformerLayer};
+use crate::transformer::{Positional, SinusoidalEmbedding, TransformerLayer};
 use burn::module::Param;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
@@ -360,6 +360,9 @@ pub fn triangle_angles(x: &[[f32; 3]], anchors: &[u32], kk: usize) -> Vec<f32> {
         .collect()
 }
 
+/// One (i, j) of a triangle embedding: channel maxima and the winning (table row, weight).
+type MaxRow = (Vec<f32>, Vec<(u32, f32)>);
+
 /// Table step of the angle embedding (degrees, SPEC §12.6).
 pub const ANGLE_STEP_DEG: f32 = 0.1;
 
@@ -430,30 +433,29 @@ impl HighOrderTransformer {
                 (lo, u - lo as f32)
             };
             // per (i, j, channel): the value of the max, and (row, weight) of the winning anchor
-            let mut val = vec![f32::NEG_INFINITY; n * n * d];
-            let mut arg: Vec<(u32, f32)> = if grad { vec![(0, 0.0); n * n * d] } else { Vec::new() };
-            let chunks: Vec<(usize, &mut [f32])> = val.chunks_mut(d).enumerate().collect();
-            let args: Vec<&mut [(u32, f32)]> = if grad { arg.chunks_mut(d).collect() } else { Vec::new() };
-            let mut work: Vec<(usize, &mut [f32], Option<&mut [(u32, f32)]>)> = Vec::with_capacity(chunks.len());
-            let mut args = args.into_iter();
-            for (ij, v) in chunks {
-                work.push((ij, v, if grad { args.next() } else { None }));
-            }
-            work.into_par_iter().for_each(|(ij, v, mut a)| {
-                for s in 0..kk {
-                    let (lo, w) = lookup(angles[(ij * kk + s) * 3 + t]);
-                    let (r0, r1) = (&host[lo * d..(lo + 1) * d], &host[(lo + 1) * d..(lo + 2) * d]);
-                    for c in 0..d {
-                        let e = r0[c] + (r1[c] - r0[c]) * w;
-                        if e > v[c] {
-                            v[c] = e;
-                            if let Some(a) = a.as_deref_mut() {
-                                a[c] = (lo as u32, w);
+            let per: Vec<MaxRow> = (0..n * n)
+                .into_par_iter()
+                .map(|ij| {
+                    let mut v = vec![f32::NEG_INFINITY; d];
+                    let mut a = vec![(0u32, 0f32); if grad { d } else { 0 }];
+                    for s in 0..kk {
+                        let (lo, w) = lookup(angles[(ij * kk + s) * 3 + t]);
+                        let (r0, r1) = (&host[lo * d..(lo + 1) * d], &host[(lo + 1) * d..(lo + 2) * d]);
+                        for c in 0..d {
+                            let e = r0[c] + (r1[c] - r0[c]) * w;
+                            if e > v[c] {
+                                v[c] = e;
+                                if grad {
+                                    a[c] = (lo as u32, w);
+                                }
                             }
                         }
                     }
-                }
-            });
+                    (v, a)
+                })
+                .collect();
+            let mut val: Vec<f32> = per.iter().flat_map(|p| p.0.iter().copied()).collect();
+            let arg: Vec<(u32, f32)> = per.into_iter().flat_map(|p| p.1).collect();
             if kk == 0 {
                 val.iter_mut().for_each(|v| *v = 0.0);
             }
@@ -474,6 +476,79 @@ impl HighOrderTransformer {
         TriangleEmbeddings { g }
     }
 
+    /// Inference form of the positional inputs: Σ_k g^src_k, Σ_k g^ref_k and cat_k[(g^src_k −
+    /// g^ref_k)/σ_h], built on the host directly in the transposed (N, e, N) layout, one query row
+    /// at a time (peak memory: the three outputs).
+    pub fn positional_inputs_host(
+        &self,
+        p: &[[f32; 3]],
+        q: &[[f32; 3]],
+        anchors: &[u32],
+        kk: usize,
+        device: &Device,
+    ) -> [Tensor<3>; 3] {
+        let n = p.len();
+        let ap = triangle_angles(p, anchors, kk);
+        let aq = triangle_angles(q, anchors, kk);
+        let rows = (180.0 / ANGLE_STEP_DEG).round() as usize + 2;
+        let scale = (1.0 / self.sigma_a) as f32;
+        let grid: Vec<f32> = (0..rows).map(|b| b as f32 * ANGLE_STEP_DEG * scale).collect();
+        let emb = self.embedding.forward(float_tensor(grid, [rows], device));
+        let tables: Vec<Vec<f32>> = (0..3).map(|t| to_vec(self.angle_proj[t].forward(emb.clone()))).collect();
+        let d = tables[0].len() / rows;
+        let inv_h = (1.0 / self.sigma_h) as f32;
+        let mut gs = vec![0f32; n * d * n];
+        let mut gr = vec![0f32; n * d * n];
+        let mut dl = vec![0f32; n * 3 * d * n];
+        let lookup = |theta: f32| {
+            let u = theta / ANGLE_STEP_DEG;
+            let lo = (u.floor() as usize).min(rows - 2);
+            (lo, u - lo as f32)
+        };
+        // g_t(i, j, ·) of one cloud into `v` (d), max over the anchors of query i
+        let embed_row = |angles: &[f32], ij: usize, t: usize, v: &mut [f32]| {
+            let tab = &tables[t];
+            if kk == 0 {
+                v.fill(0.0);
+                return;
+            }
+            v.fill(f32::NEG_INFINITY);
+            for s in 0..kk {
+                let (lo, w) = lookup(angles[(ij * kk + s) * 3 + t]);
+                let (r0, r1) = (&tab[lo * d..(lo + 1) * d], &tab[(lo + 1) * d..(lo + 2) * d]);
+                for ((vc, &x0), &x1) in v.iter_mut().zip(r0).zip(r1) {
+                    *vc = vc.max(x0 + (x1 - x0) * w);
+                }
+            }
+        };
+        gs.par_chunks_mut(d * n)
+            .zip(gr.par_chunks_mut(d * n))
+            .zip(dl.par_chunks_mut(3 * d * n))
+            .enumerate()
+            .for_each_init(
+                || (vec![0f32; d], vec![0f32; d]),
+                |(vs, vr), (i, ((gs_i, gr_i), dl_i))| {
+                    for j in 0..n {
+                        let ij = i * n + j;
+                        for t in 0..3 {
+                            embed_row(&ap, ij, t, vs);
+                            embed_row(&aq, ij, t, vr);
+                            for c in 0..d {
+                                gs_i[c * n + j] += vs[c];
+                                gr_i[c * n + j] += vr[c];
+                                dl_i[(t * d + c) * n + j] = (vs[c] - vr[c]) * inv_h;
+                            }
+                        }
+                    }
+                },
+            );
+        [
+            float_tensor(gs, [n, d, n], device),
+            float_tensor(gr, [n, d, n], device),
+            float_tensor(dl, [n, 3 * d, n], device),
+        ]
+    }
+
     /// Tokens = candidate correspondences (ref node r_m, src node s_m) with features H (before L2
     /// normalisation) → F_o of the ref and src side, (N_c, d_t) each.
     pub fn forward(
@@ -490,27 +565,44 @@ impl HighOrderTransformer {
         let q: Vec<[f32; 3]> = ref_idx.iter().map(|&r| ref_nodes[r as usize]).collect();
         let p: Vec<[f32; 3]> = src_idx.iter().map(|&s| src_nodes[s as usize]).collect();
         let (anchors, kk) = farthest_anchors(&p, &q, self.k);
-        let gs = self.triangle_embeddings(&p, &anchors, kk, &device);
-        let gr = self.triangle_embeddings(&q, &anchors, kk, &device);
         let d = self.in_proj.weight.dims()[1];
-        let shape = |t: Tensor<2>| t.reshape([n, n, d]);
-        let self_src = shape(self.l_self.forward(gs.g[0].clone() + gs.g[1].clone() + gs.g[2].clone()));
-        let self_ref = shape(self.l_self.forward(gr.g[0].clone() + gr.g[1].clone() + gr.g[2].clone()));
-        let sh = self.sigma_h;
-        let delta: Vec<Tensor<2>> = (0..3).map(|k| (gs.g[k].clone() - gr.g[k].clone()) / sh).collect();
-        let cat = Tensor::cat(delta, 1);
-        let cross_src = shape(self.l_cross.forward(cat.clone()));
-        let cross_ref = shape(self.l_cross.forward(-cat));
+        // L_self and L_cross are folded into each layer's proj_p (Positional::pre), so the
+        // (N_c², d) projections ḡ are never formed (SPEC §12.6 complexity note).
+        let [g_src, g_ref, delta] = if device.is_autodiff() {
+            let gs = self.triangle_embeddings(&p, &anchors, kk, &device);
+            let gr = self.triangle_embeddings(&q, &anchors, kk, &device);
+            let tr = |t: Tensor<2>, e: usize| t.reshape([n, n, e]).swap_dims(1, 2);
+            let sh = self.sigma_h;
+            let delta: Vec<Tensor<2>> = (0..3).map(|k| (gs.g[k].clone() - gr.g[k].clone()) / sh).collect();
+            [
+                tr(gs.g[0].clone() + gs.g[1].clone() + gs.g[2].clone(), d),
+                tr(gr.g[0].clone() + gr.g[1].clone() + gr.g[2].clone(), d),
+                tr(Tensor::cat(delta, 1), 3 * d),
+            ]
+        } else {
+            self.positional_inputs_host(&p, &q, &anchors, kk, &device)
+        };
+        let lin = |l: &Linear| {
+            (
+                l.weight.val(),
+                l.bias.as_ref().map(|b| b.val()).unwrap_or_else(|| Tensor::zeros([l.weight.dims()[1]], &device)),
+            )
+        };
+        let (ws, bs) = lin(&self.l_self);
+        let (wc, bc) = lin(&self.l_cross);
+        let pos =
+            |xt: Tensor<3>, w: &Tensor<2>, b: &Tensor<1>| Some(Positional { xt, pre: Some((w.clone(), b.clone())) });
         let ix = |v: &[u32]| int_tensor(v.iter().map(|&x| x as i64).collect(), [v.len()], &device);
         let mut xs = self.in_proj.forward(src_h.select(0, ix(src_idx)));
         let mut xr = self.in_proj.forward(ref_h.select(0, ix(ref_idx)));
         for (l, layer) in self.layers.iter().enumerate() {
             if l % 2 == 0 {
-                xs = layer.forward(xs.clone(), xs, Some(self_src.clone()));
-                xr = layer.forward(xr.clone(), xr, Some(self_ref.clone()));
+                xs = layer.forward_positional(xs.clone(), xs, pos(g_src.clone(), &ws, &bs));
+                xr = layer.forward_positional(xr.clone(), xr, pos(g_ref.clone(), &ws, &bs));
             } else {
-                xr = layer.forward(xr, xs.clone(), Some(cross_ref.clone()));
-                xs = layer.forward(xs, xr.clone(), Some(cross_src.clone()));
+                // ref queries see −Δ: L_cross(−Δ) = −Δ·W + b
+                xr = layer.forward_positional(xr, xs.clone(), pos(delta.clone(), &(-wc.clone()), &bc));
+                xs = layer.forward_positional(xs, xr.clone(), pos(delta.clone(), &wc, &bc));
             }
         }
         (self.out_proj.forward(xr), self.out_proj.forward(xs))

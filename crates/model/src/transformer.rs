@@ -236,9 +236,28 @@ pub struct MultiHeadAttention {
     num_heads: usize,
 }
 
+/// A positional input of an attention layer: raw features, stored transposed as Xᵀ (N, e, M), and
+/// an optional affine map (W (e, d_pos), b) applied before the layer's `proj_p` (HOTR's L_self /
+/// L_cross, SPEC §12.6). Transposed once so every layer multiplies without a copy.
+pub struct Positional {
+    pub xt: Tensor<3>,
+    pub pre: Option<(Tensor<2>, Tensor<1>)>,
+}
+
+impl Positional {
+    /// From X (N, M, e).
+    pub fn plain(x: Tensor<3>) -> Self {
+        Positional { xt: x.swap_dims(1, 2), pre: None }
+    }
+}
+
 impl MultiHeadAttention {
     /// x_q (N, d), x_kv (M, d), pos (N, M, d) → (N, d)
     pub fn forward(&self, x_q: Tensor<2>, x_kv: Tensor<2>, pos: Option<Tensor<3>>) -> Tensor<2> {
+        self.forward_positional(x_q, x_kv, pos.map(Positional::plain))
+    }
+
+    pub fn forward_positional(&self, x_q: Tensor<2>, x_kv: Tensor<2>, pos: Option<Positional>) -> Tensor<2> {
         let [n, d] = x_q.dims();
         let [m, _] = x_kv.dims();
         let h = self.num_heads;
@@ -249,15 +268,26 @@ impl MultiHeadAttention {
         let v = heads(self.proj_v.forward(x_kv), m);
         let mut scores = q.clone().matmul(k.swap_dims(1, 2)); // (H, N, M)
         if let (Some(pp), Some(pos)) = (&self.proj_p, pos) {
-            // q_h·(W_p r + b_p)_h = (W_p,hᵀ q_h)·r + q_h·b_p,h: never materialise W_p r (N, M, d)
-            let wp = pp.weight.val(); // (d_in, d_out), y = x·W
+            // q_h·(W_p r + b_p)_h = (W_p,hᵀ q_h)·r + q_h·b_p,h: never materialise W_p r (N, M, d).
+            // With a pre-map r = X·W₀ + b₀ the product W₀·W_p is folded the same way.
+            let mut wp = pp.weight.val(); // (d_in, d_out), y = x·W
+            let mut bp = pp.bias.as_ref().map(|b| b.val());
+            if let Some((w0, b0)) = pos.pre {
+                let [_, dout] = wp.dims();
+                let shift = b0.unsqueeze_dim::<2>(0).matmul(wp.clone()).reshape([dout]);
+                bp = Some(match bp {
+                    Some(b) => b + shift,
+                    None => shift,
+                });
+                wp = w0.matmul(wp);
+            }
             let [dr, _] = wp.dims();
             let wh = wp.reshape([dr, h, c]).swap_dims(0, 1); // (H, d_in, c)
             let qt = q.clone().matmul(wh.swap_dims(1, 2)); // (H, N, d_in)
-            let sp = qt.swap_dims(0, 1).matmul(pos.swap_dims(1, 2)); // (N, H, d_in)·(N, d_in, M) → (N, H, M)
+            let sp = qt.swap_dims(0, 1).matmul(pos.xt); // (N, H, d_in)·(N, d_in, M) → (N, H, M)
             let mut sp = sp.swap_dims(0, 1); // (H, N, M)
-            if let Some(bp) = &pp.bias {
-                let qb = (q.clone() * bp.val().reshape([h, 1, c])).sum_dim(2); // (H, N, 1)
+            if let Some(bp) = bp {
+                let qb = (q.clone() * bp.reshape([h, 1, c])).sum_dim(2); // (H, N, 1)
                 sp = sp + qb;
             }
             scores = scores + sp;
@@ -312,7 +342,11 @@ impl TransformerLayer {
     }
 
     pub fn forward(&self, x: Tensor<2>, memory: Tensor<2>, pos: Option<Tensor<3>>) -> Tensor<2> {
-        let hdn = self.attention.attention.forward(x.clone(), memory, pos);
+        self.forward_positional(x, memory, pos.map(Positional::plain))
+    }
+
+    pub fn forward_positional(&self, x: Tensor<2>, memory: Tensor<2>, pos: Option<Positional>) -> Tensor<2> {
+        let hdn = self.attention.attention.forward_positional(x.clone(), memory, pos);
         let y = self.attention.norm.forward(self.attention.linear.forward(hdn) + x);
         let z = self.output.squeeze.forward(relu(self.output.expand.forward(y.clone())));
         self.output.norm.forward(y + z)
