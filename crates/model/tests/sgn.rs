@@ -9,7 +9,10 @@ use sgnet_model::geotr::GeoTransformer;
 use sgnet_model::nn::to_vec;
 use sgnet_model::sgn::{farthest_anchors, HighOrderTransformer, HotrConfig};
 
-fn demo() -> Option<(Vec<[f32; 3]>, Vec<[f32; 3]>, std::path::PathBuf)> {
+/// (ref points, src points, shared dir)
+type Demo = (Vec<[f32; 3]>, Vec<[f32; 3]>, std::path::PathBuf);
+
+fn demo() -> Option<Demo> {
     let s = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR"))?;
     let pair = s.join("data/pairs/3dm_kitchen_6to0_geotr");
     let r = sgnet_io::read_point_cloud(pair.join("ref.npy")).unwrap().points;
