@@ -163,3 +163,40 @@ fn sgn_mode_runs_end_to_end() {
     assert!(to_vec(out.matching_scores).iter().all(|x| x.is_finite()));
     eprintln!("{:?}", out.times);
 }
+
+/// The fused host form of HOTR's positional inputs (inference) equals the graph form (training).
+#[test]
+fn hotr_host_and_graph_positional_inputs_agree() {
+    let device = Device::flex();
+    device.seed(9);
+    let cfg = HotrConfig { k: 6, dim: 16, out_dim: 16, blocks: 2, sigma_h: 0.5, ..Default::default() };
+    let ho = HighOrderTransformer::new(&cfg, 16, &device);
+    let p: Vec<[f32; 3]> = (0..12)
+        .map(|i| {
+            let t = i as f32;
+            [t.sin(), (t * 0.7).cos(), t * 0.1]
+        })
+        .collect();
+    let q: Vec<[f32; 3]> = (0..12)
+        .map(|i| {
+            let t = i as f32;
+            [t.cos() + 2.0, (t * 0.3).sin(), -t * 0.2]
+        })
+        .collect();
+    let (anchors, kk) = farthest_anchors(&p, &q, 6);
+    let [gs, gr, dl] = ho.positional_inputs_host(&p, &q, &anchors, kk, &device);
+    let es = ho.triangle_embeddings(&p, &anchors, kk, &device);
+    let er = ho.triangle_embeddings(&q, &anchors, kk, &device);
+    let n = p.len();
+    let t = |x: Tensor<2>, e: usize| to_vec(x.reshape([n, n, e]).swap_dims(1, 2));
+    let sum = |g: &[Tensor<2>]| g[0].clone() + g[1].clone() + g[2].clone();
+    let delta = Tensor::cat((0..3).map(|k| (es.g[k].clone() - er.g[k].clone()) / 0.5).collect::<Vec<_>>(), 1);
+    for (name, a, b) in [
+        ("g_src", to_vec(gs), t(sum(&es.g), 16)),
+        ("g_ref", to_vec(gr), t(sum(&er.g), 16)),
+        ("delta", to_vec(dl), t(delta, 48)),
+    ] {
+        let e = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        assert!(e <= 1e-5, "{name}: {e}");
+    }
+}
