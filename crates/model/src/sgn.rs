@@ -526,18 +526,32 @@ impl HighOrderTransformer {
             .zip(dl.par_chunks_mut(3 * d * n))
             .enumerate()
             .for_each_init(
-                || (vec![0f32; d], vec![0f32; d]),
-                |(vs, vr), (i, ((gs_i, gr_i), dl_i))| {
+                || (vec![0f32; d], vec![0f32; d], vec![0f32; n * d], vec![0f32; n * d], vec![0f32; n * 3 * d]),
+                |(vs, vr, ls, lr, ld), (i, ((gs_i, gr_i), dl_i))| {
+                    // row-major (j, channel) first; one transpose per query row at the end
+                    ls.fill(0.0);
+                    lr.fill(0.0);
                     for j in 0..n {
                         let ij = i * n + j;
                         for t in 0..3 {
                             embed_row(&ap, ij, t, vs);
                             embed_row(&aq, ij, t, vr);
+                            let (s_row, r_row) = (&mut ls[j * d..(j + 1) * d], &mut lr[j * d..(j + 1) * d]);
+                            let d_row = &mut ld[(j * 3 + t) * d..(j * 3 + t + 1) * d];
                             for c in 0..d {
-                                gs_i[c * n + j] += vs[c];
-                                gr_i[c * n + j] += vr[c];
-                                dl_i[(t * d + c) * n + j] = (vs[c] - vr[c]) * inv_h;
+                                s_row[c] += vs[c];
+                                r_row[c] += vr[c];
+                                d_row[c] = (vs[c] - vr[c]) * inv_h;
                             }
+                        }
+                    }
+                    for j in 0..n {
+                        for c in 0..d {
+                            gs_i[c * n + j] = ls[j * d + c];
+                            gr_i[c * n + j] = lr[j * d + c];
+                        }
+                        for e in 0..3 * d {
+                            dl_i[e * n + j] = ld[j * 3 * d + e];
                         }
                     }
                 },

@@ -269,25 +269,25 @@ impl MultiHeadAttention {
         let mut scores = q.clone().matmul(k.swap_dims(1, 2)); // (H, N, M)
         if let (Some(pp), Some(pos)) = (&self.proj_p, pos) {
             // q_h·(W_p r + b_p)_h = (W_p,hᵀ q_h)·r + q_h·b_p,h: never materialise W_p r (N, M, d).
-            // With a pre-map r = X·W₀ + b₀ the product W₀·W_p is folded the same way.
-            let mut wp = pp.weight.val(); // (d_in, d_out), y = x·W
-            let mut bp = pp.bias.as_ref().map(|b| b.val());
+            // With a pre-map r = X·W₀ + b₀ the query is carried through W₀ too (cheaper than W₀·W_p).
+            let wp = pp.weight.val(); // (d_in, d_out), y = x·W
+            let [dr, _] = wp.dims();
+            let wh = wp.reshape([dr, h, c]).swap_dims(0, 1); // (H, d_in, c)
+            let mut qt = q.clone().matmul(wh.swap_dims(1, 2)); // (H, N, d_in)
+            let mut qb: Option<Tensor<3>> =
+                pp.bias.as_ref().map(|bp| (q.clone() * bp.val().reshape([h, 1, c])).sum_dim(2));
             if let Some((w0, b0)) = pos.pre {
-                let [_, dout] = wp.dims();
-                let shift = b0.unsqueeze_dim::<2>(0).matmul(wp.clone()).reshape([dout]);
-                bp = Some(match bp {
+                let [e, _] = w0.dims();
+                let shift = (qt.clone() * b0.reshape([1, 1, dr])).sum_dim(2); // (H, N, 1)
+                qb = Some(match qb {
                     Some(b) => b + shift,
                     None => shift,
                 });
-                wp = w0.matmul(wp);
+                qt = qt.reshape([h * n, dr]).matmul(w0.transpose()).reshape([h, n, e]);
             }
-            let [dr, _] = wp.dims();
-            let wh = wp.reshape([dr, h, c]).swap_dims(0, 1); // (H, d_in, c)
-            let qt = q.clone().matmul(wh.swap_dims(1, 2)); // (H, N, d_in)
-            let sp = qt.swap_dims(0, 1).matmul(pos.xt); // (N, H, d_in)·(N, d_in, M) → (N, H, M)
+            let sp = qt.swap_dims(0, 1).matmul(pos.xt); // (N, H, e)·(N, e, M) → (N, H, M)
             let mut sp = sp.swap_dims(0, 1); // (H, N, M)
-            if let Some(bp) = bp {
-                let qb = (q.clone() * bp.reshape([h, 1, c])).sum_dim(2); // (H, N, 1)
+            if let Some(qb) = qb {
                 sp = sp + qb;
             }
             scores = scores + sp;
