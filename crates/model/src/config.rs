@@ -276,3 +276,35 @@ impl ModelConfig {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_builtin_config_loads_and_validates() {
+        for (name, _) in BUILTIN {
+            let c = ModelConfig::load(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(&c.name, name);
+        }
+        let k = ModelConfig::load("sgnet-kitti").unwrap();
+        assert_eq!((k.backbone.coarse_dim(), k.geotransformer.input_dim), (2048, 3072));
+        assert_eq!(k.matching.ground_truth_matching_radius, 0.3);
+    }
+
+    #[test]
+    fn partial_files_and_typos() {
+        let c = ModelConfig::from_toml(
+            "[backbone]\ninit_dim = 16\ngroup_norm = 8\n[geotransformer]\ninput_dim = 256\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.backbone.output_dim, 256, "unnamed keys keep the 3DMatch defaults");
+        let e = ModelConfig::from_toml("[backbone]\ninit_dimm = 16\n", "t").unwrap_err();
+        assert!(e.to_string().contains("init_dimm"), "{e}");
+        let e = ModelConfig::from_toml("neighbor_limits = [1, 2]\n", "t").unwrap_err();
+        assert!(e.to_string().contains("neighbor_limits"), "{e}");
+        let e = ModelConfig::from_toml("[sgn]\nuse_hse = true\n", "t").unwrap_err();
+        assert!(e.to_string().contains("sgn.hse.dim"), "{e}");
+    }
+}
