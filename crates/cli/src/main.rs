@@ -70,8 +70,35 @@ enum Command {
     },
     /// Evaluate on a benchmark or on pairs folders.
     Eval,
-    /// Train a model.
-    Train,
+    /// Train a model on pairs folders (src/tgt clouds + gt.txt), one pair per step (SPEC §13).
+    Train {
+        #[arg(long, default_value = "small")]
+        config: String,
+        /// A pairs folder or a tree of them.
+        #[arg(long, required = true)]
+        data: Vec<PathBuf>,
+        /// Run directory: model.bpk, optim.bpk, state.json, log.jsonl.
+        #[arg(long, default_value = "runs/train")]
+        out: PathBuf,
+        #[arg(long)]
+        max_iters: Option<usize>,
+        /// Continue the run in --out (model, optimizer, schedule and RNG state).
+        #[arg(long)]
+        resume: bool,
+        /// Start from these weights instead of a random initialisation.
+        #[arg(long)]
+        init: Option<PathBuf>,
+        #[arg(long, default_value_t = 1e-4)]
+        lr: f64,
+        /// Learning-rate decay steps in epochs (GeoTransformer: 1 for 3DMatch, 4 for KITTI).
+        #[arg(long, default_value_t = 1)]
+        decay_every: usize,
+        /// Train without rotation/noise augmentation.
+        #[arg(long)]
+        no_augment: bool,
+        #[arg(long, default_value_t = 7351)]
+        seed: u64,
+    },
     /// Register the bundled demo pair and show the result.
     Demo,
 }
@@ -106,6 +133,8 @@ pub enum CliError {
     Config(#[from] sgnet_model::config::ConfigError),
     #[error(transparent)]
     Weights(#[from] sgnet_model::weights::WeightsError),
+    #[error(transparent)]
+    Train(#[from] sgnet_train::trainer::TrainError),
     #[error("{0}")]
     Usage(String),
     #[error("`sgnet {0}` needs the network, which this build does not contain yet (see the README's status table)")]
@@ -144,7 +173,36 @@ fn run(cli: Cli) -> Result<(), CliError> {
             Ok(())
         }
         Command::Eval => Err(CliError::NotAvailable("eval")),
-        Command::Train => Err(CliError::NotAvailable("train")),
+        Command::Train { config, data, out, max_iters, resume, init, lr, decay_every, no_augment, seed } => {
+            let cfg = sgnet_model::config::ModelConfig::load(&config)?;
+            let mut samples = Vec::new();
+            for d in &data {
+                samples.extend(sgnet_train::trainer::find_pairs(d)?);
+            }
+            let tcfg = sgnet_train::trainer::TrainConfig {
+                lr,
+                decay_every_epochs: decay_every,
+                augment: !no_augment,
+                seed,
+                max_iters: max_iters.unwrap_or(samples.len()),
+                ..Default::default()
+            };
+            eprintln!(
+                "training {} on {} pairs for {} iterations → {}",
+                cfg.name,
+                samples.len(),
+                tcfg.max_iters,
+                out.display()
+            );
+            let log = sgnet_train::trainer::train(&cfg, &samples, &out, &tcfg, resume, init.as_deref())?;
+            if let Some(l) = log.last() {
+                println!(
+                    "iter {} epoch {} loss {:.4} (coarse {:.4}, fine {:.4}) lr {:.2e} {:.2} it/s",
+                    l.iter, l.epoch, l.loss, l.c_loss, l.f_loss, l.lr, l.it_per_s
+                );
+            }
+            Ok(())
+        }
         Command::Demo => Err(CliError::NotAvailable("demo")),
     }
 }

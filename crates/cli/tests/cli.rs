@@ -85,7 +85,7 @@ fn bench_prep_json_reports_total_and_steps() {
 
 #[test]
 fn commands_of_later_stages_say_so() {
-    let (code, _, err) = sgnet(&["train"]);
+    let (code, _, err) = sgnet(&["demo"]);
     assert_eq!(code, 3);
     assert!(err.contains("network"), "{err}");
 }

@@ -12,7 +12,7 @@ use crate::transformer::{GeometricTransformer, TransformerOutput};
 use crate::weights::{self, WeightsError, ALPHA_KEY};
 use burn::prelude::*;
 use burn::store::{BurnpackStore, ModuleSnapshot};
-use sgnet_geom::Pyramid;
+use sgnet_geom::{Pyramid, Rigid};
 use std::path::Path;
 use std::time::Instant;
 
@@ -50,6 +50,8 @@ pub struct GeoOutput {
     pub ref_partition: Partition,
     pub src_partition: Partition,
     pub node_corr: NodeCorrespondences,
+    /// Ground-truth node correspondences (training form only).
+    pub gt_corr: Option<crate::matching::GtNodeCorrespondences>,
     /// (B, K+1, K+1) log assignment with dustbins.
     pub matching_scores: Tensor<3>,
     /// (B·K) patch points and masks of the selected node pairs.
@@ -144,6 +146,30 @@ impl GeoTransformer {
     /// One pass on a collated pair (GEO mode, or SGN mode with the modules the config switches
     /// on; every step below is the identity for a module that is off). No ground truth is used.
     pub fn forward(&self, cfg: &ModelConfig, pyramid: &Pyramid, device: &Device) -> GeoOutput {
+        self.forward_with(cfg, pyramid, None, device)
+    }
+
+    /// Training form (SPEC §6.4, §12.10 A12): with the ground-truth pose, the patch pairs of the
+    /// fine part are GT node correspondences (overlap > `overlap_threshold`, at most `num_targets`,
+    /// drawn with `seed`) instead of the predicted ones; everything else is the inference path.
+    pub fn forward_train(
+        &self,
+        cfg: &ModelConfig,
+        pyramid: &Pyramid,
+        transform: &Rigid,
+        seed: u64,
+        device: &Device,
+    ) -> GeoOutput {
+        self.forward_with(cfg, pyramid, Some((transform, seed)), device)
+    }
+
+    fn forward_with(
+        &self,
+        cfg: &ModelConfig,
+        pyramid: &Pyramid,
+        train: Option<(&Rigid, u64)>,
+        device: &Device,
+    ) -> GeoOutput {
         let s = cfg.backbone.num_stages;
         let n0 = pyramid.points[0].len();
         let bt = BatchTensors::new(pyramid, device);
@@ -251,7 +277,45 @@ impl GeoTransformer {
         let bb = BackboneOutput { feats_c, feats_f, encoder1_1: e11, stages, decoders };
 
         let t = Instant::now();
-        let b = node_corr.ref_indices.len();
+        // GT targets (training only)
+        let gt = train.map(|(t, _)| {
+            crate::matching::gt_node_correspondences(
+                &ref_nodes,
+                &src_nodes,
+                &ref_partition,
+                &src_partition,
+                ref_f,
+                src_f,
+                t,
+                cfg.matching.ground_truth_matching_radius as f32,
+            )
+        });
+        let (pair_ref, pair_src) = match (&gt, train) {
+            (Some(g), Some((_, seed))) => {
+                let mut sel: Vec<usize> =
+                    (0..g.overlaps.len()).filter(|&i| g.overlaps[i] as f64 > cfg.matching.overlap_threshold).collect();
+                if sel.len() > cfg.matching.num_targets {
+                    // uniform sample without replacement (partial Fisher–Yates, splitmix64)
+                    let mut state = seed;
+                    for i in 0..cfg.matching.num_targets {
+                        state = state.wrapping_add(0x9E3779B97F4A7C15);
+                        let mut z = state;
+                        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
+                        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
+                        z ^= z >> 31;
+                        let j = i + (z % (sel.len() - i) as u64) as usize;
+                        sel.swap(i, j);
+                    }
+                    sel.truncate(cfg.matching.num_targets);
+                }
+                (
+                    sel.iter().map(|&i| g.ref_indices[i]).collect::<Vec<u32>>(),
+                    sel.iter().map(|&i| g.src_indices[i]).collect::<Vec<u32>>(),
+                )
+            }
+            _ => (node_corr.ref_indices.clone(), node_corr.src_indices.clone()),
+        };
+        let b = pair_ref.len();
         let gather = |p: &Partition, nodes: &[u32]| -> (Vec<u32>, Vec<bool>) {
             let mut idx = Vec::with_capacity(nodes.len() * k);
             let mut msk = Vec::with_capacity(nodes.len() * k);
@@ -261,8 +325,8 @@ impl GeoTransformer {
             }
             (idx, msk)
         };
-        let (ri, rm) = gather(&ref_partition, &node_corr.ref_indices);
-        let (si, sm) = gather(&src_partition, &node_corr.src_indices);
+        let (ri, rm) = gather(&ref_partition, &pair_ref);
+        let (si, sm) = gather(&src_partition, &pair_src);
         let pt = |pts: &[[f32; 3]], idx: &[u32]| {
             idx.iter().map(|&i| pts.get(i as usize).copied().unwrap_or([0.0; 3])).collect::<Vec<_>>()
         };
@@ -279,7 +343,11 @@ impl GeoTransformer {
 
         let t = Instant::now();
         let mask = |m: &[bool]| Tensor::<2, Bool>::from_data(TensorData::new(m.to_vec(), [b, k]), device);
-        let matching_scores = self.optimal_transport.forward(scores, mask(&rm), mask(&sm));
+        let matching_scores = if b == 0 {
+            Tensor::zeros([0, k + 1, k + 1], device)
+        } else {
+            self.optimal_transport.forward(scores, mask(&rm), mask(&sm))
+        };
         let _ = to_vec(matching_scores.clone().slice([0..1, 0..1, 0..1]));
         times.sinkhorn = t.elapsed().as_secs_f64();
         GeoOutput {
@@ -288,6 +356,7 @@ impl GeoTransformer {
             ref_partition,
             src_partition,
             node_corr,
+            gt_corr: gt,
             matching_scores,
             ref_knn_points,
             src_knn_points,

@@ -1,5 +1,7 @@
 //! Training (SPEC §8, §13).
 //!
 //! - [`losses`] — overlap-aware circle loss on superpoints and the point-matching loss.
+//! - [`trainer`] — pairs-folder data, augmentation, Adam, the loop with checkpoints and resume.
 
 pub mod losses;
+pub mod trainer;

@@ -1,0 +1,45 @@
+//! The training loop on a real pair: the loss falls, and a resumed run equals an uninterrupted one.
+
+use sgnet_model::config::ModelConfig;
+use sgnet_train::trainer::{load_pair, train, TrainConfig};
+
+fn cfg(iters: usize) -> TrainConfig {
+    // one pair, no augmentation: a deterministic overfitting run
+    TrainConfig { lr: 1e-3, augment: false, max_iters: iters, seed: 3, ..Default::default() }
+}
+
+#[test]
+fn loss_falls_and_resume_is_exact() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let pair = load_pair(&s.join("data/pairs/3dm_kitchen_6to5")).unwrap();
+    let mcfg = ModelConfig::load("small").unwrap();
+    let data = vec![pair];
+    let root = std::env::temp_dir().join(format!("sgnet-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+
+    let full = train(&mcfg, &data, &root.join("full"), &cfg(12), false, None).unwrap();
+    let mean = |r: std::ops::Range<usize>, f: fn(&sgnet_train::trainer::StepLog) -> f64| {
+        full[r.clone()].iter().map(f).sum::<f64>() / r.len() as f64
+    };
+    eprintln!("losses (coarse, fine): {:?}", full.iter().map(|l| (l.c_loss, l.f_loss)).collect::<Vec<_>>());
+    // margins measured on this pair: coarse 1.69 → 0.99 (−40%), total −15% in 12 steps
+    let (c0, c1) = (mean(0..3, |l| l.c_loss), mean(9..12, |l| l.c_loss));
+    let (t0, t1) = (mean(0..3, |l| l.loss), mean(9..12, |l| l.loss));
+    assert!(c1 < 0.75 * c0, "coarse loss must fall by ≥ 25%: {c0} → {c1}");
+    assert!(t1 < 0.92 * t0, "total loss must fall by ≥ 8%: {t0} → {t1}");
+    assert!(full.iter().all(|l| l.loss.is_finite() && l.it_per_s > 0.0));
+    let log = std::fs::read_to_string(root.join("full/log.jsonl")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
+    for k in ["iter", "epoch", "loss", "c_loss", "f_loss", "lr", "it_per_s"] {
+        assert!(v.get(k).is_some(), "log field {k}");
+    }
+
+    // 6 steps, stop, resume to 12: the same losses as the uninterrupted run
+    let a = train(&mcfg, &data, &root.join("split"), &cfg(6), false, None).unwrap();
+    let b = train(&mcfg, &data, &root.join("split"), &cfg(12), true, None).unwrap();
+    assert_eq!(a.len() + b.len(), 12);
+    for (x, y) in a.iter().chain(&b).zip(&full) {
+        assert_eq!(x.iter, y.iter);
+        assert!((x.loss - y.loss).abs() <= 1e-6 * (1.0 + y.loss.abs()), "iter {}: {} vs {}", x.iter, x.loss, y.loss);
+    }
+}
