@@ -172,6 +172,7 @@ pub fn adam(cfg: &TrainConfig) -> ModuleOptimizer {
 }
 
 /// Forward (training form), losses, backward, one Adam step.
+#[allow(clippy::too_many_arguments)]
 pub fn train_step(
     model: GeoTransformer,
     optim: &mut ModuleOptimizer,
