@@ -68,6 +68,22 @@ enum Command {
         #[arg(long, default_value_t = 7351)]
         seed: u64,
     },
+    /// Write synthetic pairs folders (procedural rooms / streets, virtual depth camera / LiDAR).
+    Synth {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 10)]
+        num: usize,
+        #[arg(long, value_parser = ["indoor", "outdoor"], default_value = "indoor")]
+        kind: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Overlap range of the pairs (fraction of source points near the target at GT).
+        #[arg(long, default_value_t = 0.1)]
+        min_overlap: f64,
+        #[arg(long, default_value_t = 0.9)]
+        max_overlap: f64,
+    },
     /// Evaluate on a benchmark or on pairs folders.
     Eval,
     /// Train a model on pairs folders (src/tgt clouds + gt.txt), one pair per step (SPEC §13).
@@ -170,6 +186,20 @@ fn run(cli: Cli) -> Result<(), CliError> {
             device.seed(seed);
             sgnet_model::geotr::GeoTransformer::new(&cfg, &device).save(&cfg, &out)?;
             println!("{}: {} (random initialisation, seed {seed})", out.display(), cfg.name);
+            Ok(())
+        }
+        Command::Synth { out, num, kind, seed, min_overlap, max_overlap } => {
+            use sgnet_train::synth::{synth_pair, write_pair, SceneKind};
+            let k = if kind == "outdoor" { SceneKind::Outdoor } else { SceneKind::Indoor };
+            let mut rng = sgnet_train::trainer::Rng(seed);
+            let mut written = 0;
+            while written < num {
+                let Some(mut s) = synth_pair(k, &mut rng, min_overlap, max_overlap) else { continue };
+                s.name = format!("synth_{kind}_{seed}_{written:05}");
+                write_pair(&s, &out.join(&s.name), &format!("kind {kind}, seed {seed}, pair {written}"))?;
+                eprintln!("{}: {} / {} points", s.name, s.src_points.len(), s.ref_points.len());
+                written += 1;
+            }
             Ok(())
         }
         Command::Eval => Err(CliError::NotAvailable("eval")),

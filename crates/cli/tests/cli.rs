@@ -242,3 +242,53 @@ fn sgnet_register_runs_on_all_six_pairs() {
     }
     let _ = std::fs::remove_file(&w);
 }
+
+/// `sgnet synth` writes pairs folders that `sgnet train` consumes; wrong-scale data is a clear error.
+#[test]
+fn synth_then_train() {
+    let dir = std::env::temp_dir().join(format!("sgnet-synth-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("data");
+    let (code, _, err) = sgnet(&["synth", "--out", data.to_str().unwrap(), "--num", "2", "--seed", "4"]);
+    assert_eq!(code, 0, "{err}");
+    let pairs: Vec<_> = std::fs::read_dir(&data).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(pairs.len(), 2);
+    for p in &pairs {
+        for f in ["src_xyz.ply", "tgt_xyz.ply", "gt.txt", "SOURCE.md"] {
+            assert!(p.join(f).exists(), "{}/{f}", p.display());
+        }
+    }
+    let run = dir.join("run");
+    let (code, out, err) = sgnet(&[
+        "train",
+        "--config",
+        "small",
+        "--data",
+        data.to_str().unwrap(),
+        "--max-iters",
+        "2",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("iter 2"), "{out}");
+    assert_eq!(std::fs::read_to_string(run.join("log.jsonl")).unwrap().lines().count(), 2);
+    // LiDAR-scale data into an indoor config
+    let lidar = dir.join("lidar");
+    let (code, _, err) =
+        sgnet(&["synth", "--out", lidar.to_str().unwrap(), "--num", "1", "--kind", "outdoor", "--seed", "5"]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = sgnet(&[
+        "train",
+        "--config",
+        "small",
+        "--data",
+        lidar.to_str().unwrap(),
+        "--max-iters",
+        "1",
+        "--out",
+        dir.join("r2").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("scale") && err.contains("kitti"), "{err}");
+}

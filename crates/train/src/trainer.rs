@@ -36,7 +36,17 @@ pub enum TrainError {
     Checkpoint { path: PathBuf, msg: String },
     #[error(transparent)]
     Weights(#[from] sgnet_model::weights::WeightsError),
+    #[error(
+        "pair {pair}: {nodes} superpoints in one cloud (at most {max}): the data is not at this \
+         configuration's scale (input voxel {voxel} m) — use the matching config (e.g. kitti for LiDAR) or rescale the data"
+    )]
+    Scale { pair: String, nodes: usize, max: usize, voxel: f64 },
+    #[error("pair {pair}: {source}")]
+    Pyramid { pair: String, source: sgnet_geom::PyramidError },
 }
+
+/// Above this many superpoints per cloud the N²·d embedding and its gradient do not fit in memory.
+pub const MAX_TRAIN_SUPERPOINTS: usize = 2000;
 
 /// Reads a pairs folder (the layout of shared/data/pairs).
 pub fn load_pair(dir: &Path) -> Result<Sample, TrainError> {
@@ -182,9 +192,19 @@ pub fn train_step(
     seed: u64,
     circle: &CircleLossConfig,
     device: &Device,
-) -> (GeoTransformer, f64, f64) {
-    let (pyr, _) =
-        build_pyramid(&sample.ref_points, &sample.src_points, &mcfg.pyramid()).expect("pyramid of a training pair");
+) -> Result<(GeoTransformer, f64, f64), TrainError> {
+    let (pyr, _) = build_pyramid(&sample.ref_points, &sample.src_points, &mcfg.pyramid())
+        .map_err(|source| TrainError::Pyramid { pair: sample.name.clone(), source })?;
+    let top = pyr.lengths[mcfg.backbone.num_stages - 1];
+    let nodes = top[0].max(top[1]);
+    if nodes > MAX_TRAIN_SUPERPOINTS {
+        return Err(TrainError::Scale {
+            pair: sample.name.clone(),
+            nodes,
+            max: MAX_TRAIN_SUPERPOINTS,
+            voxel: mcfg.backbone.init_voxel_size,
+        });
+    }
     let out = model.forward_train(mcfg, &pyr, &sample.transform, seed, device);
     let gt = out.gt_corr.as_ref().expect("training forward returns GT correspondences");
     let c = coarse_matching_loss(
@@ -212,7 +232,7 @@ pub fn train_step(
     let (cv, fv) = (to_vec(c.clone())[0] as f64, to_vec(f.clone())[0] as f64);
     let loss = c + f;
     let grads = GradientsParams::from_grads(loss.backward(), &model);
-    (optim.step(lr, model, grads), cv, fv)
+    Ok((optim.step(lr, model, grads), cv, fv))
 }
 
 /// Where a run keeps its state.
@@ -272,7 +292,7 @@ pub fn train(
         let sample = if cfg.augment { augment(sample, &mut rng, cfg.noise) } else { sample.clone() };
         let seed = rng.next_u64();
         let t = Instant::now();
-        let (m, c, f) = train_step(model, &mut optim, mcfg, &sample, lr, seed, &cfg.circle, &device);
+        let (m, c, f) = train_step(model, &mut optim, mcfg, &sample, lr, seed, &cfg.circle, &device)?;
         model = m;
         iter += 1;
         let entry = StepLog {

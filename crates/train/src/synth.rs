@@ -1,0 +1,298 @@
+//! Synthetic data engine (issue 5): procedural indoor rooms and outdoor streets, scanned by a
+//! virtual depth camera (indoor) or a spinning LiDAR (outdoor) with range noise and holes, fused
+//! into fragments, paired with a chosen overlap and the exact ground truth.
+
+use crate::trainer::{Rng, Sample};
+use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
+use sgnet_geom::{grid_subsample, Rigid, VoxelOrder};
+
+/// Scene primitives: ray casting is analytic.
+#[derive(Debug, Clone)]
+enum Shape {
+    /// Axis-aligned box seen from outside.
+    Box { lo: Vector3<f64>, hi: Vector3<f64> },
+    /// The inside of an axis-aligned box (a room's walls, floor and ceiling).
+    Room { lo: Vector3<f64>, hi: Vector3<f64> },
+    /// Vertical cylinder (axis z) from z0 to z1.
+    Cylinder { c: [f64; 2], r: f64, z0: f64, z1: f64 },
+    /// The plane z = h (ground).
+    Ground { h: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SceneKind {
+    Indoor,
+    Outdoor,
+}
+
+#[derive(Debug, Clone)]
+pub struct Scene {
+    kind: SceneKind,
+    shapes: Vec<Shape>,
+    /// Where a sensor may stand: x, y range and height.
+    area: ([f64; 2], [f64; 2], f64),
+}
+
+fn ray_box(o: &Vector3<f64>, d: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>) -> Option<(f64, f64)> {
+    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    for k in 0..3 {
+        if d[k].abs() < 1e-12 {
+            if o[k] < lo[k] || o[k] > hi[k] {
+                return None;
+            }
+            continue;
+        }
+        let (a, b) = ((lo[k] - o[k]) / d[k], (hi[k] - o[k]) / d[k]);
+        t0 = t0.max(a.min(b));
+        t1 = t1.min(a.max(b));
+    }
+    (t1 >= t0.max(0.0)).then_some((t0, t1))
+}
+
+impl Scene {
+    /// Nearest hit distance along the unit ray (o, d), if any within `max`.
+    fn cast(&self, o: &Vector3<f64>, d: &Vector3<f64>, max: f64) -> Option<f64> {
+        let mut best = max;
+        for s in &self.shapes {
+            let t = match s {
+                Shape::Box { lo, hi } => ray_box(o, d, lo, hi).map(|(t0, _)| t0).filter(|&t| t > 1e-6),
+                Shape::Room { lo, hi } => ray_box(o, d, lo, hi).map(|(_, t1)| t1).filter(|&t| t > 1e-6),
+                Shape::Ground { h } => (d.z.abs() > 1e-9).then(|| (h - o.z) / d.z).filter(|&t| t > 1e-6),
+                Shape::Cylinder { c, r, z0, z1 } => {
+                    let (ox, oy) = (o.x - c[0], o.y - c[1]);
+                    let a = d.x * d.x + d.y * d.y;
+                    let b = 2.0 * (ox * d.x + oy * d.y);
+                    let cc = ox * ox + oy * oy - r * r;
+                    let disc = b * b - 4.0 * a * cc;
+                    if a < 1e-12 || disc < 0.0 {
+                        None
+                    } else {
+                        let t = (-b - disc.sqrt()) / (2.0 * a);
+                        let z = o.z + t * d.z;
+                        (t > 1e-6 && z >= *z0 && z <= *z1).then_some(t)
+                    }
+                }
+            };
+            if let Some(t) = t {
+                if t < best {
+                    best = t;
+                }
+            }
+        }
+        (best < max).then_some(best)
+    }
+
+    /// A random room (3–7 m × 3–7 m × 2.5–3.2 m) with boxes (furniture, clutter) and cylinders.
+    pub fn indoor(rng: &mut Rng) -> Scene {
+        let (w, l, h) = (3.0 + 4.0 * rng.uniform(), 3.0 + 4.0 * rng.uniform(), 2.5 + 0.7 * rng.uniform());
+        let mut shapes = vec![Shape::Room { lo: Vector3::new(0.0, 0.0, 0.0), hi: Vector3::new(w, l, h) }];
+        let n = 6 + (rng.uniform() * 10.0) as usize;
+        for _ in 0..n {
+            let (sx, sy, sz) = (0.2 + 1.3 * rng.uniform(), 0.2 + 1.3 * rng.uniform(), 0.1 + 1.6 * rng.uniform());
+            let (x, y) = (rng.uniform() * (w - sx), rng.uniform() * (l - sy));
+            // on the floor, or on top of something (table clutter)
+            let z = if rng.uniform() < 0.8 { 0.0 } else { 0.7 + 0.3 * rng.uniform() };
+            shapes.push(Shape::Box { lo: Vector3::new(x, y, z), hi: Vector3::new(x + sx, y + sy, z + sz) });
+        }
+        for _ in 0..(rng.uniform() * 4.0) as usize {
+            let r = 0.05 + 0.25 * rng.uniform();
+            shapes.push(Shape::Cylinder {
+                c: [r + rng.uniform() * (w - 2.0 * r), r + rng.uniform() * (l - 2.0 * r)],
+                r,
+                z0: 0.0,
+                z1: 0.4 + 1.5 * rng.uniform(),
+            });
+        }
+        Scene { kind: SceneKind::Indoor, shapes, area: ([0.6, w - 0.6], [0.6, l - 0.6], 1.2 + 0.6 * rng.uniform()) }
+    }
+
+    /// A random street: ground, building blocks on both sides, poles, car-like boxes.
+    pub fn outdoor(rng: &mut Rng) -> Scene {
+        let len = 120.0;
+        let width = 12.0 + 10.0 * rng.uniform();
+        let mut shapes = vec![Shape::Ground { h: 0.0 }];
+        let mut x = -len / 2.0;
+        while x < len / 2.0 {
+            let bl = 8.0 + 20.0 * rng.uniform();
+            for side in [-1.0, 1.0] {
+                let depth = 8.0 + 10.0 * rng.uniform();
+                let y0 = side * (width / 2.0 + 2.0 * rng.uniform());
+                let (ya, yb) = if side < 0.0 { (y0 - depth, y0) } else { (y0, y0 + depth) };
+                shapes.push(Shape::Box {
+                    lo: Vector3::new(x, ya, 0.0),
+                    hi: Vector3::new(x + bl * 0.9, yb, 4.0 + 15.0 * rng.uniform()),
+                });
+            }
+            x += bl;
+        }
+        for _ in 0..30 {
+            let (px, side) = ((rng.uniform() - 0.5) * len, if rng.uniform() < 0.5 { -1.0 } else { 1.0 });
+            shapes.push(Shape::Cylinder {
+                c: [px, side * (width / 2.0 - 0.5)],
+                r: 0.1 + 0.15 * rng.uniform(),
+                z0: 0.0,
+                z1: 3.0 + 5.0 * rng.uniform(),
+            });
+        }
+        for _ in 0..25 {
+            let (cx, cy) = ((rng.uniform() - 0.5) * len, (rng.uniform() - 0.5) * (width - 3.0));
+            shapes.push(Shape::Box { lo: Vector3::new(cx, cy, 0.0), hi: Vector3::new(cx + 4.2, cy + 1.8, 1.5) });
+        }
+        Scene { kind: SceneKind::Outdoor, shapes, area: ([-len / 4.0, len / 4.0], [-1.0, 1.0], 1.73) }
+    }
+
+    /// One scan from a sensor pose (sensor → world); points in the sensor frame.
+    fn scan(&self, pose: &Rigid, rng: &mut Rng) -> Vec<[f32; 3]> {
+        let o = pose.translation;
+        let mut out = Vec::new();
+        let mut shoot = |dir_s: Vector3<f64>, max: f64, sigma: f64, rng: &mut Rng| {
+            let d = pose.rotation * dir_s;
+            if let Some(t) = self.cast(&o, &d, max) {
+                if rng.uniform() < 0.03 {
+                    return; // dropout: holes
+                }
+                // Box–Muller range noise
+                let g = (-2.0 * (rng.uniform().max(1e-12)).ln()).sqrt() * (std::f64::consts::TAU * rng.uniform()).cos();
+                let t = t + g * sigma * (1.0 + t * t * 0.02);
+                let p = dir_s * t;
+                out.push([p.x as f32, p.y as f32, p.z as f32]);
+            }
+        };
+        match self.kind {
+            SceneKind::Indoor => {
+                // depth camera: 58°×45° field of view, looking along +x of the sensor frame
+                let (nw, nh) = (200, 150);
+                for v in 0..nh {
+                    for u in 0..nw {
+                        let ax = ((u as f64 + 0.5) / nw as f64 - 0.5) * 58f64.to_radians();
+                        let ay = ((v as f64 + 0.5) / nh as f64 - 0.5) * 45f64.to_radians();
+                        shoot(Vector3::new(1.0, ax.tan(), ay.tan()).normalize(), 6.0, 0.004, rng);
+                    }
+                }
+            }
+            SceneKind::Outdoor => {
+                // 32-beam spinning LiDAR, −25°…+5° elevation, 0.4° azimuth
+                for b in 0..32 {
+                    let el = (-25.0 + 30.0 * b as f64 / 31.0f64).to_radians();
+                    for a in 0..900 {
+                        let az = (a as f64 * 0.4).to_radians();
+                        shoot(Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()), 80.0, 0.02, rng);
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// A random sensor pose inside the free area; indoor cameras yaw freely and pitch a little.
+    fn random_pose(&self, rng: &mut Rng) -> Rigid {
+        let (xr, yr, z) = self.area;
+        let t = Vector3::new(xr[0] + rng.uniform() * (xr[1] - xr[0]), yr[0] + rng.uniform() * (yr[1] - yr[0]), z);
+        let yaw = rng.uniform() * std::f64::consts::TAU;
+        let pitch = if self.kind == SceneKind::Indoor { (rng.uniform() - 0.5) * 0.6 } else { 0.0 };
+        let r =
+            Rotation3::from_axis_angle(&Vector3::z_axis(), yaw) * Rotation3::from_axis_angle(&Vector3::y_axis(), pitch);
+        Rigid::new(*r.matrix(), t)
+    }
+
+    /// A pose moved from `p` by up to `step` metres and `turn` radians of yaw.
+    fn nearby_pose(&self, p: &Rigid, step: f64, turn: f64, rng: &mut Rng) -> Rigid {
+        let dt = Vector3::new(rng.uniform() - 0.5, rng.uniform() - 0.5, (rng.uniform() - 0.5) * 0.2) * (2.0 * step);
+        let dyaw = (rng.uniform() - 0.5) * 2.0 * turn;
+        let r: Matrix3<f64> =
+            *Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::z()), dyaw).matrix() * p.rotation;
+        let mut t = p.translation + dt;
+        let (xr, yr, _) = self.area;
+        t.x = t.x.clamp(xr[0], xr[1]);
+        t.y = t.y.clamp(yr[0], yr[1]);
+        Rigid::new(r, t)
+    }
+
+    /// A fragment: `views` scans from nearby poses fused in the frame of the first pose.
+    fn fragment(&self, pose: &Rigid, views: usize, voxel: f32, rng: &mut Rng) -> Vec<[f32; 3]> {
+        let inv = pose.inverse();
+        let mut pts = Vec::new();
+        for v in 0..views.max(1) {
+            let p = if v == 0 { *pose } else { self.nearby_pose(pose, 0.15, 0.3, rng) };
+            let local = p.apply_all(&self.scan(&p, rng)); // world
+            pts.extend(inv.apply_all(&local));
+        }
+        grid_subsample(&pts, voxel, VoxelOrder::Sorted)
+    }
+}
+
+/// Fraction of `src` points (moved by `t`) within `radius` of `ref_`.
+pub fn overlap(src: &[[f32; 3]], ref_: &[[f32; 3]], t: &Rigid, radius: f32) -> f64 {
+    let index = sgnet_geom::CloudIndex::new(ref_);
+    let r2 = radius * radius;
+    let hits = src.iter().filter(|p| index.nearest(&t.apply(p)).is_some_and(|(_, d)| d < r2)).count();
+    hits as f64 / src.len().max(1) as f64
+}
+
+/// One synthetic pair with overlap (at `radius`) in [min_overlap, max_overlap], or None after
+/// a few tries. Indoor: 2.5 cm fragments of 3 fused views; outdoor: single sweeps at 0.3 m.
+pub fn synth_pair(kind: SceneKind, rng: &mut Rng, min_overlap: f64, max_overlap: f64) -> Option<Sample> {
+    let scene = match kind {
+        SceneKind::Indoor => Scene::indoor(rng),
+        SceneKind::Outdoor => Scene::outdoor(rng),
+    };
+    let (voxel, views, radius, step, turn) = match kind {
+        SceneKind::Indoor => (0.025, 3, 0.05, 1.0, 1.2),
+        SceneKind::Outdoor => (0.3, 1, 0.3, 10.0, 0.3),
+    };
+    for _ in 0..8 {
+        let p_ref = scene.random_pose(rng);
+        let p_src = scene.nearby_pose(&p_ref, step, turn, rng);
+        let ref_points = scene.fragment(&p_ref, views, voxel, rng);
+        let src_points = scene.fragment(&p_src, views, voxel, rng);
+        if ref_points.len() < 500 || src_points.len() < 500 {
+            continue;
+        }
+        // src fragment coordinates → world → ref fragment coordinates
+        let transform = p_ref.inverse().compose(&p_src);
+        let ov = overlap(&src_points, &ref_points, &transform, radius as f32);
+        if (min_overlap..=max_overlap).contains(&ov) {
+            return Some(Sample { name: String::new(), ref_points, src_points, transform });
+        }
+    }
+    None
+}
+
+/// Writes a pairs folder (the layout of shared/data/pairs): src_xyz.ply, tgt_xyz.ply, gt.txt
+/// (src → tgt) and SOURCE.md.
+pub fn write_pair(s: &Sample, dir: &std::path::Path, note: &str) -> Result<(), sgnet_io::Error> {
+    std::fs::create_dir_all(dir).map_err(|source| sgnet_io::Error::Write { path: dir.to_path_buf(), source })?;
+    sgnet_io::write_ply(dir.join("src_xyz.ply"), &s.src_points)?;
+    sgnet_io::write_ply(dir.join("tgt_xyz.ply"), &s.ref_points)?;
+    sgnet_io::write_transform(dir.join("gt.txt"), &s.transform.to_rows(), sgnet_io::TransformFormat::Text)?;
+    let md = format!(
+        "# {}\n\nSynthetic pair written by `sgnet synth` ({note}).\n\n- SOURCE cloud: `src_xyz.ply` ({} points)\n- TARGET cloud: `tgt_xyz.ply` ({} points)\n- `gt.txt`: 4x4 row-major T mapping SOURCE into the TARGET frame (exact: both fragments come from known sensor poses).\n",
+        s.name,
+        s.src_points.len(),
+        s.ref_points.len()
+    );
+    sgnet_io::write_atomic(&dir.join("SOURCE.md"), md.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pairs_have_exact_ground_truth() {
+        for (kind, seed) in [(SceneKind::Indoor, 1u64), (SceneKind::Outdoor, 2)] {
+            let mut rng = Rng(seed);
+            let s = synth_pair(kind, &mut rng, 0.1, 0.95).expect("a pair in range");
+            let r = if kind == SceneKind::Indoor { 0.05 } else { 0.3 };
+            let at_gt = overlap(&s.src_points, &s.ref_points, &s.transform, r);
+            let at_inv = overlap(&s.src_points, &s.ref_points, &s.transform.inverse(), r);
+            let at_id = overlap(&s.src_points, &s.ref_points, &Rigid::identity(), r);
+            eprintln!(
+                "{kind:?}: {} / {} points, overlap at GT {at_gt:.3}, inverse {at_inv:.3}, identity {at_id:.3}",
+                s.src_points.len(),
+                s.ref_points.len()
+            );
+            assert!(at_gt >= 0.1 && at_gt > 3.0 * at_inv.max(0.01), "{kind:?}: GT {at_gt} inverse {at_inv}");
+        }
+    }
+}
