@@ -205,9 +205,30 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Eval => Err(CliError::NotAvailable("eval")),
         Command::Train { config, data, out, max_iters, resume, init, lr, decay_every, no_augment, seed } => {
             let cfg = sgnet_model::config::ModelConfig::load(&config)?;
-            let mut samples = Vec::new();
-            for d in &data {
-                samples.extend(sgnet_train::trainer::find_pairs(d)?);
+            // a benchmark root (metadata/train.pkl) or pairs folders
+            let root = data.first().filter(|d| data.len() == 1 && d.join("metadata/train.pkl").exists());
+            let bench = match root {
+                Some(r) => Some(
+                    sgnet_train::datasets::threedmatch(r, "train")
+                        .or_else(|_| sgnet_train::datasets::kitti(r, "train"))?,
+                ),
+                None => None,
+            };
+            let mut folders = Vec::new();
+            if bench.is_none() {
+                for d in &data {
+                    folders.extend(sgnet_train::trainer::find_pairs(d)?);
+                }
+            }
+            let samples: &dyn sgnet_train::trainer::PairSource = match &bench {
+                Some(b) => {
+                    eprintln!("{}", b.summary("training set"));
+                    b
+                }
+                None => &folders,
+            };
+            if samples.is_empty() {
+                return Err(CliError::Usage("no training pairs on disk".into()));
             }
             let tcfg = sgnet_train::trainer::TrainConfig {
                 lr,
@@ -224,7 +245,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 tcfg.max_iters,
                 out.display()
             );
-            let log = sgnet_train::trainer::train(&cfg, &samples, &out, &tcfg, resume, init.as_deref())?;
+            let log = sgnet_train::trainer::train(&cfg, samples, &out, &tcfg, resume, init.as_deref())?;
             if let Some(l) = log.last() {
                 println!(
                     "iter {} epoch {} loss {:.4} (coarse {:.4}, fine {:.4}) lr {:.2e} {:.2} it/s",

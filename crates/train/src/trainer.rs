@@ -235,6 +235,56 @@ pub fn train_step(
     Ok((optim.step(lr, model, grads), cv, fv))
 }
 
+/// Training pairs, read when needed (a benchmark's 20,642 pairs do not fit in memory).
+pub trait PairSource {
+    fn len(&self) -> usize;
+    fn get(&self, i: usize) -> Result<Sample, TrainError>;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+impl PairSource for [Sample] {
+    fn len(&self) -> usize {
+        <[Sample]>::len(self)
+    }
+    fn get(&self, i: usize) -> Result<Sample, TrainError> {
+        Ok(self[i].clone())
+    }
+}
+
+impl PairSource for Vec<Sample> {
+    fn len(&self) -> usize {
+        self.as_slice().len()
+    }
+    fn get(&self, i: usize) -> Result<Sample, TrainError> {
+        Ok(self[i].clone())
+    }
+}
+
+impl PairSource for crate::datasets::Dataset {
+    fn len(&self) -> usize {
+        self.pairs.len()
+    }
+    fn get(&self, i: usize) -> Result<Sample, TrainError> {
+        self.load(i)
+    }
+}
+
+/// GeoTransformer's training point limit: a random subset of 30,000 points per cloud.
+pub const POINT_LIMIT: usize = 30000;
+
+fn limit_points(points: &mut Vec<[f32; 3]>, rng: &mut Rng) {
+    if points.len() <= POINT_LIMIT {
+        return;
+    }
+    for i in 0..POINT_LIMIT {
+        let j = i + (rng.next_u64() % (points.len() - i) as u64) as usize;
+        points.swap(i, j);
+    }
+    points.truncate(POINT_LIMIT);
+}
+
 /// Where a run keeps its state.
 pub struct RunDir(pub PathBuf);
 
@@ -255,9 +305,9 @@ impl RunDir {
 
 /// Trains for `cfg.max_iters` steps over `data` (cycling epochs), resuming from `out` when it
 /// holds a previous run. Returns the log of this call's steps.
-pub fn train(
+pub fn train<D: PairSource + ?Sized>(
     mcfg: &ModelConfig,
-    data: &[Sample],
+    data: &D,
     out: &Path,
     cfg: &TrainConfig,
     resume: bool,
@@ -288,8 +338,10 @@ pub fn train(
     while iter < target {
         let epoch = iter / data.len();
         let lr = cfg.lr * cfg.lr_decay.powi((epoch / cfg.decay_every_epochs.max(1)) as i32);
-        let sample = &data[iter % data.len()];
-        let sample = if cfg.augment { augment(sample, &mut rng, cfg.noise) } else { sample.clone() };
+        let mut sample = data.get(iter % data.len())?;
+        limit_points(&mut sample.ref_points, &mut rng);
+        limit_points(&mut sample.src_points, &mut rng);
+        let sample = if cfg.augment { augment(&sample, &mut rng, cfg.noise) } else { sample };
         let seed = rng.next_u64();
         let t = Instant::now();
         let (m, c, f) = train_step(model, &mut optim, mcfg, &sample, lr, seed, &cfg.circle, &device)?;
