@@ -2,6 +2,7 @@
 //! output; the work lives in the stage crates (io → geom → model → reg → eval).
 
 mod bench;
+mod eval_cmd;
 mod info;
 mod register_cmd;
 
@@ -84,8 +85,8 @@ enum Command {
         #[arg(long, default_value_t = 0.9)]
         max_overlap: f64,
     },
-    /// Evaluate on a benchmark or on pairs folders.
-    Eval,
+    /// Evaluate on pairs folders: per-pair RRE/RTE/RMSE/success/time and the summary.
+    Eval(eval_cmd::EvalArgs),
     /// Train a model on pairs folders (src/tgt clouds + gt.txt), one pair per step (SPEC §13).
     Train {
         #[arg(long, default_value = "small")]
@@ -202,7 +203,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             }
             Ok(())
         }
-        Command::Eval => Err(CliError::NotAvailable("eval")),
+        Command::Eval(args) => eval_cmd::run(args),
         Command::Train { config, data, out, max_iters, resume, init, lr, decay_every, no_augment, seed } => {
             let cfg = sgnet_model::config::ModelConfig::load(&config)?;
             // a benchmark root (metadata/train.pkl) or pairs folders

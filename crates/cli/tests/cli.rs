@@ -292,3 +292,50 @@ fn synth_then_train() {
     assert_eq!(code, 1);
     assert!(err.contains("scale") && err.contains("kitti"), "{err}");
 }
+
+/// `sgnet eval --pairs … --oracle`: the ground truth as prediction gives RR 100% on all six pairs;
+/// with weights the table lists every pair (random poses from the small reference weights).
+#[test]
+fn eval_pairs_oracle_and_model() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let mut dirs: Vec<String> = std::fs::read_dir(s.join("data/pairs"))
+        .unwrap()
+        .map(|e| e.unwrap().path().to_string_lossy().into_owned())
+        .collect();
+    dirs.sort();
+    let mut args = vec!["eval", "--oracle", "--json", "--pairs"];
+    args.extend(dirs.iter().map(|d| d.as_str()));
+    let (code, out, err) = sgnet(&args);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["summary"]["registration_recall"], 1.0);
+    assert_eq!(v["pairs"].as_array().unwrap().len(), 6);
+    for p in v["pairs"].as_array().unwrap() {
+        assert!(p["rre_deg"].as_f64().unwrap() < 1e-3 && p["rte_m"].as_f64().unwrap() < 1e-6, "{p}");
+        for k in ["name", "success", "rre_deg", "rte_m", "rmse_m", "time_s"] {
+            assert!(p.get(k).is_some(), "{k}");
+        }
+    }
+    let dir = std::env::temp_dir().join(format!("sgnet-eval-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (md, csv) = (dir.join("t.md"), dir.join("t.csv"));
+    let w = s.join("ref/small/small_model.pth.tar");
+    let (code, out, err) = sgnet(&[
+        "eval",
+        "--config",
+        "small",
+        "--weights",
+        w.to_str().unwrap(),
+        "--markdown",
+        md.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+        "--pairs",
+        &dirs[1],
+        &dirs[4],
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("registration recall"), "{out}");
+    assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 3);
+    assert!(std::fs::read_to_string(&md).unwrap().contains("| pair |"));
+}

@@ -56,6 +56,16 @@ impl Rigid {
         Rigid { rotation: *r.matrix(), translation }
     }
 
+    /// The nearest proper rotation (SVD projection onto SO(3)); ground-truth files such as
+    /// 3DMatch's gt.log are orthonormal only to ~1e-4, which alone reads as ~1° of RRE.
+    pub fn orthonormalized(&self) -> Rigid {
+        let svd = self.rotation.svd(true, true);
+        let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return *self };
+        let d = (u * vt).determinant();
+        let fix = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, if d < 0.0 { -1.0 } else { 1.0 }));
+        Rigid { rotation: u * fix * vt, translation: self.translation }
+    }
+
     /// self ∘ other: apply `other` first.
     pub fn compose(&self, other: &Rigid) -> Rigid {
         Rigid {

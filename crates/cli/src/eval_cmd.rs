@@ -1,0 +1,237 @@
+//! `sgnet eval --pairs DIR...`: register pairs folders and score them against their gt.txt
+//! (SPEC §9 rules by kind; per-pair table and summary; JSON/CSV/Markdown).
+
+use crate::CliError;
+use sgnet_eval::{kitti_success, point_rmse, rre_deg, rte_m};
+use sgnet_geom::Rigid;
+use sgnet_model::config::ModelConfig;
+use sgnet_model::geotr::GeoTransformer;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    /// Pairs folders (src_xyz.ply/tgt_xyz.ply or src.npy/ref.npy, and gt.txt).
+    #[arg(long, num_args = 1.., required = true)]
+    pub pairs: Vec<PathBuf>,
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    #[arg(long, default_value = "3dmatch")]
+    pub config: String,
+    /// Use the ground truth as the prediction (checks the harness: RR must be 100%).
+    #[arg(long)]
+    pub oracle: bool,
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    #[arg(long)]
+    pub markdown: Option<PathBuf>,
+    #[arg(long, default_value = "auto")]
+    pub scale: String,
+}
+
+/// What a pair shows, from its SOURCE.md ("Kind: indoor|outdoor|object").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    Indoor,
+    Outdoor,
+    Object,
+}
+
+impl Kind {
+    fn of(dir: &Path) -> Kind {
+        let text = std::fs::read_to_string(dir.join("SOURCE.md")).unwrap_or_default().to_ascii_lowercase();
+        if text.contains("kind: outdoor") {
+            Kind::Outdoor
+        } else if text.contains("kind: object") {
+            Kind::Object
+        } else {
+            Kind::Indoor
+        }
+    }
+    fn name(self) -> &'static str {
+        match self {
+            Kind::Indoor => "indoor",
+            Kind::Outdoor => "outdoor",
+            Kind::Object => "object",
+        }
+    }
+    /// SPEC §9: indoor RMSE < 0.2 m (point RMSE of the source under both poses: pairs folders
+    /// carry no gt.info); outdoor RRE < 5° and RTE < 2 m; objects RRE < 5°.
+    fn success(self, rre: f64, rte: f64, rmse: f64) -> bool {
+        match self {
+            Kind::Indoor => rmse < 0.2,
+            Kind::Outdoor => rre < sgnet_eval::KITTI_RRE_DEG && rte < sgnet_eval::KITTI_RTE_M,
+            Kind::Object => rre < 5.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PairResult {
+    pub name: String,
+    pub kind: &'static str,
+    pub success: bool,
+    pub rre_deg: f64,
+    pub rte_m: f64,
+    pub rmse_m: f64,
+    pub time_s: f64,
+}
+
+pub fn run(a: EvalArgs) -> Result<(), CliError> {
+    let cfg = ModelConfig::load(&a.config)?;
+    let device = burn::prelude::Device::flex();
+    let model = if a.oracle {
+        None
+    } else {
+        let w = a
+            .weights
+            .as_ref()
+            .ok_or_else(|| CliError::Usage("--weights is required (or --oracle to check the harness)".into()))?;
+        Some(GeoTransformer::load(&cfg, w, &device)?)
+    };
+    let mut results = Vec::new();
+    for dir in &a.pairs {
+        let (tgt, src) = crate::bench::load_pair(dir)?;
+        let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?).orthonormalized();
+        let kind = Kind::of(dir);
+        let t = Instant::now();
+        let est = match &model {
+            None => gt,
+            Some(m) => {
+                let scale = match a.scale.as_str() {
+                    "auto" => sgnet::pipeline::choose_scale(&tgt, &src, &cfg),
+                    s => s.parse().map_err(|_| CliError::Usage(format!("--scale {s:?}: expected auto or a number")))?,
+                };
+                let v0 = cfg.backbone.init_voxel_size;
+                let s_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(&src, scale), v0);
+                let t_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(&tgt, scale), v0);
+                let mut r = sgnet::register(m, &cfg, &t_in, &s_in, &device)?;
+                r.transform.translation /= scale;
+                r.transform
+            }
+        };
+        let time_s = t.elapsed().as_secs_f64();
+        let (rre, rte, rmse) = (rre_deg(&est, &gt), rte_m(&est, &gt), point_rmse(&src, &est, &gt));
+        debug_assert!(kind != Kind::Outdoor || kitti_success(&est, &gt) == kind.success(rre, rte, rmse));
+        results.push(PairResult {
+            name: dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+            kind: kind.name(),
+            success: kind.success(rre, rte, rmse),
+            rre_deg: rre,
+            rte_m: rte,
+            rmse_m: rmse,
+            time_s,
+        });
+    }
+    let ok: Vec<&PairResult> = results.iter().filter(|r| r.success).collect();
+    let mean = |f: fn(&PairResult) -> f64| {
+        if ok.is_empty() {
+            f64::NAN
+        } else {
+            ok.iter().map(|r| f(r)).sum::<f64>() / ok.len() as f64
+        }
+    };
+    let rr = ok.len() as f64 / results.len().max(1) as f64;
+    let summary = serde_json::json!({
+        "pairs": results.len(),
+        "registration_recall": rr,
+        "rre_deg": mean(|r| r.rre_deg),
+        "rte_m": mean(|r| r.rte_m),
+        "mean_time_s": results.iter().map(|r| r.time_s).sum::<f64>() / results.len().max(1) as f64,
+        "oracle": a.oracle,
+    });
+    let header = "| pair | kind | success | RRE (°) | RTE (m) | RMSE (m) | time (s) |\n|---|---|---|---|---|---|---|\n";
+    let md_rows: String = results
+        .iter()
+        .map(|r| {
+            format!(
+                "| {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.2} |\n",
+                r.name,
+                r.kind,
+                if r.success { "yes" } else { "no" },
+                r.rre_deg,
+                r.rte_m,
+                r.rmse_m,
+                r.time_s
+            )
+        })
+        .collect();
+    let md = format!(
+        "{header}{md_rows}\nRR {:.1}% over {} pairs; mean RRE {:.3}°, RTE {:.3} m over successes\n",
+        100.0 * rr,
+        results.len(),
+        mean(|r| r.rre_deg),
+        mean(|r| r.rte_m)
+    );
+    if let Some(p) = &a.markdown {
+        sgnet_io::write_atomic(p, md.as_bytes())?;
+    }
+    if let Some(p) = &a.csv {
+        let mut csv = String::from("name,kind,success,rre_deg,rte_m,rmse_m,time_s\n");
+        for r in &results {
+            csv +=
+                &format!("{},{},{},{},{},{},{}\n", r.name, r.kind, r.success, r.rre_deg, r.rte_m, r.rmse_m, r.time_s);
+        }
+        sgnet_io::write_atomic(p, csv.as_bytes())?;
+    }
+    if a.json {
+        println!("{}", serde_json::json!({ "summary": summary, "pairs": results }));
+    } else {
+        println!(
+            "{:<32} {:<8} {:<8} {:>9} {:>9} {:>9} {:>8}",
+            "pair", "kind", "success", "RRE(°)", "RTE(m)", "RMSE(m)", "time(s)"
+        );
+        for r in &results {
+            println!(
+                "{:<32} {:<8} {:<8} {:>9.3} {:>9.3} {:>9.3} {:>8.2}",
+                r.name,
+                r.kind,
+                if r.success { "yes" } else { "no" },
+                r.rre_deg,
+                r.rte_m,
+                r.rmse_m,
+                r.time_s
+            );
+        }
+        println!(
+            "registration recall {:.1}% ({}/{}), mean RRE {:.3}°, RTE {:.3} m over successes",
+            100.0 * rr,
+            ok.len(),
+            results.len(),
+            mean(|r| r.rre_deg),
+            mean(|r| r.rte_m)
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn a_wrong_transform_fails_each_rule() {
+        let src: Vec<[f32; 3]> =
+            (0..100).map(|i| [(i % 10) as f32 * 0.3, (i / 10) as f32 * 0.3, (i % 7) as f32 * 0.1]).collect();
+        let gt = Rigid::from_axis_angle(Vector3::z(), 0.3, Vector3::new(0.5, 0.0, 0.1));
+        let off = |deg: f64, t: f64| {
+            gt.compose(&Rigid::from_axis_angle(
+                Vector3::new(1.0, 1.0, 0.0),
+                deg.to_radians(),
+                Vector3::new(t, 0.0, 0.0),
+            ))
+        };
+        let score =
+            |kind: Kind, est: &Rigid| kind.success(rre_deg(est, &gt), rte_m(est, &gt), point_rmse(&src, est, &gt));
+        assert!(score(Kind::Indoor, &gt) && score(Kind::Outdoor, &gt) && score(Kind::Object, &gt));
+        assert!(!score(Kind::Indoor, &off(25.0, 0.0)), "25° over a 3 m grid is far above 0.2 m RMSE");
+        assert!(!score(Kind::Indoor, &off(0.0, 0.25)));
+        assert!(score(Kind::Indoor, &off(0.0, 0.15)));
+        assert!(!score(Kind::Outdoor, &off(6.0, 0.0)) && !score(Kind::Outdoor, &off(0.0, 2.5)));
+        assert!(score(Kind::Outdoor, &off(4.0, 1.5)));
+        assert!(!score(Kind::Object, &off(5.5, 0.0)) && score(Kind::Object, &off(4.5, 0.0)));
+    }
+}
