@@ -12,8 +12,17 @@ use std::time::Instant;
 #[derive(clap::Args)]
 pub struct EvalArgs {
     /// Pairs folders (src_xyz.ply/tgt_xyz.ply or src.npy/ref.npy, and gt.txt).
-    #[arg(long, num_args = 1.., required = true)]
+    #[arg(long, num_args = 1.., required_unless_present = "benchmark")]
     pub pairs: Vec<PathBuf>,
+    /// A benchmark in its official layout under --data: 3DMatch or 3DLoMatch (SPEC §9.1).
+    #[arg(long, value_parser = ["3DMatch", "3DLoMatch"], requires = "data")]
+    pub benchmark: Option<String>,
+    /// Dataset root (metadata/ and data/ as GeoTransformer expects).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Per-pair results are kept here so an interrupted run continues.
+    #[arg(long, default_value = "runs/eval-cache")]
+    pub cache: PathBuf,
     #[arg(long)]
     pub weights: Option<PathBuf>,
     #[arg(long, default_value = "3dmatch")]
@@ -80,6 +89,9 @@ pub struct PairResult {
 }
 
 pub fn run(a: EvalArgs) -> Result<(), CliError> {
+    if a.benchmark.is_some() {
+        return run_benchmark(a);
+    }
     let cfg = ModelConfig::load(&a.config)?;
     let device = burn::prelude::Device::flex();
     let model = if a.oracle {
@@ -234,4 +246,182 @@ mod tests {
         assert!(score(Kind::Outdoor, &off(4.0, 1.5)));
         assert!(!score(Kind::Object, &off(5.5, 0.0)) && score(Kind::Object, &off(4.5, 0.0)));
     }
+}
+
+/// Registration of one pair by the model (scale-aware), with its dense correspondences.
+fn register_pair(
+    m: &GeoTransformer,
+    cfg: &ModelConfig,
+    tgt: &[[f32; 3]],
+    src: &[[f32; 3]],
+    device: &burn::prelude::Device,
+) -> Result<sgnet::Registration, CliError> {
+    let scale = sgnet::pipeline::choose_scale(tgt, src, cfg);
+    let v0 = cfg.backbone.init_voxel_size;
+    let s_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(src, scale), v0);
+    let t_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(tgt, scale), v0);
+    let mut r = sgnet::register(m, cfg, &t_in, &s_in, device)?;
+    r.transform.translation /= scale;
+    let inv = 1.0 / scale as f32;
+    for p in r.ref_corr_points.iter_mut().chain(r.src_corr_points.iter_mut()) {
+        for v in p.iter_mut() {
+            *v *= inv;
+        }
+    }
+    Ok(r)
+}
+
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct BenchPair {
+    name: String,
+    scene: String,
+    frag0: usize,
+    frag1: usize,
+    /// IR at 10 cm under the pkl pose (None: no correspondences, e.g. --oracle).
+    inlier_ratio: Option<f64>,
+    /// In the registration set (gt.log pair with frag1 > frag0 + 1).
+    evaluated: bool,
+    success: bool,
+    rmse2: f64,
+    rre_deg: f64,
+    rte_m: f64,
+    time_s: f64,
+}
+
+/// SPEC §9.1: IR/FMR on the pkl pose for every pair on disk; RR by the information-matrix RMSE
+/// on the non-consecutive gt.log pairs; RRE/RTE over successes; scene- and pair-averaged.
+fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
+    use sgnet_io::metadata::{read_gt_info, read_gt_log};
+    let bench = a.benchmark.clone().unwrap_or_default();
+    let root = a.data.clone().unwrap_or_default();
+    let cfg = ModelConfig::load(&a.config)?;
+    let ds = sgnet_train::datasets::threedmatch(&root, &bench)?;
+    eprintln!("{}", ds.summary(&bench));
+    let device = burn::prelude::Device::flex();
+    let model = if a.oracle {
+        None
+    } else {
+        let w = a
+            .weights
+            .as_ref()
+            .ok_or_else(|| CliError::Usage("--weights is required (or --oracle to check the harness)".into()))?;
+        Some(GeoTransformer::load(&cfg, w, &device)?)
+    };
+    let cache = a.cache.join(&bench).join(if a.oracle { "oracle" } else { cfg.name.as_str() });
+    std::fs::create_dir_all(&cache).map_err(|e| CliError::Usage(format!("{}: {e}", cache.display())))?;
+    let bench_dir = root.join("metadata/benchmarks").join(&bench);
+    let mut gt_cache: std::collections::HashMap<
+        String,
+        (Vec<sgnet_io::metadata::LogEntry>, Vec<sgnet_io::metadata::InfoEntry>),
+    > = Default::default();
+    let mut rows = Vec::new();
+    for (i, entry) in ds.pairs.iter().enumerate() {
+        let cached = cache.join(format!("{}.json", entry.name));
+        if let Some(r) = std::fs::read(&cached).ok().and_then(|b| serde_json::from_slice::<BenchPair>(&b).ok()) {
+            rows.push(r);
+            continue;
+        }
+        let scene = entry.scene.clone();
+        if !gt_cache.contains_key(&scene) {
+            let d = bench_dir.join(&scene);
+            gt_cache.insert(scene.clone(), (read_gt_log(d.join("gt.log"))?, read_gt_info(d.join("gt.info"))?));
+        }
+        let (log, info) = &gt_cache[&scene];
+        let (f0, f1) = {
+            let mut it = entry.name.rsplitn(3, '_');
+            let f1: usize = it.next().and_then(|x| x.parse().ok()).unwrap_or(0);
+            let f0: usize = it.next().and_then(|x| x.parse().ok()).unwrap_or(0);
+            (f0, f1)
+        };
+        let log_entry = log.iter().position(|l| l.ref_id == f0 && l.src_id == f1);
+        let sample = ds.load(i).map_err(|e| CliError::Usage(e.to_string()))?;
+        let t = Instant::now();
+        let (est, ir) = match &model {
+            None => (log_entry.map(|k| Rigid::from_rows(&log[k].transform)).unwrap_or(sample.transform), None),
+            Some(m) => {
+                let r = register_pair(m, &cfg, &sample.ref_points, &sample.src_points, &device)?;
+                let ir = sgnet_eval::inlier_ratio(
+                    &r.ref_corr_points,
+                    &r.src_corr_points,
+                    &sample.transform,
+                    sgnet_eval::THREEDMATCH_INLIER_RADIUS,
+                );
+                (r.transform, ir)
+            }
+        };
+        let time_s = t.elapsed().as_secs_f64();
+        let evaluated = log_entry.is_some() && f1 > f0 + 1;
+        let (mut success, mut rmse2, mut rre, mut rte) = (false, f64::NAN, f64::NAN, f64::NAN);
+        if let (true, Some(k)) = (evaluated, log_entry) {
+            let gt = Rigid::from_rows(&log[k].transform);
+            rmse2 = sgnet_eval::information_rmse2(&est, &gt, &info[k].information);
+            success = rmse2 < sgnet_eval::THREEDMATCH_RMSE_THRESHOLD.powi(2);
+            rre = rre_deg(&est, &gt.orthonormalized());
+            rte = rte_m(&est, &gt);
+        }
+        let row = BenchPair {
+            name: entry.name.clone(),
+            scene,
+            frag0: f0,
+            frag1: f1,
+            inlier_ratio: ir,
+            evaluated,
+            success,
+            rmse2,
+            rre_deg: rre,
+            rte_m: rte,
+            time_s,
+        };
+        sgnet_io::write_atomic(&cached, serde_json::to_string(&row).unwrap_or_default().as_bytes())?;
+        eprintln!("[{}/{}] {} success {} IR {:?}", i + 1, ds.pairs.len(), row.name, row.success, row.inlier_ratio);
+        rows.push(row);
+    }
+    // aggregation
+    let outcome = |r: &BenchPair| sgnet_eval::PairOutcome {
+        scene: r.scene.clone(),
+        success: r.success,
+        rre_deg: r.rre_deg,
+        rte_m: r.rte_m,
+    };
+    let reg: Vec<sgnet_eval::PairOutcome> = rows.iter().filter(|r| r.evaluated).map(outcome).collect();
+    let scene_avg = sgnet_eval::scene_averaged(&reg);
+    let pair_avg = sgnet_eval::pair_averaged(&reg);
+    let irs: Vec<(String, f64)> = rows.iter().filter_map(|r| r.inlier_ratio.map(|x| (r.scene.clone(), x))).collect();
+    let mean = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+    let scenes: std::collections::BTreeSet<&String> = irs.iter().map(|x| &x.0).collect();
+    let per_scene = |f: &dyn Fn(f64) -> f64| {
+        mean(
+            &scenes
+                .iter()
+                .map(|s| mean(&irs.iter().filter(|x| &x.0 == *s).map(|x| f(x.1)).collect::<Vec<_>>()))
+                .collect::<Vec<_>>(),
+        )
+    };
+    let ir = per_scene(&|x| x);
+    let fmr = per_scene(&|x| (x >= sgnet_eval::THREEDMATCH_FMR_THRESHOLD) as u8 as f64);
+    let summary = serde_json::json!({
+        "benchmark": bench,
+        "pairs_listed": ds.listed, "pairs_on_disk": ds.pairs.len(), "registration_pairs": reg.len(),
+        "registration_recall": scene_avg.registration_recall, "rre_deg": scene_avg.rre_deg, "rte_m": scene_avg.rte_m,
+        "inlier_ratio": ir, "feature_matching_recall": fmr,
+        "pair_averaged": { "registration_recall": pair_avg.registration_recall, "rre_deg": pair_avg.rre_deg, "rte_m": pair_avg.rte_m },
+        "oracle": a.oracle,
+    });
+    if a.json {
+        let pairs: Vec<serde_json::Value> = rows
+            .iter()
+            .map(|r| serde_json::json!({ "name": r.name, "success": r.success, "evaluated": r.evaluated, "rre_deg": r.rre_deg, "rte_m": r.rte_m, "rmse_m": r.rmse2.sqrt(), "inlier_ratio": r.inlier_ratio, "time_s": r.time_s }))
+            .collect();
+        println!("{}", serde_json::json!({ "summary": summary, "pairs": pairs }));
+    } else {
+        println!("{bench}: {} pairs on disk of {}, {} in the registration set", ds.pairs.len(), ds.listed, reg.len());
+        println!(
+            "  RR (scene-averaged) {:.1}%   (pair-averaged {:.1}%)",
+            100.0 * scene_avg.registration_recall,
+            100.0 * pair_avg.registration_recall
+        );
+        println!("  RRE {:.3}°  RTE {:.3} m (successes)", scene_avg.rre_deg, scene_avg.rte_m);
+        println!("  IR {:.1}%  FMR {:.1}%", 100.0 * ir, 100.0 * fmr);
+    }
+    Ok(())
 }

@@ -339,3 +339,72 @@ fn eval_pairs_oracle_and_model() {
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 3);
     assert!(std::fs::read_to_string(&md).unwrap().contains("| pair |"));
 }
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        let t = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_dir(&p, &t);
+        } else {
+            std::fs::copy(&p, &t).unwrap();
+        }
+    }
+}
+
+/// The 3DMatch protocol (SPEC §9.1) on a dataset root holding the five redkitchen fragments that
+/// shared/data has: 1,623 pairs listed, 5 on disk, 4 non-consecutive in the registration set;
+/// --oracle gives RR 100%; an interrupted run continues from the per-pair cache.
+#[test]
+fn threedmatch_protocol_on_available_fragments() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let root = std::env::temp_dir().join(format!("sgnet-bench-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    copy_dir(&s.join("data/3DMatch/metadata"), &root.join("metadata"));
+    let scene = root.join("data/test/7-scenes-redkitchen");
+    std::fs::create_dir_all(&scene).unwrap();
+    let p = s.join("data/pairs");
+    for (src, k) in [
+        ("3dm_kitchen_6to0_geotr/ref.npy", 0),
+        ("3dm_kitchen_6to0_geotr/src.npy", 6),
+        ("3dm_kitchen_6to5/cloud_bin_5.pth", 5),
+        ("3dlm_kitchen_34to21_predator/cloud_bin_21.pth", 21),
+        ("3dlm_kitchen_34to21_predator/cloud_bin_34.pth", 34),
+    ] {
+        std::fs::copy(p.join(src), scene.join(format!("cloud_bin_{k}.pth"))).unwrap();
+    }
+    let cache = root.join("cache");
+    let base = [
+        "eval",
+        "--benchmark",
+        "3DMatch",
+        "--data",
+        root.to_str().unwrap(),
+        "--cache",
+        cache.to_str().unwrap(),
+        "--json",
+    ];
+    let mut args = base.to_vec();
+    args.push("--oracle");
+    let (code, out, err) = sgnet(&args);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("1623 pairs listed, 5 on disk"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["summary"]["registration_pairs"], 4);
+    assert_eq!(v["summary"]["registration_recall"], 1.0);
+    // with weights (the small reference model: random registrations, but every number is computed)
+    let w = s.join("ref/small/small_model.pth.tar");
+    let mut args = base.to_vec();
+    args.extend(["--weights", w.to_str().unwrap(), "--config", "small"]);
+    let (code, out, err) = sgnet(&args);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert!(v["summary"]["inlier_ratio"].as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)));
+    let cached = std::fs::read_dir(cache.join("3DMatch/small")).unwrap().count();
+    assert_eq!(cached, 5, "one cached result per pair");
+    // a second run reads the cache and reports the same summary
+    let (_, out2, _) = sgnet(&args);
+    let v2: serde_json::Value = serde_json::from_str(out2.trim()).unwrap();
+    assert_eq!(v["summary"], v2["summary"]);
+}
