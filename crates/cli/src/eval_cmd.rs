@@ -14,8 +14,9 @@ pub struct EvalArgs {
     /// Pairs folders (src_xyz.ply/tgt_xyz.ply or src.npy/ref.npy, and gt.txt).
     #[arg(long, num_args = 1.., required_unless_present = "benchmark")]
     pub pairs: Vec<PathBuf>,
-    /// A benchmark in its official layout under --data: 3DMatch or 3DLoMatch (SPEC §9.1).
-    #[arg(long, value_parser = ["3DMatch", "3DLoMatch"], requires = "data")]
+    /// A benchmark in its official layout under --data: 3DMatch, 3DLoMatch (SPEC §9.1) or KITTI
+    /// (odometry test split, SPEC §9.2).
+    #[arg(long, value_parser = ["3DMatch", "3DLoMatch", "KITTI"], requires = "data")]
     pub benchmark: Option<String>,
     /// Dataset root (metadata/ and data/ as GeoTransformer expects).
     #[arg(long)]
@@ -272,7 +273,7 @@ fn register_pair(
 }
 
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-struct BenchPair {
+pub struct BenchPair {
     name: String,
     scene: String,
     frag0: usize,
@@ -293,6 +294,9 @@ struct BenchPair {
 fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
     use sgnet_io::metadata::{read_gt_info, read_gt_log};
     let bench = a.benchmark.clone().unwrap_or_default();
+    if bench == "KITTI" {
+        return run_kitti(a);
+    }
     let root = a.data.clone().unwrap_or_default();
     let cfg = ModelConfig::load(&a.config)?;
     let ds = sgnet_train::datasets::threedmatch(&root, &bench)?;
@@ -422,6 +426,86 @@ fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
         );
         println!("  RRE {:.3}°  RTE {:.3} m (successes)", scene_avg.rre_deg, scene_avg.rte_m);
         println!("  IR {:.1}%  FMR {:.1}%", 100.0 * ir, 100.0 * fmr);
+    }
+    Ok(())
+}
+
+/// SPEC §9.2: success iff RRE < 5° and RTE < 2 m; RR over all listed test pairs on disk
+/// (pair-averaged); RRE/RTE over successes; IR/FMR at a 1 m radius.
+fn run_kitti(a: EvalArgs) -> Result<(), CliError> {
+    let root = a.data.clone().unwrap_or_default();
+    let cfg = ModelConfig::load(&a.config)?;
+    let ds = sgnet_train::datasets::kitti(&root, "test")?;
+    eprintln!("{}", ds.summary("KITTI"));
+    let device = burn::prelude::Device::flex();
+    let model = if a.oracle {
+        None
+    } else {
+        let w = a
+            .weights
+            .as_ref()
+            .ok_or_else(|| CliError::Usage("--weights is required (or --oracle to check the harness)".into()))?;
+        Some(GeoTransformer::load(&cfg, w, &device)?)
+    };
+    let cache = a.cache.join("KITTI").join(if a.oracle { "oracle" } else { cfg.name.as_str() });
+    std::fs::create_dir_all(&cache).map_err(|e| CliError::Usage(format!("{}: {e}", cache.display())))?;
+    let mut rows = Vec::new();
+    for (i, entry) in ds.pairs.iter().enumerate() {
+        let cached = cache.join(format!("{}.json", entry.name));
+        if let Some(r) = std::fs::read(&cached).ok().and_then(|b| serde_json::from_slice::<BenchPair>(&b).ok()) {
+            rows.push(r);
+            continue;
+        }
+        let sample = ds.load(i).map_err(|e| CliError::Usage(e.to_string()))?;
+        let t = Instant::now();
+        let (est, ir) = match &model {
+            None => (sample.transform, None),
+            Some(m) => {
+                let r = register_pair(m, &cfg, &sample.ref_points, &sample.src_points, &device)?;
+                (r.transform, sgnet_eval::inlier_ratio(&r.ref_corr_points, &r.src_corr_points, &sample.transform, 1.0))
+            }
+        };
+        let (rre, rte) = (rre_deg(&est, &sample.transform), rte_m(&est, &sample.transform));
+        let row = BenchPair {
+            name: entry.name.clone(),
+            scene: entry.scene.clone(),
+            frag0: 0,
+            frag1: 0,
+            inlier_ratio: ir,
+            evaluated: true,
+            success: kitti_success(&est, &sample.transform),
+            rmse2: f64::NAN,
+            rre_deg: rre,
+            rte_m: rte,
+            time_s: t.elapsed().as_secs_f64(),
+        };
+        sgnet_io::write_atomic(&cached, serde_json::to_string(&row).unwrap_or_default().as_bytes())?;
+        rows.push(row);
+    }
+    let outcomes: Vec<sgnet_eval::PairOutcome> = rows
+        .iter()
+        .map(|r| sgnet_eval::PairOutcome {
+            scene: r.scene.clone(),
+            success: r.success,
+            rre_deg: r.rre_deg,
+            rte_m: r.rte_m,
+        })
+        .collect();
+    let s = sgnet_eval::pair_averaged(&outcomes);
+    let summary = serde_json::json!({
+        "benchmark": "KITTI", "pairs_listed": ds.listed, "pairs_on_disk": ds.pairs.len(),
+        "registration_recall": s.registration_recall, "rre_deg": s.rre_deg, "rte_m": s.rte_m, "oracle": a.oracle,
+    });
+    if a.json {
+        println!("{}", serde_json::json!({ "summary": summary, "pairs": rows }));
+    } else {
+        println!("KITTI: {} pairs on disk of {}", ds.pairs.len(), ds.listed);
+        println!(
+            "  RR {:.1}%  RRE {:.3}°  RTE {:.1} cm (successes)",
+            100.0 * s.registration_recall,
+            s.rre_deg,
+            100.0 * s.rte_m
+        );
     }
     Ok(())
 }

@@ -408,3 +408,44 @@ fn threedmatch_protocol_on_available_fragments() {
     let v2: serde_json::Value = serde_json::from_str(out2.trim()).unwrap();
     assert_eq!(v["summary"], v2["summary"]);
 }
+
+/// The KITTI protocol's plumbing on the official test metadata: no scans are on disk here, so two
+/// listed pairs get synthetic LiDAR sweeps at their paths; --oracle (the pkl pose) → RR 100%.
+#[test]
+fn kitti_protocol_plumbing() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let root = std::env::temp_dir().join(format!("sgnet-kitti-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    copy_dir(&s.join("data/Kitti/metadata"), &root.join("metadata"));
+    let synth = root.join("synth");
+    let (code, _, err) =
+        sgnet(&["synth", "--out", synth.to_str().unwrap(), "--num", "1", "--kind", "outdoor", "--seed", "5"]);
+    assert_eq!(code, 0, "{err}");
+    let pair = std::fs::read_dir(&synth).unwrap().next().unwrap().unwrap().path();
+    let cloud = sgnet_io::read_point_cloud(pair.join("src_xyz.ply")).unwrap().points;
+    let npy = sgnet_io::npy::to_npy_bytes(&sgnet_io::npy::points_to_ndarray(&cloud));
+    let test = sgnet_io::metadata::read_kitti_pkl(root.join("metadata/test.pkl")).unwrap();
+    for p in &test[..2] {
+        for f in [&p.pcd0, &p.pcd1] {
+            let path = root.join(f);
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(path, &npy).unwrap();
+        }
+    }
+    let cache = root.join("cache");
+    let (code, out, err) = sgnet(&[
+        "eval",
+        "--benchmark",
+        "KITTI",
+        "--data",
+        root.to_str().unwrap(),
+        "--cache",
+        cache.to_str().unwrap(),
+        "--oracle",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("555 pairs listed, 2 on disk"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["summary"]["registration_recall"], 1.0);
+}
