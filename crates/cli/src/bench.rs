@@ -123,11 +123,11 @@ pub fn network(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
     let med = |f: fn(&sgnet::Timings) -> f64| median(all.iter().map(f).collect());
     let stages = [
         ("preprocess", med(|t| t.preprocess)),
-        ("backbone", med(|t| t.backbone + t.decoder)),
-        ("geometric_embedding", med(|t| t.geometric_embedding)),
-        ("attention", med(|t| t.attention)),
-        ("matching", med(|t| t.matching)),
-        ("sinkhorn", med(|t| t.sinkhorn)),
+        ("backbone", med(|t| t.network.backbone + t.network.decoder)),
+        ("geometric_embedding", med(|t| t.network.geometric_embedding)),
+        ("attention", med(|t| t.network.attention)),
+        ("matching", med(|t| t.network.matching)),
+        ("sinkhorn", med(|t| t.network.sinkhorn)),
         ("lgr", med(|t| t.lgr)),
     ];
     let total = med(|t| t.total);
@@ -213,15 +213,15 @@ pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError>
     };
     let g = time(&geo)?;
     let s = time(&cfg)?;
-    let extra = s.aug + s.hse + s.hotr;
+    let extra = s.network.aug + s.network.hse + s.network.hotr;
     let rows = [
-        ("AUG", s.aug),
-        ("HOTR", s.hotr),
-        ("HSE", s.hse),
-        ("attention", s.attention + s.geometric_embedding),
-        ("decoder", s.decoder),
-        ("backbone", s.backbone),
-        ("sinkhorn+LGR", s.sinkhorn + s.lgr),
+        ("AUG", s.network.aug),
+        ("HOTR", s.network.hotr),
+        ("HSE", s.network.hse),
+        ("attention", s.network.attention + s.network.geometric_embedding),
+        ("decoder", s.network.decoder),
+        ("backbone", s.network.backbone),
+        ("sinkhorn+LGR", s.network.sinkhorn + s.lgr),
     ];
     let rss = peak_rss_mb();
     if json {

@@ -89,21 +89,36 @@ pub struct PairResult {
     pub time_s: f64,
 }
 
+/// The model to evaluate, or none with --oracle.
+fn load_model(
+    a: &EvalArgs,
+    cfg: &ModelConfig,
+    device: &burn::prelude::Device,
+) -> Result<Option<GeoTransformer>, CliError> {
+    if a.oracle {
+        return Ok(None);
+    }
+    let w = a
+        .weights
+        .as_ref()
+        .ok_or_else(|| CliError::Usage("--weights is required (or --oracle to check the harness)".into()))?;
+    Ok(Some(GeoTransformer::load(cfg, w, device)?))
+}
+
+fn parse_scale(a: &EvalArgs) -> Result<Option<f64>, CliError> {
+    match a.scale.as_str() {
+        "auto" => Ok(None),
+        s => s.parse().map(Some).map_err(|_| CliError::Usage(format!("--scale {s:?}: expected auto or a number"))),
+    }
+}
+
 pub fn run(a: EvalArgs) -> Result<(), CliError> {
     if a.benchmark.is_some() {
         return run_benchmark(a);
     }
     let cfg = ModelConfig::load(&a.config)?;
     let device = burn::prelude::Device::flex();
-    let model = if a.oracle {
-        None
-    } else {
-        let w = a
-            .weights
-            .as_ref()
-            .ok_or_else(|| CliError::Usage("--weights is required (or --oracle to check the harness)".into()))?;
-        Some(GeoTransformer::load(&cfg, w, &device)?)
-    };
+    let model = load_model(&a, &cfg, &device)?;
     let mut results = Vec::new();
     for dir in &a.pairs {
         let (tgt, src) = crate::bench::load_pair(dir)?;
@@ -112,18 +127,7 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         let t = Instant::now();
         let est = match &model {
             None => gt,
-            Some(m) => {
-                let scale = match a.scale.as_str() {
-                    "auto" => sgnet::pipeline::choose_scale(&tgt, &src, &cfg),
-                    s => s.parse().map_err(|_| CliError::Usage(format!("--scale {s:?}: expected auto or a number")))?,
-                };
-                let v0 = cfg.backbone.init_voxel_size;
-                let s_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(&src, scale), v0);
-                let t_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(&tgt, scale), v0);
-                let mut r = sgnet::register(m, &cfg, &t_in, &s_in, &device)?;
-                r.transform.translation /= scale;
-                r.transform
-            }
+            Some(m) => register_pair(m, &cfg, &tgt, &src, parse_scale(&a)?, &device)?.transform,
         };
         let time_s = t.elapsed().as_secs_f64();
         let (rre, rte, rmse) = (rre_deg(&est, &gt), rte_m(&est, &gt), point_rmse(&src, &est, &gt));
@@ -255,9 +259,10 @@ fn register_pair(
     cfg: &ModelConfig,
     tgt: &[[f32; 3]],
     src: &[[f32; 3]],
+    scale: Option<f64>,
     device: &burn::prelude::Device,
 ) -> Result<sgnet::Registration, CliError> {
-    let scale = sgnet::pipeline::choose_scale(tgt, src, cfg);
+    let scale = scale.unwrap_or_else(|| sgnet::pipeline::choose_scale(tgt, src, cfg));
     let v0 = cfg.backbone.init_voxel_size;
     let s_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(src, scale), v0);
     let t_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(tgt, scale), v0);
@@ -302,15 +307,7 @@ fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
     let ds = sgnet_train::datasets::threedmatch(&root, &bench)?;
     eprintln!("{}", ds.summary(&bench));
     let device = burn::prelude::Device::flex();
-    let model = if a.oracle {
-        None
-    } else {
-        let w = a
-            .weights
-            .as_ref()
-            .ok_or_else(|| CliError::Usage("--weights is required (or --oracle to check the harness)".into()))?;
-        Some(GeoTransformer::load(&cfg, w, &device)?)
-    };
+    let model = load_model(&a, &cfg, &device)?;
     let cache = a.cache.join(&bench).join(if a.oracle { "oracle" } else { cfg.name.as_str() });
     std::fs::create_dir_all(&cache).map_err(|e| CliError::Usage(format!("{}: {e}", cache.display())))?;
     let bench_dir = root.join("metadata/benchmarks").join(&bench);
@@ -343,7 +340,7 @@ fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
         let (est, ir) = match &model {
             None => (log_entry.map(|k| Rigid::from_rows(&log[k].transform)).unwrap_or(sample.transform), None),
             Some(m) => {
-                let r = register_pair(m, &cfg, &sample.ref_points, &sample.src_points, &device)?;
+                let r = register_pair(m, &cfg, &sample.ref_points, &sample.src_points, parse_scale(&a)?, &device)?;
                 let ir = sgnet_eval::inlier_ratio(
                     &r.ref_corr_points,
                     &r.src_corr_points,
@@ -438,15 +435,7 @@ fn run_kitti(a: EvalArgs) -> Result<(), CliError> {
     let ds = sgnet_train::datasets::kitti(&root, "test")?;
     eprintln!("{}", ds.summary("KITTI"));
     let device = burn::prelude::Device::flex();
-    let model = if a.oracle {
-        None
-    } else {
-        let w = a
-            .weights
-            .as_ref()
-            .ok_or_else(|| CliError::Usage("--weights is required (or --oracle to check the harness)".into()))?;
-        Some(GeoTransformer::load(&cfg, w, &device)?)
-    };
+    let model = load_model(&a, &cfg, &device)?;
     let cache = a.cache.join("KITTI").join(if a.oracle { "oracle" } else { cfg.name.as_str() });
     std::fs::create_dir_all(&cache).map_err(|e| CliError::Usage(format!("{}: {e}", cache.display())))?;
     let mut rows = Vec::new();
@@ -461,7 +450,7 @@ fn run_kitti(a: EvalArgs) -> Result<(), CliError> {
         let (est, ir) = match &model {
             None => (sample.transform, None),
             Some(m) => {
-                let r = register_pair(m, &cfg, &sample.ref_points, &sample.src_points, &device)?;
+                let r = register_pair(m, &cfg, &sample.ref_points, &sample.src_points, parse_scale(&a)?, &device)?;
                 (r.transform, sgnet_eval::inlier_ratio(&r.ref_corr_points, &r.src_corr_points, &sample.transform, 1.0))
             }
         };

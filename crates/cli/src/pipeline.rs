@@ -28,19 +28,12 @@ pub enum PipelineError {
 /// Above this many superpoints per cloud the pairwise embedding (N²·d floats) gets too large.
 pub const MAX_SUPERPOINTS: usize = 4000;
 
-/// Seconds per stage (SPEC §6.6 order).
+/// Seconds per stage (SPEC §6.6 order): preprocessing, the network's stages, LGR.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct Timings {
     pub preprocess: f64,
-    pub backbone: f64,
-    pub decoder: f64,
-    pub aug: f64,
-    pub hse: f64,
-    pub hotr: f64,
-    pub geometric_embedding: f64,
-    pub attention: f64,
-    pub matching: f64,
-    pub sinkhorn: f64,
+    #[serde(flatten)]
+    pub network: sgnet_model::geotr::StageTimes,
     pub lgr: f64,
     pub total: f64,
 }
@@ -192,7 +185,6 @@ pub fn register(
     let lgr = local_to_global_registration(&pairs, &lgr_config(cfg));
     let lgr_s = t.elapsed().as_secs_f64();
     let n = lgr.ref_corr_points.len();
-    let tm = &out.times;
     Ok(Registration {
         transform: lgr.transform,
         confidence: if n > 0 { lgr.num_inliers as f64 / n as f64 } else { 0.0 },
@@ -200,19 +192,6 @@ pub fn register(
         src_corr_points: lgr.src_corr_points,
         corr_scores: lgr.corr_scores,
         num_superpoint_correspondences: b,
-        timings: Timings {
-            preprocess,
-            backbone: tm.backbone,
-            decoder: tm.decoder,
-            aug: tm.aug,
-            hse: tm.hse,
-            hotr: tm.hotr,
-            geometric_embedding: tm.geometric_embedding,
-            attention: tm.attention,
-            matching: tm.matching,
-            sinkhorn: tm.sinkhorn,
-            lgr: lgr_s,
-            total: t_all.elapsed().as_secs_f64(),
-        },
+        timings: Timings { preprocess, network: out.times.clone(), lgr: lgr_s, total: t_all.elapsed().as_secs_f64() },
     })
 }
