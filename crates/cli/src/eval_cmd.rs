@@ -120,6 +120,7 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     let device = burn::prelude::Device::flex();
     let model = load_model(&a, &cfg, &device)?;
     let mut results = Vec::new();
+    let mut timings: Vec<sgnet::Timings> = Vec::new();
     for dir in &a.pairs {
         let (tgt, src) = crate::bench::load_pair(dir)?;
         let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?).orthonormalized();
@@ -127,7 +128,11 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         let t = Instant::now();
         let est = match &model {
             None => gt,
-            Some(m) => register_pair(m, &cfg, &tgt, &src, parse_scale(&a)?, &device)?.transform,
+            Some(m) => {
+                let r = register_pair(m, &cfg, &tgt, &src, parse_scale(&a)?, &device)?;
+                timings.push(r.timings.clone());
+                r.transform
+            }
         };
         let time_s = t.elapsed().as_secs_f64();
         let (rre, rte, rmse) = (rre_deg(&est, &gt), rte_m(&est, &gt), point_rmse(&src, &est, &gt));
@@ -151,7 +156,24 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         }
     };
     let rr = ok.len() as f64 / results.len().max(1) as f64;
+    // the paper's runtime table: mean seconds per component over the evaluated pairs
+    let mean_t = |f: fn(&sgnet::Timings) -> f64| timings.iter().map(f).sum::<f64>() / timings.len().max(1) as f64;
+    let runtime = [
+        ("preprocess", mean_t(|t| t.preprocess)),
+        ("backbone", mean_t(|t| t.network.backbone)),
+        ("AUG", mean_t(|t| t.network.aug)),
+        ("HSE", mean_t(|t| t.network.hse)),
+        ("attention", mean_t(|t| t.network.geometric_embedding + t.network.attention)),
+        ("HOTR", mean_t(|t| t.network.hotr)),
+        ("decoder", mean_t(|t| t.network.decoder)),
+        ("sinkhorn", mean_t(|t| t.network.sinkhorn)),
+        ("lgr", mean_t(|t| t.lgr)),
+        ("total", mean_t(|t| t.total)),
+    ];
+    let runtime_json: serde_json::Map<String, serde_json::Value> =
+        runtime.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect();
     let summary = serde_json::json!({
+        "runtime_s": runtime_json,
         "pairs": results.len(),
         "registration_recall": rr,
         "rre_deg": mean(|r| r.rre_deg),
@@ -220,6 +242,10 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
             mean(|r| r.rre_deg),
             mean(|r| r.rte_m)
         );
+        if !timings.is_empty() {
+            let parts: Vec<String> = runtime.iter().map(|(k, v)| format!("{k} {:.0} ms", v * 1e3)).collect();
+            println!("runtime (mean over {} pairs): {}", timings.len(), parts.join(", "));
+        }
     }
     Ok(())
 }

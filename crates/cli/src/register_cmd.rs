@@ -35,6 +35,13 @@ pub struct RegisterArgs {
     /// superpoint density; 1 for data like the training data) or a factor.
     #[arg(long, default_value = "auto")]
     pub scale: String,
+    /// Refine the result: `icp` runs point-to-plane ICP from the network's pose.
+    #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
+    pub refine: String,
+    /// Below this confidence (share of correspondences the pose explains) the registration is
+    /// reported as failed.
+    #[arg(long, default_value_t = 0.1)]
+    pub min_confidence: f64,
     /// Compute backend: flex (CPU), or wgpu / cuda / tch when compiled in.
     #[arg(long, default_value = "flex")]
     pub backend: String,
@@ -63,8 +70,44 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     };
     let src_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(&src.points, scale), v0);
     let tgt_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(&tgt.points, scale), v0);
+    let (lo, hi) = sgnet::pipeline::SUPERPOINT_RANGE;
+    let sp = cfg.backbone.init_voxel_size * (1u64 << (cfg.backbone.num_stages - 1)) as f64;
+    let nodes =
+        [&tgt_in, &src_in].map(|c| sgnet_geom::grid_subsample(c, sp as f32, sgnet_geom::VoxelOrder::Sorted).len());
+    if nodes.iter().any(|&n| n < lo.min(c_min(&tgt_in, &src_in)) || n > hi) {
+        eprintln!(
+            "warning: {} / {} superpoints (target / source) lie outside the range the model was trained with ({lo}–{hi}); \
+             pass --scale to change the input scale",
+            nodes[0], nodes[1]
+        );
+    }
     let mut r = sgnet::register(&model, &cfg, &tgt_in, &src_in, &device)?;
     r.transform.translation /= scale;
+    let mut refined = None;
+    if a.refine == "icp" {
+        // correspondences within 2 input voxels, in the caller's units
+        let icfg =
+            sgnet_reg::IcpConfig { max_correspondence_distance: (2.0 * v0 / scale) as f32, ..Default::default() };
+        match sgnet_reg::icp_point_to_plane(&src.points, &tgt.points, &r.transform, &icfg) {
+            Ok(res) => {
+                r.transform = res.transform;
+                refined = Some(
+                    serde_json::json!({ "fitness": res.fitness, "inlier_rmse": res.inlier_rmse, "iterations": res.iterations, "converged": res.converged }),
+                );
+            }
+            Err(e) => eprintln!("warning: ICP refinement skipped: {e}"),
+        }
+    }
+    let failed = if r.ref_corr_points.len() < 3 {
+        Some("fewer than 3 dense correspondences".to_string())
+    } else if r.confidence < a.min_confidence {
+        Some(format!(
+            "confidence {:.3} below {:.3}: the pose explains too few correspondences",
+            r.confidence, a.min_confidence
+        ))
+    } else {
+        None
+    };
     let m = r.transform.to_rows();
     if let Some(out) = &a.out {
         let fmt =
@@ -81,6 +124,9 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
             "num_superpoint_correspondences": r.num_superpoint_correspondences,
             "confidence": r.confidence,
             "time_s": r.timings.total,
+            "status": if failed.is_some() { "failed" } else { "ok" },
+            "failure_reason": failed,
+            "refinement": refined,
             "scale": scale,
             "timings": r.timings,
             "input_points": { "src": src_in.len(), "tgt": tgt_in.len() },
@@ -97,10 +143,18 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
             r.num_superpoint_correspondences
         );
         println!("confidence       {:.3}", r.confidence);
+        if let Some(why) = &failed {
+            println!("registration failed: {why}");
+        }
         if scale != 1.0 {
             println!("scale            {scale:.4} (clouds multiplied before registration; --scale to override)");
         }
         println!("time             {:.2} s", r.timings.total);
     }
     Ok(())
+}
+
+/// The lower superpoint bound for sparse clouds (see `choose_scale`).
+fn c_min(a: &[[f32; 3]], b: &[[f32; 3]]) -> usize {
+    (a.len().min(b.len()) / 40).max(8)
 }

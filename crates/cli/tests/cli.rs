@@ -132,6 +132,9 @@ fn register_demo_pair_reproduces_the_reference_transform() {
     assert_eq!(t, sgnet_io::read_transform(&out).unwrap(), "--out holds the printed transform");
     assert_eq!(sgnet_io::read_point_cloud(&aligned).unwrap().len(), 15953);
     assert!(v["num_correspondences"].as_u64().unwrap() > 1000 && v["time_s"].as_f64().unwrap() > 0.0);
+    // random weights: the pose explains few correspondences, which is reported, not hidden
+    assert_eq!(v["status"], "failed", "{v}");
+    assert!(v["failure_reason"].as_str().unwrap().contains("confidence"));
     let want = sgnet_io::read_transform(s.join("ref/small/estimated_transform.npy")).unwrap();
     let rre = rotation_angle_deg(&t, &want);
     let rte = (0..3).map(|i| (t[i][3] - want[i][3]).powi(2)).sum::<f64>().sqrt();
