@@ -35,6 +35,10 @@ pub struct RegisterArgs {
     /// superpoint density; 1 for data like the training data) or a factor.
     #[arg(long, default_value = "auto")]
     pub scale: String,
+    /// Input resolution in the clouds' own units (overrides --scale): the clouds are scaled so
+    /// that this voxel becomes the model's input voxel.
+    #[arg(long)]
+    pub voxel: Option<f64>,
     /// Refine the result: `icp` runs point-to-plane ICP from the network's pose.
     #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
     pub refine: String,
@@ -60,9 +64,13 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     let device = sgnet::device::device(&a.backend).map_err(CliError::Usage)?;
     let model = GeoTransformer::load(&cfg, &weights, &device)?;
     let v0 = cfg.backbone.init_voxel_size;
-    let scale = match a.scale.as_str() {
-        "auto" => sgnet::pipeline::choose_scale(&tgt.points, &src.points, &cfg),
-        s => s
+    if let Some(v) = a.voxel.filter(|v| !(v.is_finite() && *v > 0.0)) {
+        return Err(CliError::Usage(format!("--voxel {v}: expected a positive size in the clouds' units")));
+    }
+    let scale = match (a.voxel, a.scale.as_str()) {
+        (Some(v), _) => v0 / v,
+        (None, "auto") => sgnet::pipeline::choose_scale(&tgt.points, &src.points, &cfg),
+        (None, s) => s
             .parse::<f64>()
             .ok()
             .filter(|x| x.is_finite() && *x > 0.0)
@@ -128,6 +136,7 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
             "failure_reason": failed,
             "refinement": refined,
             "scale": scale,
+            "input_voxel": v0 / scale,
             "timings": r.timings,
             "input_points": { "src": src_in.len(), "tgt": tgt_in.len() },
         });
@@ -147,7 +156,10 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
             println!("registration failed: {why}");
         }
         if scale != 1.0 {
-            println!("scale            {scale:.4} (clouds multiplied before registration; --scale to override)");
+            println!(
+                "scale            {scale:.4} (clouds multiplied before registration, i.e. input voxel {:.4} in your units; --scale/--voxel override)",
+                v0 / scale
+            );
         }
         println!("time             {:.2} s", r.timings.total);
     }
