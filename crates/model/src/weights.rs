@@ -81,7 +81,7 @@ fn report(
 }
 
 /// Loads `path` into `module`, whose parameter paths equal the official keys after [`KEY_MAP`]
-/// and `extra_map`. `prefix` keeps only keys under it (e.g. `"backbone."`) and strips it.
+/// (burnpack files load as saved). `prefix` keeps only keys under it (e.g. `"backbone."`) and strips it.
 pub fn load_into<M: Module + ModuleSnapshot>(
     module: &mut M,
     path: &Path,

@@ -181,18 +181,8 @@ pub fn adam(cfg: &TrainConfig) -> ModuleOptimizer {
     AdamConfig::new().with_epsilon(1e-8).with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32))).init()
 }
 
-/// Forward (training form), losses, backward, one Adam step.
-#[allow(clippy::too_many_arguments)]
-pub fn train_step(
-    model: GeoTransformer,
-    optim: &mut ModuleOptimizer,
-    mcfg: &ModelConfig,
-    sample: &Sample,
-    lr: f64,
-    seed: u64,
-    circle: &CircleLossConfig,
-    device: &Device,
-) -> Result<(GeoTransformer, f64, f64), TrainError> {
+/// The collated batch of a training pair, or why the pair does not fit the configuration.
+pub fn collate(mcfg: &ModelConfig, sample: &Sample) -> Result<sgnet_geom::Pyramid, TrainError> {
     let (pyr, _) = build_pyramid(&sample.ref_points, &sample.src_points, &mcfg.pyramid())
         .map_err(|source| TrainError::Pyramid { pair: sample.name.clone(), source })?;
     let top = pyr.lengths[mcfg.backbone.num_stages - 1];
@@ -205,7 +195,23 @@ pub fn train_step(
             voxel: mcfg.backbone.init_voxel_size,
         });
     }
-    let out = model.forward_train(mcfg, &pyr, &sample.transform, seed, device);
+    Ok(pyr)
+}
+
+/// Forward (training form), losses, backward, one Adam step.
+#[allow(clippy::too_many_arguments)]
+pub fn train_step(
+    model: GeoTransformer,
+    optim: &mut ModuleOptimizer,
+    mcfg: &ModelConfig,
+    sample: &Sample,
+    pyr: &sgnet_geom::Pyramid,
+    lr: f64,
+    seed: u64,
+    circle: &CircleLossConfig,
+    device: &Device,
+) -> (GeoTransformer, f64, f64) {
+    let out = model.forward_train(mcfg, pyr, &sample.transform, seed, device);
     let gt = out.gt_corr.as_ref().expect("training forward returns GT correspondences");
     let c = coarse_matching_loss(
         out.transformer.ref_feats_norm.clone(),
@@ -232,7 +238,7 @@ pub fn train_step(
     let (cv, fv) = (to_vec(c.clone())[0] as f64, to_vec(f.clone())[0] as f64);
     let loss = c + f;
     let grads = GradientsParams::from_grads(loss.backward(), &model);
-    Ok((optim.step(lr, model, grads), cv, fv))
+    (optim.step(lr, model, grads), cv, fv)
 }
 
 /// Training pairs, read when needed (a benchmark's 20,642 pairs do not fit in memory).
@@ -335,6 +341,7 @@ pub fn train<D: PairSource + ?Sized>(
     let mut logf =
         std::fs::OpenOptions::new().create(true).append(true).open(run.log()).map_err(|e| ck(e.to_string()))?;
     let target = cfg.max_iters;
+    let mut skipped = 0usize;
     while iter < target {
         let epoch = iter / data.len();
         let lr = cfg.lr * cfg.lr_decay.powi((epoch / cfg.decay_every_epochs.max(1)) as i32);
@@ -344,7 +351,24 @@ pub fn train<D: PairSource + ?Sized>(
         let sample = if cfg.augment { augment(&sample, &mut rng, cfg.noise) } else { sample };
         let seed = rng.next_u64();
         let t = Instant::now();
-        let (m, c, f) = train_step(model, &mut optim, mcfg, &sample, lr, seed, &cfg.circle, &device)?;
+        let pyr = match collate(mcfg, &sample) {
+            Ok(p) => {
+                skipped = 0;
+                p
+            }
+            // a pair that does not fit is skipped (and the run fails when none fits)
+            Err(e @ (TrainError::Scale { .. } | TrainError::Pyramid { .. })) => {
+                skipped += 1;
+                iter += 1;
+                if skipped >= data.len() {
+                    return Err(e);
+                }
+                eprintln!("skipping: {e}");
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        let (m, c, f) = train_step(model, &mut optim, mcfg, &sample, &pyr, lr, seed, &cfg.circle, &device);
         model = m;
         iter += 1;
         let entry = StepLog {
