@@ -103,6 +103,18 @@ pub fn load_into<M: Module + ModuleSnapshot>(
             read_err(msg)
         }
     };
+    // the same renames and filter on either store type (they share no trait for these builders)
+    macro_rules! official_names {
+        ($store:ident) => {
+            for &(a, b) in KEY_MAP {
+                $store = $store.with_key_remapping(a, b);
+            }
+            $store = $store.with_predicate(|p, _| !p.ends_with(ALPHA_KEY));
+            if let Some(s) = &strip {
+                $store = $store.with_key_remapping(s, "");
+            }
+        };
+    }
     let r = match kind {
         CheckpointKind::Pytorch => {
             // a training snapshot {epoch, iteration, model} or a bare state dict
@@ -112,25 +124,13 @@ pub fn load_into<M: Module + ModuleSnapshot>(
             if nested {
                 store = store.with_top_level_key("model");
             }
-            for &(a, b) in KEY_MAP {
-                store = store.with_key_remapping(a, b);
-            }
-            store = store.with_predicate(|p, _| !p.ends_with(ALPHA_KEY));
-            if let Some(s) = &strip {
-                store = store.with_key_remapping(s, "");
-            }
+            official_names!(store);
             module.load_from(&mut store).map_err(|e| mismatch_or_read(e.to_string()))?
         }
         CheckpointKind::Safetensors => {
             let mut store =
                 SafetensorsStore::from_file(path).with_from_adapter(PyTorchToBurnAdapter).allow_partial(false);
-            for &(a, b) in KEY_MAP {
-                store = store.with_key_remapping(a, b);
-            }
-            store = store.with_predicate(|p, _| !p.ends_with(ALPHA_KEY));
-            if let Some(s) = &strip {
-                store = store.with_key_remapping(s, "");
-            }
+            official_names!(store);
             module.load_from(&mut store).map_err(|e| mismatch_or_read(e.to_string()))?
         }
         CheckpointKind::Burnpack => {
