@@ -347,17 +347,165 @@ pub fn triangle_angles(x: &[[f32; 3]], anchors: &[u32], kk: usize) -> Vec<f32> {
         .into_par_iter()
         .flat_map_iter(|ij| {
             let (i, j) = (ij / n, ij % n);
-            let (xi, xj) = (x[i], x[j]);
-            anchors[i * kk..(i + 1) * kk].iter().flat_map(move |&a| {
-                let xa = x[a as usize];
-                [
-                    vector_angle(sub(xa, xi), sub(xj, xi)).to_degrees(),
-                    vector_angle(sub(xa, xj), sub(xi, xj)).to_degrees(),
-                    vector_angle(sub(xi, xa), sub(xj, xa)).to_degrees(),
-                ]
-            })
+            anchors[i * kk..(i + 1) * kk].iter().flat_map(move |&a| vertex_angles(x[i], x[j], x[a as usize]))
         })
         .collect()
+}
+
+/// (θ₁, θ₂, θ₃) in degrees of the triangle (x_i, x_j, x_a).
+#[inline]
+fn vertex_angles(xi: [f32; 3], xj: [f32; 3], xa: [f32; 3]) -> [f32; 3] {
+    [
+        vector_angle(sub(xa, xi), sub(xj, xi)).to_degrees(),
+        vector_angle(sub(xa, xj), sub(xi, xj)).to_degrees(),
+        vector_angle(sub(xi, xa), sub(xj, xa)).to_degrees(),
+    ]
+}
+
+/// Channels per block of the host triangle-embedding kernel (one AVX-512 register).
+const CB: usize = 16;
+
+/// Table (rows, d) → blocks [d/CB][rows][value CB | slope CB], channels padded with zeros.
+fn block_table(t: &[f32], rows: usize, d: usize) -> Vec<f32> {
+    let nb = d.div_ceil(CB);
+    let mut out = vec![0f32; nb * rows * 2 * CB];
+    for b in 0..nb {
+        for r in 0..rows {
+            let o = &mut out[(b * rows + r) * 2 * CB..][..2 * CB];
+            for c in 0..CB.min(d - b * CB) {
+                let ch = b * CB + c;
+                let x0 = t[r * d + ch];
+                // the last row has no successor; it is never the lower row of an interpolation
+                let x1 = if r + 1 < rows { t[(r + 1) * d + ch] } else { x0 };
+                o[c] = x0;
+                o[CB + c] = x1 - x0;
+            }
+        }
+    }
+    out
+}
+
+/// Table row and weight of an angle (degrees).
+#[inline]
+fn angle_lookup(theta: f32, rows: usize) -> (u32, f32) {
+    let u = theta / ANGLE_STEP_DEG;
+    let lo = (u.floor() as usize).min(rows - 2);
+    (lo as u32, u - lo as f32)
+}
+
+/// Channel-wise max over the anchors of the interpolated table rows of one channel block.
+#[inline(always)]
+fn max_over(tab: &[f32], lk: &[(u32, f32)]) -> [f32; CB] {
+    // four independent accumulators hide the latency of the max chain; max is exact, so the
+    // grouping does not change the result
+    let mut v = [[f32::NEG_INFINITY; CB]; 4];
+    let mut chunks = lk.chunks_exact(4);
+    for ch in &mut chunks {
+        for a in 0..4 {
+            max_step(&mut v[a], tab, ch[a]);
+        }
+    }
+    for &x in chunks.remainder() {
+        max_step(&mut v[0], tab, x);
+    }
+    let mut out = v[0];
+    for a in 1..4 {
+        for c in 0..CB {
+            out[c] = if v[a][c] > out[c] { v[a][c] } else { out[c] };
+        }
+    }
+    out
+}
+
+#[inline(always)]
+fn max_step(v: &mut [f32; CB], tab: &[f32], (lo, w): (u32, f32)) {
+    let r: &[f32; 2 * CB] = tab[lo as usize * 2 * CB..][..2 * CB].try_into().expect("block row");
+    for c in 0..CB {
+        let e = r[c] + r[CB + c] * w;
+        // not f32::max: its NaN rule costs a compare and blend per step (no NaN reaches here)
+        v[c] = if e > v[c] { e } else { v[c] };
+    }
+}
+
+/// The per-query-row work of `positional_inputs_host`.
+struct PosKernel<'a> {
+    p: &'a [[f32; 3]],
+    q: &'a [[f32; 3]],
+    anchors: &'a [u32],
+    kk: usize,
+    rows: usize,
+    d: usize,
+    inv_h: f32,
+    tables: &'a [Vec<f32>],
+}
+
+impl PosKernel<'_> {
+    fn row(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { self.row_avx512(i, look, gs, gr, dl) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { self.row_avx2(i, look, gs, gr, dl) };
+            }
+        }
+        self.row_generic(i, look, gs, gr, dl)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn row_avx512(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
+        self.row_generic(i, look, gs, gr, dl)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn row_avx2(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
+        self.row_generic(i, look, gs, gr, dl)
+    }
+
+    /// Lookups of row i: look[((cloud·3 + t)·N + j)·K + s]; then per channel block and key j the
+    /// max over the anchors, written transposed (channel-major, key-minor).
+    #[inline(always)]
+    fn row_generic(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
+        let (n, kk, d, rows) = (self.p.len(), self.kk, self.d, self.rows);
+        let anchors = &self.anchors[i * kk..(i + 1) * kk];
+        look.resize(6 * n * kk, (0, 0.0));
+        for (cloud, x) in [self.p, self.q].into_iter().enumerate() {
+            for j in 0..n {
+                for (s, &a) in anchors.iter().enumerate() {
+                    let th = vertex_angles(x[i], x[j], x[a as usize]);
+                    for t in 0..3 {
+                        look[((cloud * 3 + t) * n + j) * kk + s] = angle_lookup(th[t], rows);
+                    }
+                }
+            }
+        }
+        for b in 0..d.div_ceil(CB) {
+            let (c0, width) = (b * CB, CB.min(d - b * CB));
+            let tabs: [&[f32]; 3] = std::array::from_fn(|t| &self.tables[t][b * rows * 2 * CB..][..rows * 2 * CB]);
+            for j in 0..n {
+                let (mut ss, mut sr) = ([0f32; CB], [0f32; CB]);
+                for t in 0..3 {
+                    let vs = max_over(tabs[t], &look[(t * n + j) * kk..][..kk]);
+                    let vr = max_over(tabs[t], &look[((3 + t) * n + j) * kk..][..kk]);
+                    for c in 0..width {
+                        // Σ_t in the order ((0 + g₁) + g₂) + g₃, as the graph path
+                        ss[c] += vs[c];
+                        sr[c] += vr[c];
+                        dl[(t * d + c0 + c) * n + j] = (vs[c] - vr[c]) * self.inv_h;
+                    }
+                }
+                for c in 0..width {
+                    gs[(c0 + c) * n + j] = ss[c];
+                    gr[(c0 + c) * n + j] = sr[c];
+                }
+            }
+        }
+    }
 }
 
 /// One (i, j) of a triangle embedding: channel maxima and the winning (table row, weight).
@@ -427,11 +575,6 @@ impl HighOrderTransformer {
             // gradients wanted: an autodiff device (non-leaf tensors do not report require_grad)
             let grad = device.is_autodiff();
             let host = to_vec(table.clone().detach());
-            let lookup = |theta: f32| {
-                let u = theta / ANGLE_STEP_DEG;
-                let lo = (u.floor() as usize).min(rows - 2);
-                (lo, u - lo as f32)
-            };
             // per (i, j, channel): the value of the max, and (row, weight) of the winning anchor
             let per: Vec<MaxRow> = (0..n * n)
                 .into_par_iter()
@@ -439,7 +582,8 @@ impl HighOrderTransformer {
                     let mut v = vec![f32::NEG_INFINITY; d];
                     let mut a = vec![(0u32, 0f32); if grad { d } else { 0 }];
                     for s in 0..kk {
-                        let (lo, w) = lookup(angles[(ij * kk + s) * 3 + t]);
+                        let (lo, w) = angle_lookup(angles[(ij * kk + s) * 3 + t], rows);
+                        let lo = lo as usize;
                         let (r0, r1) = (&host[lo * d..(lo + 1) * d], &host[(lo + 1) * d..(lo + 2) * d]);
                         for c in 0..d {
                             let e = r0[c] + (r1[c] - r0[c]) * w;
@@ -478,7 +622,9 @@ impl HighOrderTransformer {
 
     /// Inference form of the positional inputs: Σ_k g^src_k, Σ_k g^ref_k and cat_k[(g^src_k −
     /// g^ref_k)/σ_h], built on the host directly in the transposed (N, e, N) layout, one query row
-    /// at a time (peak memory: the three outputs).
+    /// at a time (peak memory: the three outputs). Same arithmetic as `triangle_embeddings`, bit for
+    /// bit; the tables are blocked by 16 channels so that the 64-anchor max streams from L2 cache
+    /// (the (value, slope) rows of one block for the three angles fit in ~0.7 MB).
     pub fn positional_inputs_host(
         &self,
         p: &[[f32; 3]],
@@ -488,74 +634,25 @@ impl HighOrderTransformer {
         device: &Device,
     ) -> [Tensor<3>; 3] {
         let n = p.len();
-        let ap = triangle_angles(p, anchors, kk);
-        let aq = triangle_angles(q, anchors, kk);
         let rows = (180.0 / ANGLE_STEP_DEG).round() as usize + 2;
         let scale = (1.0 / self.sigma_a) as f32;
         let grid: Vec<f32> = (0..rows).map(|b| b as f32 * ANGLE_STEP_DEG * scale).collect();
         let emb = self.embedding.forward(float_tensor(grid, [rows], device));
         let tables: Vec<Vec<f32>> = (0..3).map(|t| to_vec(self.angle_proj[t].forward(emb.clone()))).collect();
         let d = tables[0].len() / rows;
+        let blocked: Vec<Vec<f32>> = tables.iter().map(|t| block_table(t, rows, d)).collect();
         let inv_h = (1.0 / self.sigma_h) as f32;
         let mut gs = vec![0f32; n * d * n];
         let mut gr = vec![0f32; n * d * n];
         let mut dl = vec![0f32; n * 3 * d * n];
-        let lookup = |theta: f32| {
-            let u = theta / ANGLE_STEP_DEG;
-            let lo = (u.floor() as usize).min(rows - 2);
-            (lo, u - lo as f32)
-        };
-        // g_t(i, j, ·) of one cloud into `v` (d), max over the anchors of query i
-        let embed_row = |angles: &[f32], ij: usize, t: usize, v: &mut [f32]| {
-            let tab = &tables[t];
-            if kk == 0 {
-                v.fill(0.0);
-                return;
-            }
-            v.fill(f32::NEG_INFINITY);
-            for s in 0..kk {
-                let (lo, w) = lookup(angles[(ij * kk + s) * 3 + t]);
-                let (r0, r1) = (&tab[lo * d..(lo + 1) * d], &tab[(lo + 1) * d..(lo + 2) * d]);
-                for ((vc, &x0), &x1) in v.iter_mut().zip(r0).zip(r1) {
-                    *vc = vc.max(x0 + (x1 - x0) * w);
-                }
-            }
-        };
-        gs.par_chunks_mut(d * n)
-            .zip(gr.par_chunks_mut(d * n))
-            .zip(dl.par_chunks_mut(3 * d * n))
-            .enumerate()
-            .for_each_init(
-                || (vec![0f32; d], vec![0f32; d], vec![0f32; n * d], vec![0f32; n * d], vec![0f32; n * 3 * d]),
-                |(vs, vr, ls, lr, ld), (i, ((gs_i, gr_i), dl_i))| {
-                    // row-major (j, channel) first; one transpose per query row at the end
-                    ls.fill(0.0);
-                    lr.fill(0.0);
-                    for j in 0..n {
-                        let ij = i * n + j;
-                        for t in 0..3 {
-                            embed_row(&ap, ij, t, vs);
-                            embed_row(&aq, ij, t, vr);
-                            let (s_row, r_row) = (&mut ls[j * d..(j + 1) * d], &mut lr[j * d..(j + 1) * d]);
-                            let d_row = &mut ld[(j * 3 + t) * d..(j * 3 + t + 1) * d];
-                            for c in 0..d {
-                                s_row[c] += vs[c];
-                                r_row[c] += vr[c];
-                                d_row[c] = (vs[c] - vr[c]) * inv_h;
-                            }
-                        }
-                    }
-                    for j in 0..n {
-                        for c in 0..d {
-                            gs_i[c * n + j] = ls[j * d + c];
-                            gr_i[c * n + j] = lr[j * d + c];
-                        }
-                        for e in 0..3 * d {
-                            dl_i[e * n + j] = ld[j * 3 * d + e];
-                        }
-                    }
-                },
-            );
+        if n > 0 && kk > 0 {
+            let kernel = PosKernel { p, q, anchors, kk, rows, d, inv_h, tables: &blocked };
+            gs.par_chunks_mut(d * n)
+                .zip(gr.par_chunks_mut(d * n))
+                .zip(dl.par_chunks_mut(3 * d * n))
+                .enumerate()
+                .for_each_init(Vec::new, |look, (i, ((gs_i, gr_i), dl_i))| kernel.row(i, look, gs_i, gr_i, dl_i));
+        }
         [
             float_tensor(gs, [n, d, n], device),
             float_tensor(gr, [n, d, n], device),

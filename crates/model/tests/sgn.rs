@@ -197,6 +197,7 @@ fn hotr_host_and_graph_positional_inputs_agree() {
         ("delta", to_vec(dl), t(delta, 48)),
     ] {
         let e = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
-        assert!(e <= 1e-5, "{name}: {e}");
+        // same arithmetic in the same order: bit-identical
+        assert!(e == 0.0, "{name}: {e}");
     }
 }
