@@ -39,6 +39,23 @@ pub struct EvalArgs {
     pub markdown: Option<PathBuf>,
     #[arg(long, default_value = "auto")]
     pub scale: String,
+    /// Run the switch combinations of the paper's ablation table (AUG/HOTR/HSE, SPEC §12.9): a row
+    /// uses `--ablation-weights DIR/<row>.{bpk,safetensors,pth.tar}` when present, else the
+    /// --weights checkpoint with modules switched off at inference where that is possible.
+    #[arg(long, requires = "pairs")]
+    pub ablation: bool,
+    #[arg(long)]
+    pub ablation_weights: Option<PathBuf>,
+    /// Noise robustness: comma-separated Gaussian σ levels (model units, metres for the built-in
+    /// configs) added to both clouds; RR per level, plotted to --plot.
+    #[arg(long, value_delimiter = ',', num_args = 1..)]
+    pub noise: Option<Vec<f64>>,
+    /// PNG of RR against noise level (with --noise).
+    #[arg(long, default_value = "noise.png")]
+    pub plot: PathBuf,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 7351)]
+    pub seed: u64,
 }
 
 /// What a pair shows, from its SOURCE.md ("Kind: indoor|outdoor|object").
@@ -112,24 +129,38 @@ fn parse_scale(a: &EvalArgs) -> Result<Option<f64>, CliError> {
     }
 }
 
-pub fn run(a: EvalArgs) -> Result<(), CliError> {
-    if a.benchmark.is_some() {
-        return run_benchmark(a);
-    }
-    let cfg = ModelConfig::load(&a.config)?;
-    let device = burn::prelude::Device::flex();
-    let model = load_model(&a, &cfg, &device)?;
+/// How the pairs are fed to the model: scale (None: auto) and Gaussian noise σ (model units, after
+/// scaling) drawn from a seeded generator.
+#[derive(Debug, Clone, Copy)]
+pub struct EvalOptions {
+    pub scale: Option<f64>,
+    pub noise: f64,
+    pub seed: u64,
+}
+
+/// Registers and scores each pairs folder; `model` None = the ground truth as the prediction.
+pub fn evaluate_pairs(
+    model: Option<&GeoTransformer>,
+    cfg: &ModelConfig,
+    dirs: &[PathBuf],
+    opts: &EvalOptions,
+    device: &burn::prelude::Device,
+    bar: &indicatif::ProgressBar,
+) -> Result<(Vec<PairResult>, Vec<sgnet::Timings>), CliError> {
     let mut results = Vec::new();
     let mut timings: Vec<sgnet::Timings> = Vec::new();
-    for dir in &a.pairs {
+    for (n, dir) in dirs.iter().enumerate() {
+        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        bar.set_message(name.clone());
         let (tgt, src) = crate::bench::load_pair(dir)?;
         let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?).orthonormalized();
         let kind = Kind::of(dir);
         let t = Instant::now();
-        let est = match &model {
+        let est = match model {
             None => gt,
             Some(m) => {
-                let r = register_pair(m, &cfg, &tgt, &src, parse_scale(&a)?, &device)?;
+                let mut rng = sgnet_train::trainer::step_rng(opts.seed, n);
+                let r = register_pair(m, cfg, &tgt, &src, opts, &mut rng, device)?;
                 timings.push(r.timings.clone());
                 r.transform
             }
@@ -138,7 +169,7 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         let (rre, rte, rmse) = (rre_deg(&est, &gt), rte_m(&est, &gt), point_rmse(&src, &est, &gt));
         debug_assert!(kind != Kind::Outdoor || kitti_success(&est, &gt) == kind.success(rre, rte, rmse));
         results.push(PairResult {
-            name: dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+            name,
             kind: kind.name(),
             success: kind.success(rre, rte, rmse),
             rre_deg: rre,
@@ -146,7 +177,22 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
             rmse_m: rmse,
             time_s,
         });
+        bar.inc(1);
     }
+    Ok((results, timings))
+}
+
+/// RR and mean RRE/RTE over successes.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct Summary {
+    pub pairs: usize,
+    pub successes: usize,
+    pub registration_recall: f64,
+    pub rre_deg: f64,
+    pub rte_m: f64,
+}
+
+pub fn summarize(results: &[PairResult]) -> Summary {
     let ok: Vec<&PairResult> = results.iter().filter(|r| r.success).collect();
     let mean = |f: fn(&PairResult) -> f64| {
         if ok.is_empty() {
@@ -155,7 +201,46 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
             ok.iter().map(|r| f(r)).sum::<f64>() / ok.len() as f64
         }
     };
-    let rr = ok.len() as f64 / results.len().max(1) as f64;
+    Summary {
+        pairs: results.len(),
+        successes: ok.len(),
+        registration_recall: ok.len() as f64 / results.len().max(1) as f64,
+        rre_deg: mean(|r| r.rre_deg),
+        rte_m: mean(|r| r.rte_m),
+    }
+}
+
+/// A progress bar on stderr (hidden when stderr is not a terminal, e.g. under CI or --json pipes).
+pub fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len as u64);
+    let style =
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> ");
+    bar.set_style(style);
+    bar.set_prefix(what.to_string());
+    bar
+}
+
+pub fn run(a: EvalArgs) -> Result<(), CliError> {
+    if a.benchmark.is_some() {
+        return run_benchmark(a);
+    }
+    let cfg = ModelConfig::load(&a.config)?;
+    let device = burn::prelude::Device::flex();
+    let model = load_model(&a, &cfg, &device)?;
+    let opts = EvalOptions { scale: parse_scale(&a)?, noise: 0.0, seed: a.seed };
+    if a.ablation {
+        return crate::ablation::run(&a, &cfg, model, &opts, &device);
+    }
+    if let Some(levels) = &a.noise {
+        return crate::ablation::noise(&a, &cfg, model.as_ref(), levels, &opts, &device);
+    }
+    let bar = progress(a.pairs.len(), "eval");
+    let (results, timings) = evaluate_pairs(model.as_ref(), &cfg, &a.pairs, &opts, &device, &bar)?;
+    bar.finish_and_clear();
+    let sm = summarize(&results);
+    let rr = sm.registration_recall;
     // the paper's runtime table: mean seconds per component over the evaluated pairs
     let mean_t = |f: fn(&sgnet::Timings) -> f64| timings.iter().map(f).sum::<f64>() / timings.len().max(1) as f64;
     let runtime = [
@@ -176,8 +261,8 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         "runtime_s": runtime_json,
         "pairs": results.len(),
         "registration_recall": rr,
-        "rre_deg": mean(|r| r.rre_deg),
-        "rte_m": mean(|r| r.rte_m),
+        "rre_deg": sm.rre_deg,
+        "rte_m": sm.rte_m,
         "mean_time_s": results.iter().map(|r| r.time_s).sum::<f64>() / results.len().max(1) as f64,
         "oracle": a.oracle,
     });
@@ -201,8 +286,8 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         "{header}{md_rows}\nRR {:.1}% over {} pairs; mean RRE {:.3}°, RTE {:.3} m over successes\n",
         100.0 * rr,
         results.len(),
-        mean(|r| r.rre_deg),
-        mean(|r| r.rte_m)
+        sm.rre_deg,
+        sm.rte_m
     );
     if let Some(p) = &a.markdown {
         sgnet_io::write_atomic(p, md.as_bytes())?;
@@ -237,10 +322,10 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         println!(
             "registration recall {:.1}% ({}/{}), mean RRE {:.3}°, RTE {:.3} m over successes",
             100.0 * rr,
-            ok.len(),
+            sm.successes,
             results.len(),
-            mean(|r| r.rre_deg),
-            mean(|r| r.rte_m)
+            sm.rre_deg,
+            sm.rte_m
         );
         if !timings.is_empty() {
             let parts: Vec<String> = runtime.iter().map(|(k, v)| format!("{k} {:.0} ms", v * 1e3)).collect();
@@ -280,18 +365,35 @@ mod tests {
 }
 
 /// Registration of one pair by the model (scale-aware), with its dense correspondences.
-fn register_pair(
+/// Gaussian N(0, σ²) per coordinate (Box–Muller).
+pub fn add_noise(points: &mut [[f32; 3]], sigma: f64, rng: &mut sgnet_train::trainer::Rng) {
+    if sigma <= 0.0 {
+        return;
+    }
+    for p in points.iter_mut() {
+        for v in p.iter_mut() {
+            let (u1, u2) = (rng.uniform().max(1e-300), rng.uniform());
+            *v += (sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32;
+        }
+    }
+}
+
+pub fn register_pair(
     m: &GeoTransformer,
     cfg: &ModelConfig,
     tgt: &[[f32; 3]],
     src: &[[f32; 3]],
-    scale: Option<f64>,
+    opts: &EvalOptions,
+    rng: &mut sgnet_train::trainer::Rng,
     device: &burn::prelude::Device,
 ) -> Result<sgnet::Registration, CliError> {
-    let scale = scale.unwrap_or_else(|| sgnet::pipeline::choose_scale(tgt, src, cfg));
+    let scale = opts.scale.unwrap_or_else(|| sgnet::pipeline::choose_scale(tgt, src, cfg));
     let v0 = cfg.backbone.init_voxel_size;
-    let s_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(src, scale), v0);
-    let t_in = sgnet::prepare_cloud(&sgnet::pipeline::scale_points(tgt, scale), v0);
+    let (mut s_sc, mut t_sc) = (sgnet::pipeline::scale_points(src, scale), sgnet::pipeline::scale_points(tgt, scale));
+    add_noise(&mut s_sc, opts.noise, rng);
+    add_noise(&mut t_sc, opts.noise, rng);
+    let s_in = sgnet::prepare_cloud(&s_sc, v0);
+    let t_in = sgnet::prepare_cloud(&t_sc, v0);
     let mut r = sgnet::register(m, cfg, &t_in, &s_in, device)?;
     r.transform.translation /= scale;
     let inv = 1.0 / scale as f32;
@@ -366,7 +468,16 @@ fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
         let (est, ir) = match &model {
             None => (log_entry.map(|k| Rigid::from_rows(&log[k].transform)).unwrap_or(sample.transform), None),
             Some(m) => {
-                let r = register_pair(m, &cfg, &sample.ref_points, &sample.src_points, parse_scale(&a)?, &device)?;
+                let opts = EvalOptions { scale: parse_scale(&a)?, noise: 0.0, seed: a.seed };
+                let r = register_pair(
+                    m,
+                    &cfg,
+                    &sample.ref_points,
+                    &sample.src_points,
+                    &opts,
+                    &mut sgnet_train::trainer::Rng(0),
+                    &device,
+                )?;
                 let ir = sgnet_eval::inlier_ratio(
                     &r.ref_corr_points,
                     &r.src_corr_points,
@@ -476,7 +587,16 @@ fn run_kitti(a: EvalArgs) -> Result<(), CliError> {
         let (est, ir) = match &model {
             None => (sample.transform, None),
             Some(m) => {
-                let r = register_pair(m, &cfg, &sample.ref_points, &sample.src_points, parse_scale(&a)?, &device)?;
+                let opts = EvalOptions { scale: parse_scale(&a)?, noise: 0.0, seed: a.seed };
+                let r = register_pair(
+                    m,
+                    &cfg,
+                    &sample.ref_points,
+                    &sample.src_points,
+                    &opts,
+                    &mut sgnet_train::trainer::Rng(0),
+                    &device,
+                )?;
                 (r.transform, sgnet_eval::inlier_ratio(&r.ref_corr_points, &r.src_corr_points, &sample.transform, 1.0))
             }
         };

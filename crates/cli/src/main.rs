@@ -1,10 +1,13 @@
 //! `sgnet`: the command-line front end. It only parses arguments, shows progress and writes
 //! output; the work lives in the stage crates (io → geom → model → reg → eval).
 
+mod ablation;
 mod bench;
 mod eval_cmd;
 mod info;
+mod pictures;
 mod register_cmd;
+mod train_cmd;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -87,35 +90,8 @@ enum Command {
     },
     /// Evaluate on pairs folders: per-pair RRE/RTE/RMSE/success/time and the summary.
     Eval(eval_cmd::EvalArgs),
-    /// Train a model on pairs folders (src/tgt clouds + gt.txt), one pair per step (SPEC §13).
-    Train {
-        #[arg(long, default_value = "small")]
-        config: String,
-        /// A pairs folder or a tree of them.
-        #[arg(long, required = true)]
-        data: Vec<PathBuf>,
-        /// Run directory: model.bpk, optim.bpk, state.json, log.jsonl.
-        #[arg(long, default_value = "runs/train")]
-        out: PathBuf,
-        #[arg(long)]
-        max_iters: Option<usize>,
-        /// Continue the run in --out (model, optimizer, schedule and RNG state).
-        #[arg(long)]
-        resume: bool,
-        /// Start from these weights instead of a random initialisation.
-        #[arg(long)]
-        init: Option<PathBuf>,
-        #[arg(long, default_value_t = 1e-4)]
-        lr: f64,
-        /// Learning-rate decay steps in epochs (GeoTransformer: 1 for 3DMatch, 4 for KITTI).
-        #[arg(long, default_value_t = 1)]
-        decay_every: usize,
-        /// Train without rotation/noise augmentation.
-        #[arg(long)]
-        no_augment: bool,
-        #[arg(long, default_value_t = 7351)]
-        seed: u64,
-    },
+    /// Train a model (SPEC §13): benchmark roots, pairs folders, synthetic or self-pairs.
+    Train(train_cmd::TrainArgs),
     /// Register the bundled demo pair and show the result.
     Demo,
 }
@@ -197,64 +173,14 @@ fn run(cli: Cli) -> Result<(), CliError> {
             while written < num {
                 let Some(mut s) = synth_pair(k, &mut rng, min_overlap, max_overlap) else { continue };
                 s.name = format!("synth_{kind}_{seed}_{written:05}");
-                write_pair(&s, &out.join(&s.name), &format!("kind {kind}, seed {seed}, pair {written}"))?;
+                write_pair(&s, &out.join(&s.name), &format!("Kind: {kind}; seed {seed}, pair {written}"))?;
                 eprintln!("{}: {} / {} points", s.name, s.src_points.len(), s.ref_points.len());
                 written += 1;
             }
             Ok(())
         }
         Command::Eval(args) => eval_cmd::run(args),
-        Command::Train { config, data, out, max_iters, resume, init, lr, decay_every, no_augment, seed } => {
-            let cfg = sgnet_model::config::ModelConfig::load(&config)?;
-            // a benchmark root (metadata/train.pkl) or pairs folders
-            let root = data.first().filter(|d| data.len() == 1 && d.join("metadata/train.pkl").exists());
-            let bench = match root {
-                Some(r) => Some(
-                    sgnet_train::datasets::threedmatch(r, "train")
-                        .or_else(|_| sgnet_train::datasets::kitti(r, "train"))?,
-                ),
-                None => None,
-            };
-            let mut folders = Vec::new();
-            if bench.is_none() {
-                for d in &data {
-                    folders.extend(sgnet_train::trainer::find_pairs(d)?);
-                }
-            }
-            let samples: &dyn sgnet_train::trainer::PairSource = match &bench {
-                Some(b) => {
-                    eprintln!("{}", b.summary("training set"));
-                    b
-                }
-                None => &folders,
-            };
-            if samples.is_empty() {
-                return Err(CliError::Usage("no training pairs on disk".into()));
-            }
-            let tcfg = sgnet_train::trainer::TrainConfig {
-                lr,
-                decay_every_epochs: decay_every,
-                augment: !no_augment,
-                seed,
-                max_iters: max_iters.unwrap_or(samples.len()),
-                ..Default::default()
-            };
-            eprintln!(
-                "training {} on {} pairs for {} iterations → {}",
-                cfg.name,
-                samples.len(),
-                tcfg.max_iters,
-                out.display()
-            );
-            let log = sgnet_train::trainer::train(&cfg, samples, &out, &tcfg, resume, init.as_deref())?;
-            if let Some(l) = log.last() {
-                println!(
-                    "iter {} epoch {} loss {:.4} (coarse {:.4}, fine {:.4}) lr {:.2e} {:.2} it/s",
-                    l.iter, l.epoch, l.loss, l.c_loss, l.f_loss, l.lr, l.it_per_s
-                );
-            }
-            Ok(())
-        }
+        Command::Train(args) => train_cmd::run(args),
         Command::Demo => Err(CliError::NotAvailable("demo")),
     }
 }

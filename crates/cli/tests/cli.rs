@@ -452,3 +452,132 @@ fn kitti_protocol_plumbing() {
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["summary"]["registration_recall"], 1.0);
 }
+
+fn shared_pairs(s: &std::path::Path) -> Vec<String> {
+    let mut dirs: Vec<String> = std::fs::read_dir(s.join("data/pairs"))
+        .unwrap()
+        .map(|e| e.unwrap().path().to_string_lossy().into_owned())
+        .collect();
+    dirs.sort();
+    dirs
+}
+
+/// `--ablation`: eight rows; with --oracle all run; with one SGN checkpoint the rows reachable by
+/// switching AUG/HOTR off at inference run and the others say they need their own weights.
+#[test]
+fn eval_ablation_rows() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let dirs = shared_pairs(&s);
+    let (code, out, err) = sgnet(&["eval", "--oracle", "--ablation", "--json", "--pairs", &dirs[0], &dirs[1]]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let rows = v["ablation"].as_array().unwrap();
+    assert_eq!(rows.len(), 8);
+    assert!(rows.iter().all(|r| r["summary"]["registration_recall"] == 1.0), "{out}");
+    let dir = std::env::temp_dir().join(format!("sgnet-abl-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let w = dir.join("sgn.bpk");
+    let (code, _, err) = sgnet(&["init", "--config", "sgnet-small", "--out", w.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = sgnet(&[
+        "eval",
+        "--config",
+        "sgnet-small",
+        "--weights",
+        w.to_str().unwrap(),
+        "--ablation",
+        "--json",
+        "--pairs",
+        &dirs[1],
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    for r in v["ablation"].as_array().unwrap() {
+        // sgnet-small has HSE on: exactly the HSE rows are derivable from its checkpoint
+        let ran = r["summary"].is_object();
+        assert_eq!(ran, r["hse"] == true, "{r}");
+        if ran {
+            assert_eq!(r["summary"]["pairs"], 1);
+        }
+    }
+    assert!(err.contains("no weights"), "{err}");
+}
+
+/// `--noise`: one RR per level and a PNG plot.
+#[test]
+fn eval_noise_levels_and_plot() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let dirs = shared_pairs(&s);
+    let dir = std::env::temp_dir().join(format!("sgnet-noise-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let png = dir.join("noise.png");
+    let w = s.join("ref/small/small_model.pth.tar");
+    let (code, out, err) = sgnet(&[
+        "eval",
+        "--config",
+        "small",
+        "--weights",
+        w.to_str().unwrap(),
+        "--noise",
+        "0,0.01,0.05",
+        "--plot",
+        png.to_str().unwrap(),
+        "--json",
+        "--pairs",
+        &dirs[1],
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let levels = v["noise"].as_array().unwrap();
+    assert_eq!(levels.len(), 3);
+    assert_eq!(levels[2]["sigma"], 0.05);
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    assert!(bytes.len() > 5000);
+    let (code, _, err) = sgnet(&["eval", "--oracle", "--noise", "0,-1", "--pairs", &dirs[1]]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("≥ 0"), "{err}");
+}
+
+/// On-the-fly synthetic training with validation: val.jsonl per epoch and best.bpk.
+#[test]
+fn train_synth_on_the_fly_with_validation() {
+    let dir = std::env::temp_dir().join(format!("sgnet-fly-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let val = dir.join("val");
+    let (code, _, err) = sgnet(&["synth", "--out", val.to_str().unwrap(), "--num", "1", "--seed", "77"]);
+    assert_eq!(code, 0, "{err}");
+    let run = dir.join("run");
+    let (code, out, err) = sgnet(&[
+        "train",
+        "--config",
+        "small",
+        "--synth",
+        "indoor",
+        "--epoch-len",
+        "2",
+        "--max-iters",
+        "4",
+        "--val",
+        val.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("iter 4"), "{out}");
+    let log = std::fs::read_to_string(run.join("log.jsonl")).unwrap();
+    let names: Vec<String> = log
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["pair"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(names.len(), 4);
+    // a new pair every step, also across epochs
+    assert_eq!(names.iter().collect::<std::collections::HashSet<_>>().len(), 4, "{names:?}");
+    let vals = std::fs::read_to_string(run.join("val.jsonl")).unwrap();
+    assert_eq!(vals.lines().count(), 2, "{vals}");
+    assert!(run.join("best.bpk").exists());
+    let st: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).unwrap()).unwrap();
+    assert_eq!(st["iter"], 4);
+    assert!(st["best_val_rr"].is_number());
+}

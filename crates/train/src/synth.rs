@@ -274,6 +274,102 @@ pub fn write_pair(s: &Sample, dir: &std::path::Path, note: &str) -> Result<(), s
     sgnet_io::write_atomic(&dir.join("SOURCE.md"), md.as_bytes())
 }
 
+/// Synthetic pairs drawn on the fly: step n gets the pair generated from (seed, n), so every step
+/// sees a new scene and a resumed run sees the same ones. `epoch_len` only sets the schedule.
+pub struct SynthSource {
+    pub kind: SceneKind,
+    pub seed: u64,
+    pub epoch_len: usize,
+    pub overlap: (f64, f64),
+}
+
+impl crate::trainer::PairSource for SynthSource {
+    fn len(&self) -> usize {
+        self.epoch_len
+    }
+    fn get(&self, i: usize) -> Result<Sample, crate::trainer::TrainError> {
+        let mut rng = crate::trainer::step_rng(self.seed ^ 0x5EED_5EED, i);
+        loop {
+            if let Some(mut s) = synth_pair(self.kind, &mut rng, self.overlap.0, self.overlap.1) {
+                s.name = format!("synth_{:?}_{}_{i}", self.kind, self.seed).to_lowercase();
+                return Ok(s);
+            }
+        }
+    }
+    fn item_of_step(&self, iter: usize) -> usize {
+        iter
+    }
+}
+
+/// Self-pairs: two overlapping crops of one real scan, each resampled (a random 80% of its points)
+/// and the source moved by a random rigid motion, so the ground truth is exact.
+pub struct SelfPairs {
+    pub scans: Vec<(String, Vec<[f32; 3]>)>,
+    pub seed: u64,
+}
+
+impl SelfPairs {
+    /// Every cloud of the pairs folders under `root` (both sides of each pair) becomes a scan.
+    pub fn from_pairs(root: &std::path::Path, seed: u64) -> Result<Self, crate::trainer::TrainError> {
+        let pairs = crate::trainer::find_pairs(root)?;
+        let scans = pairs
+            .into_iter()
+            .flat_map(|p| [(format!("{}_ref", p.name), p.ref_points), (format!("{}_src", p.name), p.src_points)])
+            .collect();
+        Ok(SelfPairs { scans, seed })
+    }
+
+    /// The self-pair of step `i`.
+    pub fn pair(&self, i: usize) -> Sample {
+        let (name, pts) = &self.scans[i % self.scans.len()];
+        let mut rng = crate::trainer::step_rng(self.seed ^ 0x5E1F, i);
+        let (lo, hi) = sgnet_geom::stats::bounds(pts).unwrap_or(([0.0; 3], [0.0; 3]));
+        let ext = Vector3::new((hi[0] - lo[0]) as f64, (hi[1] - lo[1]) as f64, (hi[2] - lo[2]) as f64);
+        // crop radius ~ 40% of the largest extent; centres 0.2–0.6 radii apart → partial overlap
+        let radius = 0.4 * ext.max();
+        let c_a = Vector3::from(pts[(rng.next_u64() % pts.len() as u64) as usize]).cast::<f64>();
+        let dir = random_unit(&mut rng);
+        let c_b = c_a + dir * radius * (0.2 + 0.4 * rng.uniform());
+        let crop = |c: &Vector3<f64>, rng: &mut Rng| -> Vec<[f32; 3]> {
+            pts.iter()
+                .filter(|p| (Vector3::from(**p).cast::<f64>() - c).norm() < radius && rng.uniform() < 0.8)
+                .copied()
+                .collect()
+        };
+        let ref_points = crop(&c_a, &mut rng);
+        let src_world = crop(&c_b, &mut rng);
+        let angle = rng.uniform() * std::f64::consts::PI;
+        let motion = Rigid::new(
+            *Rotation3::from_axis_angle(&Unit::new_normalize(random_unit(&mut rng)), angle).matrix(),
+            random_unit(&mut rng) * radius * rng.uniform(),
+        );
+        let src_points = motion.apply_all(&src_world);
+        Sample { name: format!("self_{name}_{i}"), ref_points, src_points, transform: motion.inverse() }
+    }
+}
+
+fn random_unit(rng: &mut Rng) -> Vector3<f64> {
+    loop {
+        let v = Vector3::new(rng.uniform() * 2.0 - 1.0, rng.uniform() * 2.0 - 1.0, rng.uniform() * 2.0 - 1.0);
+        let n = v.norm();
+        if n > 1e-3 && n <= 1.0 {
+            return v / n;
+        }
+    }
+}
+
+impl crate::trainer::PairSource for SelfPairs {
+    fn len(&self) -> usize {
+        self.scans.len()
+    }
+    fn get(&self, i: usize) -> Result<Sample, crate::trainer::TrainError> {
+        Ok(self.pair(i))
+    }
+    fn item_of_step(&self, iter: usize) -> usize {
+        iter
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -293,6 +389,35 @@ mod tests {
                 s.ref_points.len()
             );
             assert!(at_gt >= 0.1 && at_gt > 3.0 * at_inv.max(0.01), "{kind:?}: GT {at_gt} inverse {at_inv}");
+        }
+    }
+
+    #[test]
+    fn on_the_fly_pairs_are_new_each_step_and_reproducible() {
+        use crate::trainer::PairSource;
+        let src = SynthSource { kind: SceneKind::Indoor, seed: 9, epoch_len: 10, overlap: (0.2, 0.9) };
+        let (a, b, a2) =
+            (src.get(src.item_of_step(3)).unwrap(), src.get(src.item_of_step(13)).unwrap(), src.get(3).unwrap());
+        assert_ne!(a.ref_points.len() + a.src_points.len(), b.ref_points.len() + b.src_points.len());
+        assert_eq!(a.ref_points, a2.ref_points);
+        assert!(overlap(&a.src_points, &a.ref_points, &a.transform, 0.05) >= 0.2);
+    }
+
+    #[test]
+    fn self_pairs_overlap_at_their_ground_truth() {
+        let mut rng = Rng(4);
+        let s = synth_pair(SceneKind::Indoor, &mut rng, 0.2, 0.9).unwrap();
+        let sp = SelfPairs { scans: vec![("scan".into(), s.ref_points)], seed: 1 };
+        for i in 0..4 {
+            let p = sp.pair(i);
+            let at_gt = overlap(&p.src_points, &p.ref_points, &p.transform, 0.05);
+            let at_id = overlap(&p.src_points, &p.ref_points, &Rigid::identity(), 0.05);
+            eprintln!(
+                "self-pair {i}: {} / {} points, overlap at GT {at_gt:.3}, identity {at_id:.3}",
+                p.src_points.len(),
+                p.ref_points.len()
+            );
+            assert!(at_gt > 0.3 && at_gt > 3.0 * at_id.max(0.01), "self-pair {i}: GT {at_gt} identity {at_id}");
         }
     }
 }

@@ -1,9 +1,11 @@
 //! The training loop (SPEC §13): Adam (ε 1e-8, coupled L2 weight decay 1e-6), lr 1e-4 × 0.95 per
-//! epoch (KITTI: every 4), one pair per step, augmentation as GeoTransformer (SPEC §1.1), JSONL log,
-//! burnpack checkpoints of model and optimizer each epoch.
+//! epoch (KITTI: every 4), one pair per step, augmentation as GeoTransformer (SPEC §1.1 indoor,
+//! §1.2 outdoor), pairs loaded/augmented/collated by worker threads ahead of the model, JSONL log,
+//! burnpack checkpoints of model and optimizer each epoch, validation RR and the best checkpoint.
 
 use crate::losses::{coarse_matching_loss, fine_matching_loss, CircleLossConfig};
 use burn::optim::decay::WeightDecayConfig;
+use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use nalgebra::{Matrix3, Rotation3, Vector3};
@@ -106,32 +108,96 @@ impl Rng {
     }
 }
 
-/// SPEC §1.1 augmentation: Euler rotation A = Rx(c)·Ry(b)·Rz(a) with angles in [0, 2π), applied to
-/// ref or src with probability ½ each (pose updated), then uniform noise ±noise/2 per coordinate.
-pub fn augment(s: &Sample, rng: &mut Rng, noise: f64) -> Sample {
+/// Training augmentation (GeoTransformer's datasets, SPEC §1.1 / §1.2).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Augment {
+    None,
+    /// 3DMatch: Euler rotation, then uniform noise ±noise/2 per coordinate.
+    Indoor {
+        noise: f64,
+    },
+    /// KITTI: noise first, rotation, scale s ~ U[lo, hi] of both clouds, shifts U[−shift, shift]³.
+    Outdoor {
+        noise: f64,
+        scale: (f64, f64),
+        shift: f64,
+    },
+}
+
+impl Augment {
+    pub fn indoor() -> Self {
+        Augment::Indoor { noise: 0.005 }
+    }
+    pub fn outdoor() -> Self {
+        Augment::Outdoor { noise: 0.01, scale: (0.8, 1.2), shift: 2.0 }
+    }
+    /// The dataset's rule for a model configuration: outdoor for LiDAR-scale inputs (v₀ ≥ 0.1 m).
+    pub fn for_config(cfg: &ModelConfig) -> Self {
+        if cfg.backbone.init_voxel_size >= 0.1 {
+            Self::outdoor()
+        } else {
+            Self::indoor()
+        }
+    }
+}
+
+fn jitter(pts: &mut [[f32; 3]], rng: &mut Rng, noise: f64) {
+    for p in pts.iter_mut() {
+        for v in p.iter_mut() {
+            *v += ((rng.uniform() - 0.5) * noise) as f32;
+        }
+    }
+}
+
+/// Euler rotation A = Rx(c)·Ry(b)·Rz(a), angles in [0, 2π), applied to ref or src with probability
+/// ½ each, pose updated (SPEC §1.1).
+fn rotate(out: &mut Sample, rng: &mut Rng) {
     let tau = std::f64::consts::TAU;
     let (a, b, c) = (rng.uniform() * tau, rng.uniform() * tau, rng.uniform() * tau);
     let r =
         |axis: Vector3<f64>, ang: f64| *Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), ang).matrix();
     let rot: Matrix3<f64> = r(Vector3::x(), c) * r(Vector3::y(), b) * r(Vector3::z(), a);
     let rot_t = Rigid::new(rot, Vector3::zeros());
-    let mut out = s.clone();
     if rng.uniform() > 0.5 {
-        out.ref_points = rot_t.apply_all(&s.ref_points);
-        out.transform = Rigid::new(rot * s.transform.rotation, rot * s.transform.translation);
+        out.ref_points = rot_t.apply_all(&out.ref_points);
+        out.transform = Rigid::new(rot * out.transform.rotation, rot * out.transform.translation);
     } else {
-        out.src_points = rot_t.apply_all(&s.src_points);
-        out.transform = Rigid::new(s.transform.rotation * rot.transpose(), s.transform.translation);
+        out.src_points = rot_t.apply_all(&out.src_points);
+        out.transform = Rigid::new(out.transform.rotation * rot.transpose(), out.transform.translation);
     }
-    let mut jitter = |pts: &mut Vec<[f32; 3]>| {
-        for p in pts.iter_mut() {
-            for v in p.iter_mut() {
-                *v += ((rng.uniform() - 0.5) * noise) as f32;
-            }
+}
+
+/// Applies the augmentation to a copy of the sample.
+pub fn augment(s: &Sample, rng: &mut Rng, aug: Augment) -> Sample {
+    let mut out = s.clone();
+    match aug {
+        Augment::None => {}
+        Augment::Indoor { noise } => {
+            rotate(&mut out, rng);
+            jitter(&mut out.ref_points, rng, noise);
+            jitter(&mut out.src_points, rng, noise);
         }
-    };
-    jitter(&mut out.ref_points);
-    jitter(&mut out.src_points);
+        Augment::Outdoor { noise, scale, shift } => {
+            jitter(&mut out.ref_points, rng, noise);
+            jitter(&mut out.src_points, rng, noise);
+            rotate(&mut out, rng);
+            let k = scale.0 + (scale.1 - scale.0) * rng.uniform();
+            let mut shift3 = || Vector3::from_fn(|_, _| (rng.uniform() * 2.0 - 1.0) * shift);
+            let (a_ref, a_src) = (shift3(), shift3());
+            let move_all = |pts: &mut [[f32; 3]], a: &Vector3<f64>| {
+                for p in pts.iter_mut() {
+                    for d in 0..3 {
+                        p[d] = (p[d] as f64 * k + a[d]) as f32;
+                    }
+                }
+            };
+            move_all(&mut out.ref_points, &a_ref);
+            move_all(&mut out.src_points, &a_src);
+            // ref' = k·ref + a_ref, src' = k·src + a_src, ref = R·src + t ⇒ t' = k·t + a_ref − R·a_src
+            let r = out.transform.rotation;
+            out.transform = Rigid::new(r, out.transform.translation * k + a_ref - r * a_src);
+        }
+    }
     out
 }
 
@@ -141,11 +207,14 @@ pub struct TrainConfig {
     pub lr_decay: f64,
     pub decay_every_epochs: usize,
     pub weight_decay: f64,
-    pub augment: bool,
-    pub noise: f64,
+    pub augment: Augment,
     pub seed: u64,
     pub max_iters: usize,
     pub circle: CircleLossConfig,
+    /// Per-parameter gradient-norm clipping (burn's `GradientClipping::Norm`); GeoTransformer: none.
+    pub grad_clip: Option<f32>,
+    /// Threads that load, augment and collate pairs ahead of the model.
+    pub workers: usize,
 }
 
 impl Default for TrainConfig {
@@ -155,11 +224,12 @@ impl Default for TrainConfig {
             lr_decay: 0.95,
             decay_every_epochs: 1,
             weight_decay: 1e-6,
-            augment: true,
-            noise: 0.005,
+            augment: Augment::indoor(),
             seed: 7351,
             max_iters: usize::MAX,
             circle: CircleLossConfig::default(),
+            grad_clip: None,
+            workers: 2,
         }
     }
 }
@@ -178,7 +248,11 @@ pub struct StepLog {
 }
 
 pub fn adam(cfg: &TrainConfig) -> ModuleOptimizer {
-    AdamConfig::new().with_epsilon(1e-8).with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32))).init()
+    AdamConfig::new()
+        .with_epsilon(1e-8)
+        .with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32)))
+        .with_grad_clipping(cfg.grad_clip.map(GradientClippingConfig::Norm))
+        .init()
 }
 
 /// The collated batch of a training pair, or why the pair does not fit the configuration.
@@ -242,11 +316,17 @@ pub fn train_step(
 }
 
 /// Training pairs, read when needed (a benchmark's 20,642 pairs do not fit in memory).
-pub trait PairSource {
+pub trait PairSource: Sync {
+    /// Pairs per epoch.
     fn len(&self) -> usize;
     fn get(&self, i: usize) -> Result<Sample, TrainError>;
     fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+    /// The item drawn at a global step: the epoch's order by default; generators override it to
+    /// draw a new pair every step.
+    fn item_of_step(&self, iter: usize) -> usize {
+        iter % self.len()
     }
 }
 
@@ -311,6 +391,62 @@ impl RunDir {
 
 /// Trains for `cfg.max_iters` steps over `data` (cycling epochs), resuming from `out` when it
 /// holds a previous run. Returns the log of this call's steps.
+/// The result of one validation pass (registration recall over the validation pairs).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Validation {
+    pub registration_recall: f64,
+    pub pairs: usize,
+    pub rre_deg: f64,
+    pub rte_m: f64,
+}
+
+/// What a caller plugs into the loop: a step observer (progress bar) and a validation pass run on
+/// each epoch's saved weights (the inference pipeline lives downstream of training).
+#[derive(Default)]
+pub struct TrainHooks<'a> {
+    pub on_step: Option<StepHook<'a>>,
+    pub validate: Option<ValidateHook<'a>>,
+}
+
+pub type StepHook<'a> = Box<dyn FnMut(&StepLog) + 'a>;
+/// Weights file → validation result.
+pub type ValidateHook<'a> = Box<dyn Fn(&Path) -> Result<Validation, String> + 'a>;
+
+/// Per-step randomness derived from (seed, step), so worker threads and resumed runs draw exactly
+/// what an uninterrupted run draws.
+pub fn step_rng(seed: u64, iter: usize) -> Rng {
+    let mut r = Rng(seed);
+    let base = r.next_u64();
+    let mut r = Rng(base ^ (iter as u64).wrapping_mul(0xD1B5_4A32_D192_ED03));
+    r.next_u64();
+    r
+}
+
+/// A pair made ready for the model by a worker.
+struct Prepared {
+    iter: usize,
+    sample: Sample,
+    seed: u64,
+    pyramid: Result<sgnet_geom::Pyramid, TrainError>,
+}
+
+fn prepare<D: PairSource + ?Sized>(
+    data: &D,
+    mcfg: &ModelConfig,
+    cfg: &TrainConfig,
+    iter: usize,
+) -> Result<Prepared, TrainError> {
+    let mut rng = step_rng(cfg.seed, iter);
+    let mut sample = data.get(data.item_of_step(iter))?;
+    limit_points(&mut sample.ref_points, &mut rng);
+    limit_points(&mut sample.src_points, &mut rng);
+    let sample = augment(&sample, &mut rng, cfg.augment);
+    let seed = rng.next_u64();
+    let pyramid = collate(mcfg, &sample);
+    Ok(Prepared { iter, sample, seed, pyramid })
+}
+
+/// Trains without hooks (tests, scripts).
 pub fn train<D: PairSource + ?Sized>(
     mcfg: &ModelConfig,
     data: &D,
@@ -319,81 +455,173 @@ pub fn train<D: PairSource + ?Sized>(
     resume: bool,
     init: Option<&Path>,
 ) -> Result<Vec<StepLog>, TrainError> {
+    train_with(mcfg, data, out, cfg, resume, init, &Device::flex(), &mut TrainHooks::default())
+}
+
+/// The loop. Checkpoints (model, optimizer, state) are written atomically at every epoch end and
+/// at the last step; `best.bpk` keeps the weights of the best validation RR. `base` is the backend
+/// (the loop runs on its autodiff form).
+#[allow(clippy::too_many_arguments)]
+pub fn train_with<D: PairSource + ?Sized>(
+    mcfg: &ModelConfig,
+    data: &D,
+    out: &Path,
+    cfg: &TrainConfig,
+    resume: bool,
+    init: Option<&Path>,
+    base: &Device,
+    hooks: &mut TrainHooks,
+) -> Result<Vec<StepLog>, TrainError> {
     let run = RunDir(out.to_path_buf());
     std::fs::create_dir_all(out).map_err(|e| TrainError::Checkpoint { path: out.to_path_buf(), msg: e.to_string() })?;
-    let device = Device::flex().autodiff();
+    if data.is_empty() {
+        return Err(TrainError::NoData(out.to_path_buf()));
+    }
+    let device = base.clone().autodiff();
     device.seed(cfg.seed);
     let ck = |msg: String| TrainError::Checkpoint { path: out.to_path_buf(), msg };
-    let (mut model, mut optim, mut iter, mut rng) = if resume && run.state().exists() {
+    let mut best: Option<f64> = None;
+    let (mut model, mut optim, start) = if resume && run.state().exists() {
         let st: serde_json::Value = serde_json::from_slice(&std::fs::read(run.state()).map_err(|e| ck(e.to_string()))?)
             .map_err(|e| ck(e.to_string()))?;
         let model = GeoTransformer::load(mcfg, &run.model(), &device)?;
         let optim = adam(cfg).load(run.optim()).map_err(|e| ck(format!("optimizer state: {e}")))?;
-        (model, optim, st["iter"].as_u64().unwrap_or(0) as usize, Rng(st["rng"].as_u64().unwrap_or(cfg.seed)))
+        best = st["best_val_rr"].as_f64();
+        (model, optim, st["iter"].as_u64().unwrap_or(0) as usize)
     } else {
         let model = match init {
             Some(p) => GeoTransformer::load(mcfg, p, &device)?,
             None => GeoTransformer::new(mcfg, &device),
         };
-        (model, adam(cfg), 0, Rng(cfg.seed))
+        (model, adam(cfg), 0)
     };
     let mut log = Vec::new();
     let mut logf =
         std::fs::OpenOptions::new().create(true).append(true).open(run.log()).map_err(|e| ck(e.to_string()))?;
     let target = cfg.max_iters;
+    let workers = cfg.workers.max(1);
     let mut skipped = 0usize;
-    while iter < target {
-        let epoch = iter / data.len();
-        let lr = cfg.lr * cfg.lr_decay.powi((epoch / cfg.decay_every_epochs.max(1)) as i32);
-        let mut sample = data.get(iter % data.len())?;
-        limit_points(&mut sample.ref_points, &mut rng);
-        limit_points(&mut sample.src_points, &mut rng);
-        let sample = if cfg.augment { augment(&sample, &mut rng, cfg.noise) } else { sample };
-        let seed = rng.next_u64();
-        let t = Instant::now();
-        let pyr = match collate(mcfg, &sample) {
-            Ok(p) => {
-                skipped = 0;
-                p
-            }
-            // a pair that does not fit is skipped (and the run fails when none fits)
-            Err(e @ (TrainError::Scale { .. } | TrainError::Pyramid { .. })) => {
-                skipped += 1;
-                iter += 1;
-                if skipped >= data.len() {
-                    return Err(e);
+    std::thread::scope(|scope| -> Result<(), TrainError> {
+        // worker w prepares steps start + w, start + w + W, …; the loop takes them in step order
+        let mut queues = Vec::with_capacity(workers);
+        for w in 0..workers {
+            let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Prepared, TrainError>>(1);
+            scope.spawn(move || {
+                let mut it = start + w;
+                while it < target {
+                    if tx.send(prepare(data, mcfg, cfg, it)).is_err() {
+                        break;
+                    }
+                    it += workers;
                 }
-                eprintln!("skipping: {e}");
-                continue;
+            });
+            queues.push(rx);
+        }
+        for iter0 in start..target {
+            let p = queues[(iter0 - start) % workers].recv().map_err(|_| ck("a data worker stopped".into()))??;
+            debug_assert_eq!(p.iter, iter0);
+            let epoch = iter0 / data.len();
+            let lr = cfg.lr * cfg.lr_decay.powi((epoch / cfg.decay_every_epochs.max(1)) as i32);
+            let iter = iter0 + 1;
+            let t = Instant::now();
+            match p.pyramid {
+                Ok(pyr) => {
+                    skipped = 0;
+                    let (m, c, f) =
+                        train_step(model, &mut optim, mcfg, &p.sample, &pyr, lr, p.seed, &cfg.circle, &device);
+                    model = m;
+                    let entry = StepLog {
+                        iter,
+                        epoch,
+                        pair: p.sample.name.clone(),
+                        loss: c + f,
+                        c_loss: c,
+                        f_loss: f,
+                        lr,
+                        it_per_s: 1.0 / t.elapsed().as_secs_f64(),
+                    };
+                    writeln!(logf, "{}", serde_json::to_string(&entry).unwrap_or_default())
+                        .map_err(|e| ck(e.to_string()))?;
+                    if let Some(f) = hooks.on_step.as_mut() {
+                        f(&entry);
+                    }
+                    log.push(entry);
+                }
+                // a pair that does not fit is skipped (and the run fails when none of an epoch fits)
+                Err(e @ (TrainError::Scale { .. } | TrainError::Pyramid { .. })) => {
+                    skipped += 1;
+                    if skipped >= data.len() {
+                        return Err(e);
+                    }
+                    eprintln!("skipping: {e}");
+                }
+                Err(e) => return Err(e),
             }
-            Err(e) => return Err(e),
-        };
-        let (m, c, f) = train_step(model, &mut optim, mcfg, &sample, &pyr, lr, seed, &cfg.circle, &device);
-        model = m;
-        iter += 1;
-        let entry = StepLog {
-            iter,
-            epoch,
-            pair: sample.name.clone(),
-            loss: c + f,
-            c_loss: c,
-            f_loss: f,
-            lr,
-            it_per_s: 1.0 / t.elapsed().as_secs_f64(),
-        };
-        writeln!(logf, "{}", serde_json::to_string(&entry).unwrap_or_default()).map_err(|e| ck(e.to_string()))?;
-        eprintln!(
-            "iter {iter}/{target} epoch {epoch} loss {:.4} (coarse {:.4}, fine {:.4}) lr {lr:.2e} {:.2} it/s",
-            entry.loss, entry.c_loss, entry.f_loss, entry.it_per_s
-        );
-        log.push(entry);
-        let epoch_end = iter % data.len() == 0;
-        if epoch_end || iter == target {
-            model.save(mcfg, &run.model())?;
-            optim.save(run.optim()).map_err(|e| ck(format!("optimizer state: {e}")))?;
-            let st = serde_json::json!({ "iter": iter, "rng": rng.0 });
-            sgnet_io::write_atomic(&run.state(), st.to_string().as_bytes())?;
+            if iter % data.len() == 0 || iter == target {
+                model.save(mcfg, &run.model())?;
+                optim.save(run.optim()).map_err(|e| ck(format!("optimizer state: {e}")))?;
+                if let Some(v) = hooks.validate.as_ref() {
+                    let val = v(&run.model()).map_err(|e| ck(format!("validation: {e}")))?;
+                    let line = serde_json::json!({ "iter": iter, "epoch": epoch, "validation": val });
+                    let mut vf = std::fs::OpenOptions::new()
+                        .create(true)
+                        .append(true)
+                        .open(run.0.join("val.jsonl"))
+                        .map_err(|e| ck(e.to_string()))?;
+                    writeln!(vf, "{line}").map_err(|e| ck(e.to_string()))?;
+                    if best.is_none_or(|b| val.registration_recall > b) {
+                        best = Some(val.registration_recall);
+                        let bytes = std::fs::read(run.model()).map_err(|e| ck(e.to_string()))?;
+                        sgnet_io::write_atomic(&run.0.join("best.bpk"), &bytes)?;
+                    }
+                }
+                let st = serde_json::json!({ "iter": iter, "best_val_rr": best });
+                sgnet_io::write_atomic(&run.state(), st.to_string().as_bytes())?;
+            }
+        }
+        Ok(())
+    })?;
+    Ok(log)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// After augmentation the pose still maps src onto ref, up to the per-point noise.
+    #[test]
+    fn augmentations_keep_the_ground_truth() {
+        let mut rng = Rng(11);
+        let src: Vec<[f32; 3]> = (0..200)
+            .map(|_| [rng.uniform() as f32 * 10.0, rng.uniform() as f32 * 10.0, rng.uniform() as f32])
+            .collect();
+        let t = Rigid::new(*Rotation3::from_euler_angles(0.1, -0.2, 0.7).matrix(), Vector3::new(3.0, -1.0, 0.5));
+        let s = Sample { name: "x".into(), ref_points: t.apply_all(&src), src_points: src, transform: t };
+        for (aug, tol) in [
+            (Augment::None, 1e-5),
+            (Augment::indoor(), 0.005 * 3f64.sqrt()),
+            (Augment::outdoor(), 1.2 * 0.01 * 3f64.sqrt()),
+        ] {
+            for k in 0..8 {
+                let a = augment(&s, &mut Rng(k), aug);
+                let moved = a.transform.apply_all(&a.src_points);
+                let err = moved
+                    .iter()
+                    .zip(&a.ref_points)
+                    .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+                    .fold(0f32, f32::max) as f64;
+                assert!(err <= tol + 1e-4, "{aug:?}: {err}");
+                if aug != Augment::None {
+                    assert!(a.ref_points != s.ref_points || a.src_points != s.src_points);
+                }
+            }
         }
     }
-    Ok(log)
+
+    #[test]
+    fn step_rng_depends_on_seed_and_step_only() {
+        assert_eq!(step_rng(5, 10).next_u64(), step_rng(5, 10).next_u64());
+        assert_ne!(step_rng(5, 10).next_u64(), step_rng(5, 11).next_u64());
+        assert_ne!(step_rng(5, 10).next_u64(), step_rng(6, 10).next_u64());
+    }
 }

@@ -1,11 +1,11 @@
 //! The training loop on a real pair: the loss falls, and a resumed run equals an uninterrupted one.
 
 use sgnet_model::config::ModelConfig;
-use sgnet_train::trainer::{load_pair, train, TrainConfig};
+use sgnet_train::trainer::{load_pair, train, Augment, TrainConfig};
 
 fn cfg(iters: usize) -> TrainConfig {
     // one pair, no augmentation: a deterministic overfitting run
-    TrainConfig { lr: 1e-3, augment: false, max_iters: iters, seed: 3, ..Default::default() }
+    TrainConfig { lr: 1e-3, augment: Augment::None, max_iters: iters, seed: 3, ..Default::default() }
 }
 
 #[test]

@@ -1,0 +1,191 @@
+//! `sgnet train` (SPEC §13): benchmark roots, pairs folders, on-the-fly synthetic pairs or
+//! self-pairs; progress bar; validation RR each epoch with the best checkpoint.
+
+use crate::eval_cmd::{evaluate_pairs, summarize, EvalOptions};
+use crate::CliError;
+use sgnet_model::config::ModelConfig;
+use sgnet_train::synth::{SceneKind, SelfPairs, SynthSource};
+use sgnet_train::trainer::{Augment, PairSource, TrainConfig, TrainHooks, Validation};
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    #[arg(long, default_value = "small")]
+    pub config: String,
+    /// A benchmark root (metadata/train.pkl: 3DMatch or KITTI), or pairs folders / trees of them.
+    #[arg(long, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// Draw a new synthetic pair every step instead of --data: indoor or outdoor.
+    #[arg(long, value_parser = ["indoor", "outdoor"], conflicts_with_all = ["data", "self_pairs"])]
+    pub synth: Option<String>,
+    /// Steps per epoch of --synth / --self-pairs (the schedule and checkpoint period).
+    #[arg(long, default_value_t = 200)]
+    pub epoch_len: usize,
+    /// Self-pairs: two overlapping crops of each scan of these pairs folders, randomly moved.
+    #[arg(long, conflicts_with = "data")]
+    pub self_pairs: Option<PathBuf>,
+    /// Pairs folders for the validation RR after each epoch (best.bpk keeps the best).
+    #[arg(long, num_args = 1..)]
+    pub val: Vec<PathBuf>,
+    /// Run directory: model.bpk, optim.bpk, state.json, log.jsonl, val.jsonl, best.bpk.
+    #[arg(long, default_value = "runs/train")]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub max_iters: Option<usize>,
+    /// Continue the run in --out (model, optimizer, schedule; the data order follows the step).
+    #[arg(long)]
+    pub resume: bool,
+    /// Start from these weights instead of a random initialisation.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// Learning-rate decay steps in epochs (GeoTransformer: 1 for 3DMatch, 4 for KITTI).
+    #[arg(long, default_value_t = 1)]
+    pub decay_every: usize,
+    /// auto (outdoor for configs with v₀ ≥ 0.1 m), indoor (SPEC §1.1), outdoor (§1.2) or none.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "indoor", "outdoor", "none"])]
+    pub augment: String,
+    /// Same as --augment none.
+    #[arg(long)]
+    pub no_augment: bool,
+    /// Clip each parameter's gradient to this norm (GeoTransformer: no clipping).
+    #[arg(long)]
+    pub grad_clip: Option<f32>,
+    /// Data threads preparing pairs ahead of the model.
+    #[arg(long, default_value_t = 2)]
+    pub workers: usize,
+    #[arg(long, default_value = "flex")]
+    pub backend: String,
+    #[arg(long, default_value_t = 7351)]
+    pub seed: u64,
+}
+
+pub fn run(a: TrainArgs) -> Result<(), CliError> {
+    let cfg = ModelConfig::load(&a.config)?;
+    let base = sgnet::device::device(&a.backend).map_err(CliError::Usage)?;
+    let source: Box<dyn PairSource> = if let Some(kind) = &a.synth {
+        let kind = if kind == "outdoor" { SceneKind::Outdoor } else { SceneKind::Indoor };
+        Box::new(SynthSource { kind, seed: a.seed, epoch_len: a.epoch_len.max(1), overlap: (0.1, 0.9) })
+    } else if let Some(dir) = &a.self_pairs {
+        Box::new(SelfPairs::from_pairs(dir, a.seed)?)
+    } else {
+        let root = a.data.first().filter(|d| a.data.len() == 1 && d.join("metadata/train.pkl").exists());
+        match root {
+            Some(r) => {
+                let ds = sgnet_train::datasets::threedmatch(r, "train")
+                    .or_else(|_| sgnet_train::datasets::kitti(r, "train"))?;
+                eprintln!("{}", ds.summary("training set"));
+                Box::new(ds)
+            }
+            None if a.data.is_empty() => {
+                return Err(CliError::Usage(
+                    "give --data (pairs folders or a benchmark root), --synth or --self-pairs".into(),
+                ))
+            }
+            None => {
+                let mut folders = Vec::new();
+                for d in &a.data {
+                    folders.extend(sgnet_train::trainer::find_pairs(d)?);
+                }
+                Box::new(folders)
+            }
+        }
+    };
+    if source.is_empty() {
+        return Err(CliError::Usage("no training pairs on disk".into()));
+    }
+    let augment = match (a.no_augment, a.augment.as_str()) {
+        (true, _) | (_, "none") => Augment::None,
+        (_, "indoor") => Augment::indoor(),
+        (_, "outdoor") => Augment::outdoor(),
+        _ => Augment::for_config(&cfg),
+    };
+    let tcfg = TrainConfig {
+        lr: a.lr,
+        decay_every_epochs: a.decay_every,
+        augment,
+        seed: a.seed,
+        max_iters: a.max_iters.unwrap_or(source.len()),
+        grad_clip: a.grad_clip,
+        workers: a.workers,
+        ..Default::default()
+    };
+    eprintln!(
+        "training {} on {} pairs per epoch for {} iterations ({augment:?}) → {}",
+        cfg.name,
+        source.len(),
+        tcfg.max_iters,
+        a.out.display()
+    );
+    let bar = crate::eval_cmd::progress(tcfg.max_iters, "train");
+    let mut hooks = TrainHooks {
+        on_step: Some(Box::new(|l| {
+            bar.set_position(l.iter as u64);
+            bar.set_message(format!(
+                "loss {:.3} (c {:.3} f {:.3}) lr {:.1e} {:.2} it/s",
+                l.loss, l.c_loss, l.f_loss, l.lr, l.it_per_s
+            ));
+            if bar.is_hidden() && l.iter % 10 == 0 {
+                eprintln!(
+                    "iter {} epoch {} loss {:.4} (coarse {:.4}, fine {:.4}) lr {:.2e} {:.2} it/s",
+                    l.iter, l.epoch, l.loss, l.c_loss, l.f_loss, l.lr, l.it_per_s
+                );
+            }
+        })),
+        validate: None,
+    };
+    let val_dirs = pair_dirs(&a.val);
+    if !val_dirs.is_empty() {
+        let vcfg = cfg.clone();
+        hooks.validate = Some(Box::new(move |weights: &std::path::Path| {
+            let device = burn::prelude::Device::flex();
+            let m = sgnet_model::geotr::GeoTransformer::load(&vcfg, weights, &device).map_err(|e| e.to_string())?;
+            let hidden = indicatif::ProgressBar::hidden();
+            let opts = EvalOptions { scale: None, noise: 0.0, seed: 0 };
+            let (res, _) =
+                evaluate_pairs(Some(&m), &vcfg, &val_dirs, &opts, &device, &hidden).map_err(|e| e.to_string())?;
+            let sm = summarize(&res);
+            eprintln!("validation: RR {:.1}% over {} pairs", 100.0 * sm.registration_recall, sm.pairs);
+            Ok(Validation {
+                registration_recall: sm.registration_recall,
+                pairs: sm.pairs,
+                rre_deg: sm.rre_deg,
+                rte_m: sm.rte_m,
+            })
+        }));
+    }
+    let log = sgnet_train::trainer::train_with(
+        &cfg,
+        source.as_ref(),
+        &a.out,
+        &tcfg,
+        a.resume,
+        a.init.as_deref(),
+        &base,
+        &mut hooks,
+    )?;
+    bar.finish_and_clear();
+    if let Some(l) = log.last() {
+        println!(
+            "iter {} epoch {} loss {:.4} (coarse {:.4}, fine {:.4}) lr {:.2e} {:.2} it/s",
+            l.iter, l.epoch, l.loss, l.c_loss, l.f_loss, l.lr, l.it_per_s
+        );
+    }
+    Ok(())
+}
+
+/// The pairs folders (holding gt.txt) at or below each root, sorted.
+pub fn pair_dirs(roots: &[PathBuf]) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack: Vec<PathBuf> = roots.to_vec();
+    while let Some(d) = stack.pop() {
+        if d.join("gt.txt").exists() {
+            out.push(d);
+        } else if let Ok(rd) = std::fs::read_dir(&d) {
+            stack.extend(rd.flatten().map(|e| e.path()).filter(|p| p.is_dir()));
+        }
+    }
+    out.sort();
+    out
+}
