@@ -341,6 +341,19 @@ mod tests {
     use nalgebra::Vector3;
 
     #[test]
+    fn added_noise_has_the_requested_sigma() {
+        let mut pts = vec![[0f32; 3]; 20000];
+        add_noise(&mut pts, 0.01, &mut sgnet_train::trainer::Rng(3));
+        let v: Vec<f64> = pts.iter().flat_map(|p| p.iter().map(|&x| x as f64)).collect();
+        let mean = v.iter().sum::<f64>() / v.len() as f64;
+        let sd = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
+        assert!(mean.abs() < 3e-4 && (sd - 0.01).abs() < 3e-4, "mean {mean} sd {sd}");
+        let mut zero = vec![[1f32; 3]; 10];
+        add_noise(&mut zero, 0.0, &mut sgnet_train::trainer::Rng(3));
+        assert!(zero.iter().all(|p| *p == [1.0; 3]));
+    }
+
+    #[test]
     fn a_wrong_transform_fails_each_rule() {
         let src: Vec<[f32; 3]> =
             (0..100).map(|i| [(i % 10) as f32 * 0.3, (i / 10) as f32 * 0.3, (i % 7) as f32 * 0.1]).collect();
@@ -444,10 +457,12 @@ fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
         (Vec<sgnet_io::metadata::LogEntry>, Vec<sgnet_io::metadata::InfoEntry>),
     > = Default::default();
     let mut rows = Vec::new();
+    let bar = progress(ds.pairs.len(), &bench);
     for (i, entry) in ds.pairs.iter().enumerate() {
         let cached = cache.join(format!("{}.json", entry.name));
         if let Some(r) = std::fs::read(&cached).ok().and_then(|b| serde_json::from_slice::<BenchPair>(&b).ok()) {
             rows.push(r);
+            bar.inc(1);
             continue;
         }
         let scene = entry.scene.clone();
@@ -511,7 +526,8 @@ fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
             time_s,
         };
         sgnet_io::write_atomic(&cached, serde_json::to_string(&row).unwrap_or_default().as_bytes())?;
-        eprintln!("[{}/{}] {} success {} IR {:?}", i + 1, ds.pairs.len(), row.name, row.success, row.inlier_ratio);
+        bar.set_position(i as u64 + 1);
+        bar.set_message(format!("{} {}", row.name, if row.success { "ok" } else { "failed" }));
         rows.push(row);
     }
     // aggregation
@@ -545,6 +561,9 @@ fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
         "pair_averaged": { "registration_recall": pair_avg.registration_recall, "rre_deg": pair_avg.rre_deg, "rte_m": pair_avg.rte_m },
         "oracle": a.oracle,
     });
+    bar.finish_and_clear();
+    let table = bench_tables(&rows);
+    write_tables(&a, &table, &rows)?;
     if a.json {
         let pairs: Vec<serde_json::Value> = rows
             .iter()
@@ -552,6 +571,7 @@ fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
             .collect();
         println!("{}", serde_json::json!({ "summary": summary, "pairs": pairs }));
     } else {
+        print!("{}", table.terminal);
         println!("{bench}: {} pairs on disk of {}, {} in the registration set", ds.pairs.len(), ds.listed, reg.len());
         println!(
             "  RR (scene-averaged) {:.1}%   (pair-averaged {:.1}%)",
@@ -560,6 +580,65 @@ fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
         );
         println!("  RRE {:.3}°  RTE {:.3} m (successes)", scene_avg.rre_deg, scene_avg.rte_m);
         println!("  IR {:.1}%  FMR {:.1}%", 100.0 * ir, 100.0 * fmr);
+    }
+    Ok(())
+}
+
+/// Per-scene rows of a benchmark run, as terminal text and Markdown.
+struct BenchTables {
+    terminal: String,
+    markdown: String,
+}
+
+fn bench_tables(rows: &[BenchPair]) -> BenchTables {
+    let scenes: std::collections::BTreeSet<&String> = rows.iter().map(|r| &r.scene).collect();
+    let mut terminal = format!(
+        "{:<40} {:>6} {:>7} {:>8} {:>8} {:>7} {:>7}\n",
+        "scene", "pairs", "RR(%)", "RRE(°)", "RTE(m)", "IR(%)", "FMR(%)"
+    );
+    let mut markdown = String::from(
+        "| scene | pairs | RR (%) | RRE (°) | RTE (m) | IR (%) | FMR (%) |\n|---|---|---|---|---|---|---|\n",
+    );
+    let mean = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+    for sc in scenes {
+        let in_scene: Vec<&BenchPair> = rows.iter().filter(|r| &r.scene == sc).collect();
+        let reg: Vec<&&BenchPair> = in_scene.iter().filter(|r| r.evaluated).collect();
+        let ok: Vec<&&&BenchPair> = reg.iter().filter(|r| r.success).collect();
+        let rr = 100.0 * ok.len() as f64 / reg.len().max(1) as f64;
+        let rre = mean(&ok.iter().map(|r| r.rre_deg).collect::<Vec<_>>());
+        let rte = mean(&ok.iter().map(|r| r.rte_m).collect::<Vec<_>>());
+        let irs: Vec<f64> = in_scene.iter().filter_map(|r| r.inlier_ratio).collect();
+        let ir = 100.0 * mean(&irs);
+        let fmr = 100.0
+            * mean(&irs.iter().map(|&x| (x >= sgnet_eval::THREEDMATCH_FMR_THRESHOLD) as u8 as f64).collect::<Vec<_>>());
+        terminal += &format!("{:<40} {:>6} {rr:>7.1} {rre:>8.3} {rte:>8.3} {ir:>7.1} {fmr:>7.1}\n", sc, in_scene.len());
+        markdown += &format!("| {sc} | {} | {rr:.1} | {rre:.3} | {rte:.3} | {ir:.1} | {fmr:.1} |\n", in_scene.len());
+    }
+    BenchTables { terminal, markdown }
+}
+
+/// --markdown (per-scene table) and --csv (per pair) of a benchmark run.
+fn write_tables(a: &EvalArgs, t: &BenchTables, rows: &[BenchPair]) -> Result<(), CliError> {
+    if let Some(p) = &a.markdown {
+        sgnet_io::write_atomic(p, t.markdown.as_bytes())?;
+    }
+    if let Some(p) = &a.csv {
+        let mut csv = String::from("name,scene,evaluated,success,rre_deg,rte_m,rmse_m,inlier_ratio,time_s\n");
+        for r in rows {
+            csv += &format!(
+                "{},{},{},{},{},{},{},{},{}\n",
+                r.name,
+                r.scene,
+                r.evaluated,
+                r.success,
+                r.rre_deg,
+                r.rte_m,
+                r.rmse2.sqrt(),
+                r.inlier_ratio.map(|x| x.to_string()).unwrap_or_default(),
+                r.time_s
+            );
+        }
+        sgnet_io::write_atomic(p, csv.as_bytes())?;
     }
     Ok(())
 }
@@ -576,7 +655,9 @@ fn run_kitti(a: EvalArgs) -> Result<(), CliError> {
     let cache = a.cache.join("KITTI").join(if a.oracle { "oracle" } else { cfg.name.as_str() });
     std::fs::create_dir_all(&cache).map_err(|e| CliError::Usage(format!("{}: {e}", cache.display())))?;
     let mut rows = Vec::new();
+    let bar = progress(ds.pairs.len(), "KITTI");
     for (i, entry) in ds.pairs.iter().enumerate() {
+        bar.set_position(i as u64);
         let cached = cache.join(format!("{}.json", entry.name));
         if let Some(r) = std::fs::read(&cached).ok().and_then(|b| serde_json::from_slice::<BenchPair>(&b).ok()) {
             rows.push(r);
@@ -631,9 +712,13 @@ fn run_kitti(a: EvalArgs) -> Result<(), CliError> {
         "benchmark": "KITTI", "pairs_listed": ds.listed, "pairs_on_disk": ds.pairs.len(),
         "registration_recall": s.registration_recall, "rre_deg": s.rre_deg, "rte_m": s.rte_m, "oracle": a.oracle,
     });
+    bar.finish_and_clear();
+    let table = bench_tables(&rows);
+    write_tables(&a, &table, &rows)?;
     if a.json {
         println!("{}", serde_json::json!({ "summary": summary, "pairs": rows }));
     } else {
+        print!("{}", table.terminal);
         println!("KITTI: {} pairs on disk of {}", ds.pairs.len(), ds.listed);
         println!(
             "  RR {:.1}%  RRE {:.3}°  RTE {:.1} cm (successes)",

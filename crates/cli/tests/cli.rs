@@ -389,10 +389,14 @@ fn threedmatch_protocol_on_available_fragments() {
         "--json",
     ];
     let mut args = base.to_vec();
-    args.push("--oracle");
+    let (md, csv) = (root.join("t.md"), root.join("t.csv"));
+    args.extend(["--oracle", "--markdown", md.to_str().unwrap(), "--csv", csv.to_str().unwrap()]);
     let (code, out, err) = sgnet(&args);
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("1623 pairs listed, 5 on disk"), "{err}");
+    let md = std::fs::read_to_string(&md).unwrap();
+    assert!(md.contains("| 7-scenes-redkitchen | 5 | 100.0 |"), "{md}");
+    assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 6);
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["summary"]["registration_pairs"], 4);
     assert_eq!(v["summary"]["registration_recall"], 1.0);
