@@ -3,6 +3,7 @@
 
 mod ablation;
 mod bench;
+mod demo;
 mod eval_cmd;
 mod info;
 mod pictures;
@@ -92,8 +93,8 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// Train a model (SPEC §13): benchmark roots, pairs folders, synthetic or self-pairs.
     Train(train_cmd::TrainArgs),
-    /// Register the bundled demo pair and show the result.
-    Demo,
+    /// Register the bundled demo pair and show the result (RRE/RTE, time, before/after PNGs).
+    Demo(demo::DemoArgs),
 }
 
 #[derive(Subcommand)]
@@ -130,7 +131,8 @@ pub enum CliError {
     Train(#[from] sgnet_train::trainer::TrainError),
     #[error("{0}")]
     Usage(String),
-    #[error("`sgnet {0}` needs the network, which this build does not contain yet (see the README's status table)")]
+    /// Something this checkout does not contain (exit code 3).
+    #[error("{0}")]
     NotAvailable(&'static str),
 }
 
@@ -181,7 +183,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         }
         Command::Eval(args) => eval_cmd::run(args),
         Command::Train(args) => train_cmd::run(args),
-        Command::Demo => Err(CliError::NotAvailable("demo")),
+        Command::Demo(args) => demo::run(args),
     }
 }
 

@@ -27,3 +27,66 @@ pub fn write_png(path: &std::path::Path, rgb: &[u8], w: u32, h: u32) -> Result<(
     sgnet_io::write_atomic(path, &out)?;
     Ok(())
 }
+
+/// Colours of the registration pictures.
+const SRC_RGB: (u8, u8, u8) = (40, 110, 230);
+const TGT_RGB: (u8, u8, u8) = (240, 160, 30);
+
+/// One picture: top (x–y) and side (x–z) views of target and source, with correspondence lines
+/// (green: within `inlier_radius` under the ground truth, red: not).
+pub struct Scene<'a> {
+    pub title: &'a str,
+    pub target: &'a [[f32; 3]],
+    pub source: &'a [[f32; 3]],
+    /// (target point, source point as drawn, inlier)
+    pub lines: &'a [([f32; 3], [f32; 3], bool)],
+}
+
+pub fn draw_scene(path: &std::path::Path, s: &Scene) -> Result<(), CliError> {
+    use plotters::prelude::*;
+    register_font();
+    let (w, h) = (1400u32, 720u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    let all = s.target.iter().chain(s.source.iter());
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in all {
+        for d in 0..3 {
+            lo[d] = lo[d].min(p[d] as f64);
+            hi[d] = hi[d].max(p[d] as f64);
+        }
+    }
+    if !lo[0].is_finite() {
+        return Err(CliError::Usage(format!("{}: nothing to draw", path.display())));
+    }
+    let mut draw = || -> Result<(), Box<dyn std::error::Error>> {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let root = root.titled(s.title, ("sans-serif", 26))?;
+        let panels = root.split_evenly((1, 2));
+        for (panel, (ax, name)) in panels.iter().zip([(1usize, "top view (x–y)"), (2, "side view (x–z)")]) {
+            // equal axis scales: pad the shorter range
+            let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[ax] + hi[ax]) / 2.0);
+            let half = ((hi[0] - lo[0]).max(hi[ax] - lo[ax]) / 2.0).max(1e-6) * 1.05;
+            let mut chart = ChartBuilder::on(panel)
+                .caption(name, ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(50)
+                .build_cartesian_2d(cx - half..cx + half, cy - half..cy + half)?;
+            chart.configure_mesh().disable_mesh().draw()?;
+            let px = |p: &[f32; 3]| (p[0] as f64, p[ax] as f64);
+            let (tr, tg, tb) = TGT_RGB;
+            let (sr, sg, sb) = SRC_RGB;
+            chart.draw_series(s.target.iter().map(|p| Pixel::new(px(p), RGBColor(tr, tg, tb))))?;
+            chart.draw_series(s.source.iter().map(|p| Pixel::new(px(p), RGBColor(sr, sg, sb))))?;
+            chart.draw_series(s.lines.iter().map(|(t, q, ok)| {
+                let c = if *ok { RGBColor(20, 170, 60) } else { RGBColor(220, 30, 30) };
+                PathElement::new(vec![px(t), px(q)], c.stroke_width(1))
+            }))?;
+        }
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
+    write_png(path, &buf, w, h)
+}

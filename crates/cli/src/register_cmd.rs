@@ -13,12 +13,14 @@ pub struct RegisterArgs {
     pub src: PathBuf,
     /// Target cloud (the reference frame).
     pub tgt: PathBuf,
-    /// Checkpoint: official GeoTransformer .pth.tar, safetensors with official keys, or .bpk.
+    /// Checkpoint: official GeoTransformer .pth.tar, safetensors with official keys, or .bpk
+    /// (default: the bundled weights, or $SGNET_WEIGHTS).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Model configuration: 3dmatch, kitti, small or a TOML file.
-    #[arg(long, default_value = "3dmatch")]
-    pub config: String,
+    /// Model configuration: 3dmatch, kitti, small, sgnet-* or a TOML file (default: 3dmatch with
+    /// --weights, the bundled model's configuration without).
+    #[arg(long)]
+    pub config: Option<String>,
     /// Write the 4×4 transform here (text; `.json` for JSON).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -52,12 +54,15 @@ pub struct RegisterArgs {
 }
 
 pub fn run(a: RegisterArgs) -> Result<(), CliError> {
-    let cfg = ModelConfig::load(&a.config)?;
-    let weights = a.weights.ok_or_else(|| {
-        CliError::Usage(
-            "--weights is required: pass a GeoTransformer checkpoint (.pth.tar, .safetensors or .bpk)".into(),
-        )
-    })?;
+    let (weights, default_cfg) = match a.weights {
+        Some(w) => (w, "3dmatch".to_string()),
+        None => sgnet::bundled_weights().ok_or_else(|| {
+            CliError::Usage(
+                "--weights is required (no bundled weights in this checkout): pass a GeoTransformer checkpoint (.pth.tar, .safetensors or .bpk)".into(),
+            )
+        })?,
+    };
+    let cfg = ModelConfig::load(a.config.as_deref().unwrap_or(&default_cfg))?;
     let opts = ReadOptions { drop_non_finite: a.drop_invalid, ..Default::default() };
     let src = read_point_cloud_with(&a.src, opts)?;
     let tgt = read_point_cloud_with(&a.tgt, opts)?;

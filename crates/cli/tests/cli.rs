@@ -84,10 +84,33 @@ fn bench_prep_json_reports_total_and_steps() {
 }
 
 #[test]
-fn commands_of_later_stages_say_so() {
-    let (code, _, err) = sgnet(&["demo"]);
-    assert_eq!(code, 3);
-    assert!(err.contains("network"), "{err}");
+fn demo_registers_the_bundled_pair_and_draws_it() {
+    let dir = std::env::temp_dir().join(format!("sgnet-demo-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // without --weights: the bundled weights, or a clear "not in this checkout" (exit 3)
+    let (code, out, err) = sgnet(&["demo", "--out", dir.join("a").to_str().unwrap()]);
+    if std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors").exists() {
+        assert_eq!(code, 0, "{err}");
+        assert!(out.contains("RRE"), "{out}");
+    } else {
+        assert_eq!(code, 3);
+        assert!(err.contains("bundled weights"), "{err}");
+        assert!(!dir.join("a").exists(), "nothing written on failure");
+    }
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let w = s.join("ref/small/small_model.pth.tar");
+    let out_dir = dir.join("b");
+    let (code, out, err) =
+        sgnet(&["demo", "--weights", w.to_str().unwrap(), "--config", "small", "--out", out_dir.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    for k in ["RRE", "RTE", "time", "correspondences"] {
+        assert!(out.contains(k), "{k}: {out}");
+    }
+    for f in ["before.png", "after.png"] {
+        let b = std::fs::read(out_dir.join(f)).unwrap();
+        assert_eq!(&b[1..4], b"PNG", "{f}");
+        assert!(b.len() > 20_000, "{f}: {} bytes", b.len());
+    }
 }
 
 fn rotation_angle_deg(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> f64 {

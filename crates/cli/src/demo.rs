@@ -1,0 +1,106 @@
+//! `sgnet demo`: registers the bundled 3DMatch pair (assets/demo) with the bundled weights, prints
+//! RRE/RTE against its ground truth and the time, and writes before/after pictures.
+
+use crate::pictures::{draw_scene, Scene};
+use crate::CliError;
+use sgnet_eval::{rre_deg, rte_m, THREEDMATCH_RMSE_THRESHOLD};
+use sgnet_geom::Rigid;
+use sgnet_model::config::ModelConfig;
+use sgnet_model::geotr::GeoTransformer;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct DemoArgs {
+    /// Weights (default: the bundled ones, see `sgnet::bundled_weights`).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Configuration of the weights (default: the bundled model's).
+    #[arg(long)]
+    pub config: Option<String>,
+    /// Folder for before.png and after.png.
+    #[arg(long, default_value = "demo-output")]
+    pub out: PathBuf,
+    /// Correspondence lines drawn (a random subset when there are more).
+    #[arg(long, default_value_t = 150)]
+    pub lines: usize,
+}
+
+/// assets/demo of this checkout.
+pub fn demo_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/demo")
+}
+
+pub fn run(a: DemoArgs) -> Result<(), CliError> {
+    let (weights, default_cfg) = match &a.weights {
+        Some(w) => (w.clone(), "3dmatch".to_string()),
+        None => sgnet::bundled_weights().ok_or(CliError::NotAvailable(
+            "bundled weights (assets/weights) are not in this checkout; pass --weights FILE",
+        ))?,
+    };
+    let cfg = ModelConfig::load(a.config.as_deref().unwrap_or(&default_cfg))?;
+    let dir = demo_dir();
+    let tgt = sgnet_io::read_point_cloud(dir.join("ref.npy"))?.points;
+    let src = sgnet_io::read_point_cloud(dir.join("src.npy"))?.points;
+    let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?).orthonormalized();
+    let device = burn::prelude::Device::flex();
+    let t = std::time::Instant::now();
+    let model = GeoTransformer::load(&cfg, &weights, &device)?;
+    let opts = crate::eval_cmd::EvalOptions { scale: None, noise: 0.0, seed: 0 };
+    let r =
+        crate::eval_cmd::register_pair(&model, &cfg, &tgt, &src, &opts, &mut sgnet_train::trainer::Rng(0), &device)?;
+    let time = t.elapsed().as_secs_f64();
+    let (rre, rte) = (rre_deg(&r.transform, &gt), rte_m(&r.transform, &gt));
+    let rmse = sgnet_eval::point_rmse(&src, &r.transform, &gt);
+    let ok = rmse < THREEDMATCH_RMSE_THRESHOLD;
+    // correspondences: inlier when the GT maps the source point within 10 cm of its target point
+    let step = (r.ref_corr_points.len() / a.lines.max(1)).max(1);
+    let corr: Vec<([f32; 3], [f32; 3], bool)> = r
+        .ref_corr_points
+        .iter()
+        .zip(&r.src_corr_points)
+        .step_by(step)
+        .map(|(t, s)| {
+            let g = gt.apply(s);
+            let d = ((g[0] - t[0]).powi(2) + (g[1] - t[1]).powi(2) + (g[2] - t[2]).powi(2)).sqrt();
+            (*t, *s, d < sgnet_eval::THREEDMATCH_INLIER_RADIUS)
+        })
+        .collect();
+    let inliers = corr.iter().filter(|c| c.2).count();
+    std::fs::create_dir_all(&a.out).map_err(|e| CliError::Usage(format!("{}: {e}", a.out.display())))?;
+    let (before, after) = (a.out.join("before.png"), a.out.join("after.png"));
+    draw_scene(
+        &before,
+        &Scene {
+            title: "before: target (orange), source (blue), matches (green inlier / red outlier)",
+            target: &tgt,
+            source: &src,
+            lines: &corr,
+        },
+    )?;
+    let moved = r.transform.apply_all(&src);
+    let moved_lines: Vec<_> = corr.iter().map(|(t, s, ok)| (*t, r.transform.apply(s), *ok)).collect();
+    draw_scene(
+        &after,
+        &Scene {
+            title: "after: source moved by the estimated pose",
+            target: &tgt,
+            source: &moved,
+            lines: &moved_lines,
+        },
+    )?;
+    println!("demo pair   {} (assets/demo, 3DMatch 7-scenes-redkitchen 6 → 0)", dir.join("SOURCE.md").display());
+    println!("weights     {} ({})", weights.display(), cfg.name);
+    println!(
+        "RRE {rre:.3}°  RTE {:.3} m  RMSE {rmse:.3} m → {}",
+        rte,
+        if ok { "success (RMSE < 0.2 m)" } else { "registration FAILED (RMSE ≥ 0.2 m)" }
+    );
+    println!(
+        "correspondences {} ({inliers}/{} drawn are inliers under the ground truth)",
+        r.ref_corr_points.len(),
+        corr.len()
+    );
+    println!("time        {time:.2} s (load + register)");
+    println!("pictures    {} {}", before.display(), after.display());
+    Ok(())
+}
