@@ -251,3 +251,85 @@ pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError>
     }
     Ok(())
 }
+
+/// shared/ref/README.md: one PyTorch training iteration of the full 3DMatch config, 2 threads.
+const REFERENCE_TRAIN_S: f64 = 10.26;
+
+/// `sgnet bench train`: one training iteration (training forward with GT targets and both losses,
+/// backward, Adam step) on the demo pair with its ground truth; median of `runs` after a warm-up.
+pub fn train(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
+    use burn::optim::GradientsParams;
+    use burn::prelude::*;
+    use sgnet_train::losses::{coarse_matching_loss, fine_matching_loss, CircleLossConfig};
+    let cfg = sgnet_model::config::ModelConfig::load(config)?;
+    let device = Device::flex().autodiff();
+    device.seed(7351);
+    let mut model = sgnet_model::geotr::GeoTransformer::new(&cfg, &device);
+    let dir = crate::demo::demo_dir();
+    let (ref_points, src_points) = demo_pair();
+    let gt = sgnet_geom::Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?);
+    let sample = sgnet_train::trainer::Sample { name: "demo".into(), ref_points, src_points, transform: gt };
+    let tcfg = sgnet_train::trainer::TrainConfig::default();
+    let mut optim = sgnet_train::trainer::adam(&tcfg);
+    let circle = CircleLossConfig::default();
+    let mut rows: Vec<[f64; 5]> = Vec::new();
+    for run in 0..=runs.max(1) {
+        let t0 = std::time::Instant::now();
+        let pyr = sgnet_train::trainer::collate(&cfg, &sample)?;
+        let t1 = std::time::Instant::now();
+        let out = model.forward_train(&cfg, &pyr, &sample.transform, run as u64, &device);
+        let g = out.gt_corr.as_ref().expect("training forward returns GT correspondences");
+        let c = coarse_matching_loss(
+            out.transformer.ref_feats_norm.clone(),
+            out.transformer.src_feats_norm.clone(),
+            &g.ref_indices,
+            &g.src_indices,
+            &g.overlaps,
+            &circle,
+        );
+        let f = fine_matching_loss(
+            out.matching_scores.clone(),
+            &out.ref_knn_points,
+            &out.src_knn_points,
+            &out.ref_knn_masks,
+            &out.src_knn_masks,
+            &sample.transform,
+            cfg.matching.ground_truth_matching_radius as f32,
+        );
+        let loss = c + f;
+        let _ = sgnet_model::nn::to_vec(loss.clone()); // forward done
+        let t2 = std::time::Instant::now();
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        let t3 = std::time::Instant::now();
+        model = optim.step(tcfg.lr, model, grads);
+        let t4 = std::time::Instant::now();
+        let s = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64();
+        if run > 0 {
+            rows.push([s(t0, t1), s(t1, t2), s(t2, t3), s(t3, t4), s(t0, t4)]);
+        }
+    }
+    let med = |k: usize| median(rows.iter().map(|r| r[k]).collect());
+    let (prep, fwd, bwd, step, total) = (med(0), med(1), med(2), med(3), med(4));
+    let rss = peak_rss_mb();
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "config": cfg.name, "total_s": total, "collate_s": prep, "forward_s": fwd, "backward_s": bwd,
+                "optimizer_s": step, "peak_rss_mb": rss, "runs": runs.max(1), "reference_s": REFERENCE_TRAIN_S,
+                "ratio_to_reference": total / REFERENCE_TRAIN_S,
+            })
+        );
+    } else {
+        println!("training-step benchmark: config {}, demo pair with GT, median of {}:", cfg.name, runs.max(1));
+        println!("  collate      {prep:8.3} s\n  forward+loss {fwd:8.3} s\n  backward     {bwd:8.3} s\n  Adam step    {step:8.3} s");
+        println!(
+            "  total        {total:8.3} s  ({:.2}× the PyTorch reference's {REFERENCE_TRAIN_S} s)",
+            total / REFERENCE_TRAIN_S
+        );
+        if let Some(r) = rss {
+            println!("  peak RSS     {r:8.0} MB");
+        }
+    }
+    Ok(())
+}

@@ -1,6 +1,24 @@
 //! `sgnet`: the command-line front end. It only parses arguments, shows progress and writes
 //! output; the work lives in the stage crates (io → geom → model → reg → eval).
 
+/// mimalloc, never purging freed pages: with the system allocator (and with mimalloc's default
+/// 10 ms purge) a third of a training step went to the kernel zeroing freshly mapped pages for
+/// the large per-step temporaries (measured: 14.1 s → 8.8 s per full 3DMatch step; peak RSS is
+/// the step's working set either way).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// `mi_option_purge_delay` in mimalloc's `mi_option_e` (v2 and v3 headers; the -sys crate names no
+/// constant for it).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+fn keep_freed_pages() {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+        // SAFETY: sets a process-wide allocator option; no allocation state is touched.
+        unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+    }
+}
+
 mod ablation;
 mod bench;
 mod demo;
@@ -99,6 +117,15 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchWhat {
+    /// One training iteration (forward with GT targets + losses, backward, Adam) on the demo pair.
+    Train {
+        #[arg(long, default_value = "3dmatch")]
+        config: String,
+        #[arg(long, default_value_t = 2)]
+        runs: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Pyramid construction (voxel grids + radius neighbours, SPEC §2) on the demo pair.
     Prep {
         /// Pairs folder to use instead of the bundled demo pair (needs ref.npy/src.npy or
@@ -152,6 +179,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Bench { what: Some(BenchWhat::Prep { pair, runs, json }), .. } => {
             bench::prep(pair.as_deref(), runs, json)
         }
+        Command::Bench { what: Some(BenchWhat::Train { config, runs, json }), .. } => bench::train(&config, runs, json),
         Command::Bench { what: None, config, runs, json, components: false } => bench::network(&config, runs, json),
         Command::Bench { what: None, config, runs, json, components: true } => {
             let config = if config == "3dmatch" { "sgnet-3dmatch".to_string() } else { config };
@@ -188,6 +216,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
 }
 
 fn main() -> ExitCode {
+    keep_freed_pages();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

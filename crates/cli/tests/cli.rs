@@ -603,8 +603,25 @@ fn train_synth_on_the_fly_with_validation() {
     let vals = std::fs::read_to_string(run.join("val.jsonl")).unwrap();
     assert_eq!(vals.lines().count(), 2, "{vals}");
     assert!(run.join("best.bpk").exists());
+    let left: Vec<_> = std::fs::read_dir(&run).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(!left.iter().any(|n| n.to_string_lossy().contains(".tmp")), "{left:?}");
     let st: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).unwrap()).unwrap();
     assert_eq!(st["iter"], 4);
     assert!(st["best_val_rr"].is_number());
+}
+
+/// `sgnet bench train --json`: one timed training iteration with its phases.
+#[test]
+fn bench_train_json() {
+    let (code, out, err) = sgnet(&["bench", "train", "--config", "small", "--runs", "1", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    for k in ["total_s", "forward_s", "backward_s", "optimizer_s", "collate_s"] {
+        assert!(v[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {v}");
+    }
+    let parts =
+        ["collate_s", "forward_s", "backward_s", "optimizer_s"].iter().map(|k| v[*k].as_f64().unwrap()).sum::<f64>();
+    assert!((parts - v["total_s"].as_f64().unwrap()).abs() < 0.05 * parts, "{v}");
+    assert_eq!(v["reference_s"], 10.26);
 }

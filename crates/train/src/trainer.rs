@@ -558,8 +558,12 @@ pub fn train_with<D: PairSource + ?Sized>(
                 Err(e) => return Err(e),
             }
             if iter % data.len() == 0 || iter == target {
-                model.save(mcfg, &run.model())?;
-                optim.save(run.optim()).map_err(|e| ck(format!("optimizer state: {e}")))?;
+                // temp file + rename: an interrupted save never leaves a truncated checkpoint
+                let (tm, to) = (run.0.join("model.tmp.bpk"), run.0.join("optim.tmp.bpk"));
+                model.save(mcfg, &tm)?;
+                optim.save(&to).map_err(|e| ck(format!("optimizer state: {e}")))?;
+                std::fs::rename(&tm, run.model()).map_err(|e| ck(e.to_string()))?;
+                std::fs::rename(&to, run.optim()).map_err(|e| ck(e.to_string()))?;
                 if let Some(v) = hooks.validate.as_ref() {
                     let val = v(&run.model()).map_err(|e| ck(format!("validation: {e}")))?;
                     let line = serde_json::json!({ "iter": iter, "epoch": epoch, "validation": val });
