@@ -111,6 +111,15 @@ enum Command {
     Eval(eval_cmd::EvalArgs),
     /// Train a model (SPEC §13): benchmark roots, pairs folders, synthetic or self-pairs.
     Train(train_cmd::TrainArgs),
+    /// Convert a checkpoint (.bpk, .pth.tar, .safetensors) to safetensors in the official layout.
+    Export {
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long, default_value = "3dmatch")]
+        config: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Register the bundled demo pair and show the result (RRE/RTE, time, before/after PNGs).
     Demo(demo::DemoArgs),
 }
@@ -212,6 +221,15 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Eval(args) => eval_cmd::run(args),
         Command::Train(args) => train_cmd::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Export { weights, config, out } => {
+            let cfg = sgnet_model::config::ModelConfig::load(&config)?;
+            let device = burn::prelude::Device::flex();
+            let m = sgnet_model::geotr::GeoTransformer::load(&cfg, &weights, &device)?;
+            m.save_safetensors(&cfg, &out)?;
+            let mb = std::fs::metadata(&out).map(|m| m.len() as f64 / 1e6).unwrap_or(0.0);
+            println!("{}: {} ({mb:.1} MB, official key names)", out.display(), cfg.name);
+            Ok(())
+        }
     }
 }
 

@@ -136,6 +136,24 @@ impl GeoTransformer {
         Ok(m)
     }
 
+    /// Saves as safetensors in the official GeoTransformer layout (PyTorch names and Linear
+    /// orientation, `.KPConv.`, rank-0-compatible α) with the configuration as metadata, through a
+    /// temp file + rename. What `load` reads back, and what other tools read as a state dict.
+    pub fn save_safetensors(&self, cfg: &ModelConfig, path: &Path) -> Result<(), WeightsError> {
+        use burn::store::{BurnToPyTorchAdapter, SafetensorsStore};
+        let err = |msg: String| WeightsError::Read { path: path.to_path_buf(), msg };
+        let tmp = path.with_extension("tmp.safetensors");
+        let toml = toml::to_string(cfg).unwrap_or_default();
+        let mut store = SafetensorsStore::from_file(&tmp)
+            .with_to_adapter(BurnToPyTorchAdapter)
+            .with_key_remapping(r"\.kpconv\.", ".KPConv.")
+            .metadata("config", toml)
+            .metadata("format", "sgnet GeoTransformer/SGNet state dict (official key names)")
+            .overwrite(true);
+        self.save_into(&mut store).map_err(|e| err(e.to_string()))?;
+        std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
+    }
+
     /// Saves in burn's own format (burnpack) with the configuration as metadata; atomic.
     pub fn save(&self, cfg: &ModelConfig, path: &Path) -> Result<(), WeightsError> {
         let toml = toml::to_string(cfg).unwrap_or_default();

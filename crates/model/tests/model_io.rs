@@ -21,8 +21,37 @@ fn burnpack_roundtrip_keeps_every_output() {
     let src = sgnet_io::read_point_cloud(pair.join("src.npy")).unwrap().points;
     let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
     let (oa, ob) = (a.forward(&cfg, &pyr, &device), b.forward(&cfg, &pyr, &device));
-    assert_eq!(to_vec(oa.matching_scores), to_vec(ob.matching_scores), "bit-identical after save/load");
-    assert_eq!(to_vec(oa.transformer.ref_feats_norm), to_vec(ob.transformer.ref_feats_norm));
+    assert_eq!(to_vec(oa.matching_scores.clone()), to_vec(ob.matching_scores), "bit-identical after save/load");
+    assert_eq!(to_vec(oa.transformer.ref_feats_norm.clone()), to_vec(ob.transformer.ref_feats_norm));
+    // safetensors in the official layout: same outputs after a round trip
+    let st = dir.join("small.safetensors");
+    b.save_safetensors(&cfg, &st).unwrap();
+    let c = GeoTransformer::load(&cfg, &st, &device).unwrap();
+    let oc = c.forward(&cfg, &pyr, &device);
+    assert_eq!(to_vec(oa.matching_scores.clone()), to_vec(oc.matching_scores), "bit-identical via safetensors");
+    assert_eq!(to_vec(oa.transformer.ref_feats_norm), to_vec(oc.transformer.ref_feats_norm));
+    // the same key set as the official-layout reference file
+    let keys = |p: &std::path::Path| {
+        let b = std::fs::read(p).unwrap();
+        let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+        let h: serde_json::Value = serde_json::from_slice(&b[8..8 + n]).unwrap();
+        let mut k: Vec<String> = h.as_object().unwrap().keys().filter(|k| *k != "__metadata__").cloned().collect();
+        k.sort();
+        k
+    };
+    assert_eq!(keys(&st), keys(&s.join("ref/small/small_model.safetensors")));
+    // SGN modules round-trip too
+    let scfg = ModelConfig::load("sgnet-small").unwrap();
+    device.seed(3);
+    let sg = GeoTransformer::new(&scfg, &device);
+    let sp = dir.join("sgn.safetensors");
+    sg.save_safetensors(&scfg, &sp).unwrap();
+    let sg2 = GeoTransformer::load(&scfg, &sp, &device).unwrap();
+    let (spyr, _) = sgnet_geom::build_pyramid(&r, &src, &scfg.pyramid()).unwrap();
+    assert_eq!(
+        to_vec(sg.forward(&scfg, &spyr, &device).matching_scores),
+        to_vec(sg2.forward(&scfg, &spyr, &device).matching_scores)
+    );
     // a truncated burnpack is an error, not a panic
     let bytes = std::fs::read(&path).unwrap();
     let cut = dir.join("cut.bpk");
