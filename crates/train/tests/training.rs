@@ -43,3 +43,30 @@ fn loss_falls_and_resume_is_exact() {
         assert!((x.loss - y.loss).abs() <= 1e-6 * (1.0 + y.loss.abs()), "iter {}: {} vs {}", x.iter, x.loss, y.loss);
     }
 }
+
+/// A few dozen steps on one synthetic pair (the data the CPU model is trained on): both losses fall.
+#[test]
+fn loss_falls_on_a_synthetic_pair() {
+    use sgnet_train::synth::{synth_pair, SceneKind};
+    // the 4th pair of `sgnet synth --seed 100` (synth_indoor_100_00003 of the training set)
+    let mut rng = sgnet_train::trainer::Rng(100);
+    let mut pairs = Vec::new();
+    while pairs.len() < 4 {
+        pairs.extend(synth_pair(SceneKind::Indoor, &mut rng, 0.1, 0.9));
+    }
+    let mut s = pairs.pop().unwrap();
+    s.name = "synth_indoor_100_00003".into();
+    let mcfg = ModelConfig::load("small").unwrap();
+    let root = std::env::temp_dir().join(format!("sgnet-train-synth-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let log = train(&mcfg, &vec![s], &root, &cfg(30), false, None).unwrap();
+    let mean = |r: std::ops::Range<usize>, f: fn(&sgnet_train::trainer::StepLog) -> f64| {
+        log[r.clone()].iter().map(f).sum::<f64>() / r.len() as f64
+    };
+    eprintln!("losses (coarse, fine): {:?}", log.iter().map(|l| (l.c_loss, l.f_loss)).collect::<Vec<_>>());
+    // measured: fine 1.98 → 1.78 (−10%), total 3.64 → 2.73 (−25%), coarse 1.66 → 0.95
+    let (f0, f1) = (mean(0..3, |l| l.f_loss), mean(27..30, |l| l.f_loss));
+    let (t0, t1) = (mean(0..3, |l| l.loss), mean(27..30, |l| l.loss));
+    assert!(f1 < 0.95 * f0, "fine loss must fall by ≥ 5%: {f0} → {f1}");
+    assert!(t1 < 0.9 * t0, "total loss must fall by ≥ 10%: {t0} → {t1}");
+}
