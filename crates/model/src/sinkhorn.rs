@@ -83,7 +83,9 @@ impl LearnableLogOptimalTransport {
     }
 }
 
-/// Log-domain Sinkhorn of one batch on the host, in f32 with the graph path's operation order.
+/// Log-domain Sinkhorn of one batch on the host, in f32 with the graph path's operation order
+/// (the exponential and the sums are vectorised, so results agree with the graph to ~1e-6, not
+/// bit for bit).
 #[allow(clippy::too_many_arguments)]
 pub fn log_sinkhorn_host(
     scores: &[f32],
@@ -96,10 +98,97 @@ pub fn log_sinkhorn_host(
     iters: usize,
 ) -> Vec<f32> {
     use rayon::prelude::*;
-    let inf = INF as f32;
     let (m1, n1) = (m + 1, n + 1);
     let mut out = vec![0f32; b * m1 * n1];
     out.par_chunks_mut(m1 * n1).enumerate().for_each(|(bi, z)| {
+        let p = Problem { scores, bi, m, n, rm, cm, alpha, iters };
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { p.solve_avx512(z) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { p.solve_avx2(z) };
+            }
+        }
+        p.solve(z)
+    });
+    out
+}
+
+/// One batch entry of [`log_sinkhorn_host`].
+struct Problem<'a> {
+    scores: &'a [f32],
+    bi: usize,
+    m: usize,
+    n: usize,
+    rm: &'a [bool],
+    cm: &'a [bool],
+    alpha: f32,
+    iters: usize,
+}
+
+/// e^x for x ≤ 0 (log-sum-exp terms), branch-free so that it vectorises: Cody–Waite reduction
+/// x = k·ln2 + r and a degree-6 polynomial (Cephes expf coefficients, ~1 ulp). Inputs below −87
+/// give ~1e-38 instead of smaller values (no effect next to the row maximum's e⁰ = 1).
+#[inline(always)]
+fn exp_neg(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 0.0);
+    let k = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let r = x - k * 0.693_359_4 - k * -2.121_944_4e-4;
+    let mut p = 1.987_569_1e-4f32;
+    p = p * r + 1.398_2e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    p = p * r + 5.000_000_1e-1;
+    let y = p * r * r + r + 1.0;
+    y * f32::from_bits(((k as i32 + 127) as u32) << 23)
+}
+
+/// out[r] = log Σ_c exp(x[c·R + r] + add[c]) for r < R: the log-sum-exp of every row of a
+/// column-major block at once, so the inner loops run along contiguous memory with no horizontal
+/// reductions. Per row the terms are summed in c order, as a row-wise loop would.
+#[inline(always)]
+fn lse_many(x: &[f32], rows: usize, add: &[f32], mx: &mut [f32], acc: &mut [f32], out: &mut [f32]) {
+    mx.fill(f32::NEG_INFINITY);
+    for (c, &a) in add.iter().enumerate() {
+        for (m, &v) in mx.iter_mut().zip(&x[c * rows..(c + 1) * rows]) {
+            let t = v + a;
+            *m = if t > *m { t } else { *m };
+        }
+    }
+    acc.fill(0.0);
+    for (c, &a) in add.iter().enumerate() {
+        for ((s, &v), &m) in acc.iter_mut().zip(&x[c * rows..(c + 1) * rows]).zip(mx.iter()) {
+            *s += exp_neg(v + a - m);
+        }
+    }
+    for ((o, &s), &m) in out.iter_mut().zip(acc.iter()).zip(mx.iter()) {
+        *o = s.ln() + m;
+    }
+}
+
+impl Problem<'_> {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn solve_avx512(&self, z: &mut [f32]) {
+        self.solve(z)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn solve_avx2(&self, z: &mut [f32]) {
+        self.solve(z)
+    }
+
+    #[inline(always)]
+    fn solve(&self, z: &mut [f32]) {
+        let Problem { scores, bi, m, n, rm, cm, alpha, iters } = *self;
+        let inf = INF as f32;
+        let (m1, n1) = (m + 1, n + 1);
         let row_ok = |i: usize| i == m || rm[bi * m + i];
         let col_ok = |j: usize| j == n || cm[bi * n + j];
         for i in 0..m1 {
@@ -141,17 +230,17 @@ pub fn log_sinkhorn_host(
         let zt: Vec<f32> = (0..n1 * m1).map(|e| z[(e % m1) * n1 + e / m1]).collect();
         let mut u = vec![0f32; m1];
         let mut v = vec![0f32; n1];
-        let lse = |row: &[f32], add: &[f32]| {
-            let mx = row.iter().zip(add).map(|(a, b)| a + b).fold(f32::NEG_INFINITY, f32::max);
-            let s: f32 = row.iter().zip(add).map(|(a, b)| (a + b - mx).exp()).sum();
-            s.ln() + mx
-        };
+        let k = m1.max(n1);
+        let (mut mx, mut acc, mut l) = (vec![0f32; k], vec![0f32; k], vec![0f32; k]);
         for _ in 0..iters {
+            // rows of Z (lse over j) from Zᵀ, columns of Z (lse over i) from Z
+            lse_many(&zt, m1, &v, &mut mx[..m1], &mut acc[..m1], &mut l[..m1]);
             for i in 0..m1 {
-                u[i] = mu[i] - lse(&z[i * n1..(i + 1) * n1], &v);
+                u[i] = mu[i] - l[i];
             }
+            lse_many(z, n1, &u, &mut mx[..n1], &mut acc[..n1], &mut l[..n1]);
             for j in 0..n1 {
-                v[j] = nu[j] - lse(&zt[j * m1..(j + 1) * m1], &u);
+                v[j] = nu[j] - l[j];
             }
         }
         for i in 0..m1 {
@@ -159,6 +248,37 @@ pub fn log_sinkhorn_host(
                 z[i * n1 + j] = z[i * n1 + j] + u[i] + v[j] - norm;
             }
         }
-    });
-    out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vectorised_exp_is_within_two_ulp_of_libm() {
+        let mut worst = 0f64;
+        for i in 0..=870_000 {
+            let x = -(i as f32) * 1e-4;
+            let (a, b) = (exp_neg(x) as f64, (x as f64).exp());
+            worst = worst.max(((a - b) / b).abs());
+        }
+        assert!(worst < 2.4e-7, "max relative error {worst}");
+        assert_eq!(exp_neg(0.0), 1.0);
+        assert!(exp_neg(-1e12) < 1e-37);
+    }
+
+    #[test]
+    fn lse_matches_the_direct_sum() {
+        let row: Vec<f32> = (0..37).map(|i| ((i * 7919) % 101) as f32 * 0.13 - 6.0).collect();
+        let add: Vec<f32> = (0..37).map(|i| ((i * 104_729) % 53) as f32 * 0.05).collect();
+        let direct = {
+            let m = row.iter().zip(&add).map(|(a, b)| (a + b) as f64).fold(f64::NEG_INFINITY, f64::max);
+            row.iter().zip(&add).map(|(a, b)| ((a + b) as f64 - m).exp()).sum::<f64>().ln() + m
+        };
+        // one row as a 1-row column-major block
+        let (mut mx, mut acc, mut out) = ([0f32], [0f32], [0f32]);
+        lse_many(&row, 1, &add, &mut mx, &mut acc, &mut out);
+        assert!((out[0] as f64 - direct).abs() < 2e-6);
+    }
 }
