@@ -136,6 +136,12 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         validate: None,
     };
     let val_dirs = pair_dirs(&a.val);
+    if !a.val.is_empty() && val_dirs.is_empty() {
+        return Err(CliError::Usage(format!(
+            "--val {}: no pairs folders (src/tgt clouds + gt.txt) there",
+            a.val.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(" ")
+        )));
+    }
     if !val_dirs.is_empty() {
         let vcfg = cfg.clone();
         hooks.validate = Some(Box::new(move |weights: &std::path::Path| {

@@ -609,6 +609,25 @@ fn train_synth_on_the_fly_with_validation() {
         serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).unwrap()).unwrap();
     assert_eq!(st["iter"], 4);
     assert!(st["best_val_rr"].is_number());
+    // a --val without pairs is a usage error before any training
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let (code, _, err) = sgnet(&[
+        "train",
+        "--config",
+        "small",
+        "--synth",
+        "indoor",
+        "--max-iters",
+        "1",
+        "--val",
+        empty.to_str().unwrap(),
+        "--out",
+        dir.join("r3").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("no pairs folders"), "{err}");
+    assert!(!dir.join("r3").exists());
 }
 
 /// `sgnet bench train --json`: one timed training iteration with its phases.
