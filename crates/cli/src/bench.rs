@@ -260,7 +260,7 @@ const REFERENCE_TRAIN_S: f64 = 10.26;
 pub fn train(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
     use burn::optim::GradientsParams;
     use burn::prelude::*;
-    use sgnet_train::losses::{coarse_matching_loss, fine_matching_loss, CircleLossConfig};
+    use sgnet_train::losses::CircleLossConfig;
     let cfg = sgnet_model::config::ModelConfig::load(config)?;
     let device = Device::flex().autodiff();
     device.seed(7351);
@@ -278,24 +278,7 @@ pub fn train(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
         let pyr = sgnet_train::trainer::collate(&cfg, &sample)?;
         let t1 = std::time::Instant::now();
         let out = model.forward_train(&cfg, &pyr, &sample.transform, run as u64, &device);
-        let g = out.gt_corr.as_ref().expect("training forward returns GT correspondences");
-        let c = coarse_matching_loss(
-            out.transformer.ref_feats_norm.clone(),
-            out.transformer.src_feats_norm.clone(),
-            &g.ref_indices,
-            &g.src_indices,
-            &g.overlaps,
-            &circle,
-        );
-        let f = fine_matching_loss(
-            out.matching_scores.clone(),
-            &out.ref_knn_points,
-            &out.src_knn_points,
-            &out.ref_knn_masks,
-            &out.src_knn_masks,
-            &sample.transform,
-            cfg.matching.ground_truth_matching_radius as f32,
-        );
+        let (c, f) = sgnet_train::trainer::training_losses(&out, &cfg, &sample.transform, &circle, &device);
         let loss = c + f;
         let _ = sgnet_model::nn::to_vec(loss.clone()); // forward done
         let t2 = std::time::Instant::now();

@@ -272,20 +272,16 @@ pub fn collate(mcfg: &ModelConfig, sample: &Sample) -> Result<sgnet_geom::Pyrami
     Ok(pyr)
 }
 
-/// Forward (training form), losses, backward, one Adam step.
-#[allow(clippy::too_many_arguments)]
-pub fn train_step(
-    model: GeoTransformer,
-    optim: &mut ModuleOptimizer,
+/// The two losses of a training forward (SPEC §8): circle loss on the superpoint features
+/// against the GT node correspondences, point-matching loss on the Sinkhorn output (0 without
+/// patch pairs).
+pub fn training_losses(
+    out: &sgnet_model::geotr::GeoOutput,
     mcfg: &ModelConfig,
-    sample: &Sample,
-    pyr: &sgnet_geom::Pyramid,
-    lr: f64,
-    seed: u64,
+    transform: &Rigid,
     circle: &CircleLossConfig,
     device: &Device,
-) -> (GeoTransformer, f64, f64) {
-    let out = model.forward_train(mcfg, pyr, &sample.transform, seed, device);
+) -> (Tensor<1>, Tensor<1>) {
     let gt = out.gt_corr.as_ref().expect("training forward returns GT correspondences");
     let c = coarse_matching_loss(
         out.transformer.ref_feats_norm.clone(),
@@ -303,12 +299,30 @@ pub fn train_step(
             &out.src_knn_points,
             &out.ref_knn_masks,
             &out.src_knn_masks,
-            &sample.transform,
+            transform,
             mcfg.matching.ground_truth_matching_radius as f32,
         )
     } else {
         Tensor::zeros([1], device)
     };
+    (c, f)
+}
+
+/// Forward (training form), losses, backward, one Adam step.
+#[allow(clippy::too_many_arguments)]
+pub fn train_step(
+    model: GeoTransformer,
+    optim: &mut ModuleOptimizer,
+    mcfg: &ModelConfig,
+    sample: &Sample,
+    pyr: &sgnet_geom::Pyramid,
+    lr: f64,
+    seed: u64,
+    circle: &CircleLossConfig,
+    device: &Device,
+) -> (GeoTransformer, f64, f64) {
+    let out = model.forward_train(mcfg, pyr, &sample.transform, seed, device);
+    let (c, f) = training_losses(&out, mcfg, &sample.transform, circle, device);
     let (cv, fv) = (to_vec(c.clone())[0] as f64, to_vec(f.clone())[0] as f64);
     let loss = c + f;
     let grads = GradientsParams::from_grads(loss.backward(), &model);

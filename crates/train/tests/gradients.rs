@@ -6,8 +6,8 @@ use burn::prelude::*;
 use sgnet_model::config::ModelConfig;
 use sgnet_model::geotr::GeoTransformer;
 use sgnet_model::nn::to_vec;
-use sgnet_train::losses::{coarse_matching_loss, fine_matching_loss, CircleLossConfig};
-use sgnet_train::trainer::{collate, load_pair};
+use sgnet_train::losses::CircleLossConfig;
+use sgnet_train::trainer::{collate, load_pair, training_losses};
 
 struct Norms<'a> {
     grads: &'a burn::optim::GradientsParams,
@@ -40,27 +40,8 @@ fn grad_norms(which: &str) -> Option<Vec<(String, f64)>> {
     let model = GeoTransformer::new(&mcfg, &device);
     let pyr = collate(&mcfg, &pair).unwrap();
     let out = model.forward_train(&mcfg, &pyr, &pair.transform, 1, &device);
-    let gt = out.gt_corr.as_ref().unwrap();
-    let loss = if which == "coarse" {
-        coarse_matching_loss(
-            out.transformer.ref_feats_norm.clone(),
-            out.transformer.src_feats_norm.clone(),
-            &gt.ref_indices,
-            &gt.src_indices,
-            &gt.overlaps,
-            &CircleLossConfig::default(),
-        )
-    } else {
-        fine_matching_loss(
-            out.matching_scores.clone(),
-            &out.ref_knn_points,
-            &out.src_knn_points,
-            &out.ref_knn_masks,
-            &out.src_knn_masks,
-            &pair.transform,
-            mcfg.matching.ground_truth_matching_radius as f32,
-        )
-    };
+    let (c, f) = training_losses(&out, &mcfg, &pair.transform, &CircleLossConfig::default(), &device);
+    let loss = if which == "coarse" { c } else { f };
     let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &model);
     let mut v = Norms { grads: &grads, path: Vec::new(), out: Vec::new() };
     model.visit(&mut v);
