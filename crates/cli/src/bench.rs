@@ -273,12 +273,14 @@ pub fn train(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
     let mut optim = sgnet_train::trainer::adam(&tcfg);
     let circle = CircleLossConfig::default();
     let mut rows: Vec<[f64; 5]> = Vec::new();
+    let mut stage_times: Vec<sgnet_model::geotr::StageTimes> = Vec::new();
     for run in 0..=runs.max(1) {
         let t0 = std::time::Instant::now();
         let pyr = sgnet_train::trainer::collate(&cfg, &sample)?;
         let t1 = std::time::Instant::now();
         let out = model.forward_train(&cfg, &pyr, &sample.transform, run as u64, &device);
         let (c, f) = sgnet_train::trainer::training_losses(&out, &cfg, &sample.transform, &circle, &device);
+        let out_times = out.times.clone();
         let loss = c + f;
         let _ = sgnet_model::nn::to_vec(loss.clone()); // forward done
         let t2 = std::time::Instant::now();
@@ -289,23 +291,43 @@ pub fn train(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
         let s = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64();
         if run > 0 {
             rows.push([s(t0, t1), s(t1, t2), s(t2, t3), s(t3, t4), s(t0, t4)]);
+            stage_times.push(out_times.clone());
         }
     }
     let med = |k: usize| median(rows.iter().map(|r| r[k]).collect());
     let (prep, fwd, bwd, step, total) = (med(0), med(1), med(2), med(3), med(4));
     let rss = peak_rss_mb();
+    // forward stages (lazy backends attribute work to the stage that forces it)
+    let st = |f: fn(&sgnet_model::geotr::StageTimes) -> f64| median(stage_times.iter().map(f).collect());
+    let stages = [
+        ("backbone", st(|t| t.backbone)),
+        ("AUG", st(|t| t.aug)),
+        ("HSE", st(|t| t.hse)),
+        ("geometric_embedding", st(|t| t.geometric_embedding)),
+        ("attention", st(|t| t.attention)),
+        ("HOTR", st(|t| t.hotr)),
+        ("decoder", st(|t| t.decoder)),
+        ("matching", st(|t| t.matching)),
+        ("sinkhorn", st(|t| t.sinkhorn)),
+    ];
+    let stages_json: serde_json::Map<String, serde_json::Value> =
+        stages.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect();
     if json {
         println!(
             "{}",
             serde_json::json!({
-                "config": cfg.name, "total_s": total, "collate_s": prep, "forward_s": fwd, "backward_s": bwd,
+                "config": cfg.name, "total_s": total, "forward_stages_s": stages_json, "collate_s": prep, "forward_s": fwd, "backward_s": bwd,
                 "optimizer_s": step, "peak_rss_mb": rss, "runs": runs.max(1), "reference_s": REFERENCE_TRAIN_S,
                 "ratio_to_reference": total / REFERENCE_TRAIN_S,
             })
         );
     } else {
         println!("training-step benchmark: config {}, demo pair with GT, median of {}:", cfg.name, runs.max(1));
-        println!("  collate      {prep:8.3} s\n  forward+loss {fwd:8.3} s\n  backward     {bwd:8.3} s\n  Adam step    {step:8.3} s");
+        println!("  collate      {prep:8.3} s\n  forward+loss {fwd:8.3} s");
+        for (k, v) in stages.iter().filter(|s| s.1 > 0.0) {
+            println!("    {k:<20} {v:8.3} s");
+        }
+        println!("  backward     {bwd:8.3} s\n  Adam step    {step:8.3} s");
         println!(
             "  total        {total:8.3} s  ({:.2}× the PyTorch reference's {REFERENCE_TRAIN_S} s)",
             total / REFERENCE_TRAIN_S
