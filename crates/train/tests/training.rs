@@ -8,8 +8,13 @@ fn cfg(iters: usize) -> TrainConfig {
     TrainConfig { lr: 1e-3, augment: Augment::None, max_iters: iters, seed: 3, ..Default::default() }
 }
 
+/// burn's random initialisation draws from one process-wide generator per device: tests that
+/// compare seeded runs must not interleave their draws.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn loss_falls_and_resume_is_exact() {
+    let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
     let pair = load_pair(&s.join("data/pairs/3dm_kitchen_6to5")).unwrap();
     let mcfg = ModelConfig::load("small").unwrap();
@@ -47,6 +52,7 @@ fn loss_falls_and_resume_is_exact() {
 /// A few dozen steps on one synthetic pair (the data the CPU model is trained on): both losses fall.
 #[test]
 fn loss_falls_on_a_synthetic_pair() {
+    let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     use sgnet_train::synth::{synth_pair, SceneKind};
     // the 4th pair of `sgnet synth --seed 100` (synth_indoor_100_00003 of the training set)
     let mut rng = sgnet_train::trainer::Rng(100);
