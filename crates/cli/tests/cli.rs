@@ -644,3 +644,27 @@ fn bench_train_json() {
     assert!((parts - v["total_s"].as_f64().unwrap()).abs() < 0.05 * parts, "{v}");
     assert_eq!(v["reference_s"], 10.26);
 }
+
+/// Self-pairs cut from a real 3DMatch scan train end to end.
+#[test]
+fn train_on_self_pairs_of_a_real_scan() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let dir = std::env::temp_dir().join(format!("sgnet-self-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let scans = s.join("data/pairs/3dm_kitchen_6to5");
+    let (code, out, err) = sgnet(&[
+        "train",
+        "--config",
+        "small",
+        "--self-pairs",
+        scans.to_str().unwrap(),
+        "--max-iters",
+        "2",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("iter 2"), "{out}");
+    let log = std::fs::read_to_string(dir.join("log.jsonl")).unwrap();
+    assert!(log.lines().all(|l| l.contains("\"pair\":\"self_3dm_kitchen_6to5_")), "{log}");
+}
