@@ -418,6 +418,18 @@ pub fn register_pair(
     Ok(r)
 }
 
+/// A benchmark pair through the pipeline (no noise).
+fn register_sample(
+    m: &GeoTransformer,
+    cfg: &ModelConfig,
+    sample: &sgnet_train::trainer::Sample,
+    a: &EvalArgs,
+    device: &burn::prelude::Device,
+) -> Result<sgnet::Registration, CliError> {
+    let opts = EvalOptions { scale: parse_scale(a)?, noise: 0.0, seed: a.seed };
+    register_pair(m, cfg, &sample.ref_points, &sample.src_points, &opts, &mut sgnet_train::trainer::Rng(0), device)
+}
+
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct BenchPair {
     name: String,
@@ -483,16 +495,7 @@ fn run_benchmark(a: EvalArgs) -> Result<(), CliError> {
         let (est, ir) = match &model {
             None => (log_entry.map(|k| Rigid::from_rows(&log[k].transform)).unwrap_or(sample.transform), None),
             Some(m) => {
-                let opts = EvalOptions { scale: parse_scale(&a)?, noise: 0.0, seed: a.seed };
-                let r = register_pair(
-                    m,
-                    &cfg,
-                    &sample.ref_points,
-                    &sample.src_points,
-                    &opts,
-                    &mut sgnet_train::trainer::Rng(0),
-                    &device,
-                )?;
+                let r = register_sample(m, &cfg, &sample, &a, &device)?;
                 let ir = sgnet_eval::inlier_ratio(
                     &r.ref_corr_points,
                     &r.src_corr_points,
@@ -668,16 +671,7 @@ fn run_kitti(a: EvalArgs) -> Result<(), CliError> {
         let (est, ir) = match &model {
             None => (sample.transform, None),
             Some(m) => {
-                let opts = EvalOptions { scale: parse_scale(&a)?, noise: 0.0, seed: a.seed };
-                let r = register_pair(
-                    m,
-                    &cfg,
-                    &sample.ref_points,
-                    &sample.src_points,
-                    &opts,
-                    &mut sgnet_train::trainer::Rng(0),
-                    &device,
-                )?;
+                let r = register_sample(m, &cfg, &sample, &a, &device)?;
                 (r.transform, sgnet_eval::inlier_ratio(&r.ref_corr_points, &r.src_corr_points, &sample.transform, 1.0))
             }
         };
