@@ -193,20 +193,23 @@ pub struct Summary {
 }
 
 pub fn summarize(results: &[PairResult]) -> Summary {
-    let ok: Vec<&PairResult> = results.iter().filter(|r| r.success).collect();
-    let mean = |f: fn(&PairResult) -> f64| {
-        if ok.is_empty() {
-            f64::NAN
-        } else {
-            ok.iter().map(|r| f(r)).sum::<f64>() / ok.len() as f64
-        }
-    };
+    let outcomes: Vec<sgnet_eval::PairOutcome> = results
+        .iter()
+        .map(|r| sgnet_eval::PairOutcome {
+            scene: r.kind.to_string(),
+            success: r.success,
+            rre_deg: r.rre_deg,
+            rte_m: r.rte_m,
+        })
+        .collect();
+    let s = sgnet_eval::pair_averaged(&outcomes);
     Summary {
         pairs: results.len(),
-        successes: ok.len(),
-        registration_recall: ok.len() as f64 / results.len().max(1) as f64,
-        rre_deg: mean(|r| r.rre_deg),
-        rte_m: mean(|r| r.rte_m),
+        successes: results.iter().filter(|r| r.success).count(),
+        // no pairs: 0 rather than the metric's NaN, so JSON stays a number
+        registration_recall: if results.is_empty() { 0.0 } else { s.registration_recall },
+        rre_deg: s.rre_deg,
+        rte_m: s.rte_m,
     }
 }
 
