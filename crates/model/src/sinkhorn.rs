@@ -186,6 +186,78 @@ impl Problem<'_> {
 
     #[inline(always)]
     fn solve(&self, z: &mut [f32]) {
+        if !self.solve_scaling(z) {
+            self.solve_log(z)
+        }
+    }
+
+    /// The same iteration in the scaling domain: with K = exp(Z − rowmax) and α = e^{u+rowmax},
+    /// β = e^v, the updates are α = μ / Kβ and β = ν / Kᵀα — two f64 mat-vecs per iteration
+    /// instead of two full passes of exponentials, so it is ~10× faster. Mathematically equal to
+    /// the log-domain updates; false (z untouched) when the scalings leave the f64 range, which
+    /// needs score spreads above ~700 and then the log domain runs instead.
+    #[inline(always)]
+    fn solve_scaling(&self, z: &mut [f32]) -> bool {
+        let Problem { scores, bi, m, n, rm, cm, alpha, iters } = *self;
+        let (m1, n1) = (m + 1, n + 1);
+        let rows: Vec<usize> = (0..m1).filter(|&i| i == m || rm[bi * m + i]).collect();
+        let cols: Vec<usize> = (0..n1).filter(|&j| j == n || cm[bi * n + j]).collect();
+        let (nr, nc) = ((rows.len() - 1) as f64, (cols.len() - 1) as f64);
+        if nr == 0.0 || nc == 0.0 {
+            return false;
+        }
+        let (r, c) = (rows.len(), cols.len());
+        let score = |i: usize, j: usize| if i == m || j == n { alpha } else { scores[(bi * m + i) * n + j] };
+        // K over the valid rows and columns only (row-major r × c); masked entries contribute 0
+        let mut k = vec![0f64; r * c];
+        let mut rmax = vec![0f32; r];
+        for (a, &i) in rows.iter().enumerate() {
+            let mx = cols.iter().map(|&j| score(i, j)).fold(f32::NEG_INFINITY, f32::max);
+            rmax[a] = mx;
+            for (b, &j) in cols.iter().enumerate() {
+                k[a * c + b] = exp_neg(score(i, j) - mx) as f64;
+            }
+        }
+        let norm = 1.0 / (nr + nc);
+        let mu: Vec<f64> = (0..r).map(|a| if a == r - 1 { nc * norm } else { norm }).collect();
+        let nu: Vec<f64> = (0..c).map(|b| if b == c - 1 { nr * norm } else { norm }).collect();
+        let (mut al, mut be) = (vec![0f64; r], vec![1f64; c]);
+        let mut kt_a = vec![0f64; c];
+        for _ in 0..iters {
+            for a in 0..r {
+                let row = &k[a * c..(a + 1) * c];
+                al[a] = mu[a] / row.iter().zip(&be).map(|(x, y)| x * y).sum::<f64>();
+            }
+            kt_a.fill(0.0);
+            for a in 0..r {
+                let w = al[a];
+                for (s, &x) in kt_a.iter_mut().zip(&k[a * c..(a + 1) * c]) {
+                    *s += x * w;
+                }
+            }
+            for b in 0..c {
+                be[b] = nu[b] / kt_a[b];
+            }
+        }
+        if !al.iter().chain(&be).all(|x| x.is_finite() && *x > 0.0) {
+            return false;
+        }
+        // Z + u + v − norm with u = ln α − rowmax, v = ln β; masked entries stay at −INF
+        let log_norm = norm.ln();
+        let inf = INF as f32;
+        z.fill(-inf);
+        let lb: Vec<f64> = be.iter().map(|x| x.ln()).collect();
+        for (a, &i) in rows.iter().enumerate() {
+            let ua = al[a].ln() - rmax[a] as f64 - log_norm;
+            for (b, &j) in cols.iter().enumerate() {
+                z[i * n1 + j] = (score(i, j) as f64 + ua + lb[b]) as f32;
+            }
+        }
+        true
+    }
+
+    #[inline(always)]
+    fn solve_log(&self, z: &mut [f32]) {
         let Problem { scores, bi, m, n, rm, cm, alpha, iters } = *self;
         let inf = INF as f32;
         let (m1, n1) = (m + 1, n + 1);
@@ -266,6 +338,33 @@ mod tests {
         assert!(worst < 2.4e-7, "max relative error {worst}");
         assert_eq!(exp_neg(0.0), 1.0);
         assert!(exp_neg(-1e12) < 1e-37);
+    }
+
+    #[test]
+    fn scaling_domain_equals_the_log_domain() {
+        // 2 problems, 40 × 50 with masks, scores spread over ±8 (fine-matching range)
+        let (b, m, n) = (2, 40, 50);
+        let scores: Vec<f32> = (0..b * m * n).map(|e| ((e * 7919) % 1601) as f32 * 0.01 - 8.0).collect();
+        let rm: Vec<bool> = (0..b * m).map(|e| e % 7 != 3).collect();
+        let cm: Vec<bool> = (0..b * n).map(|e| e % 5 != 1).collect();
+        for bi in 0..b {
+            let p = Problem { scores: &scores, bi, m, n, rm: &rm, cm: &cm, alpha: 0.7314, iters: 100 };
+            let (mut fast, mut slow) = (vec![0f32; (m + 1) * (n + 1)], vec![0f32; (m + 1) * (n + 1)]);
+            assert!(p.solve_scaling(&mut fast));
+            p.solve_log(&mut slow);
+            let mut worst = 0f32;
+            for i in 0..=m {
+                for j in 0..=n {
+                    let ok = (i == m || rm[bi * m + i]) && (j == n || cm[bi * n + j]);
+                    if ok {
+                        worst = worst.max((fast[i * (n + 1) + j] - slow[i * (n + 1) + j]).abs());
+                    } else {
+                        assert!(fast[i * (n + 1) + j] < -1e11);
+                    }
+                }
+            }
+            assert!(worst < 2e-5, "problem {bi}: max |Δ| {worst}");
+        }
     }
 
     #[test]
