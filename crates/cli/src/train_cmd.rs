@@ -21,9 +21,13 @@ pub struct TrainArgs {
     /// Steps per epoch of --synth / --self-pairs (the schedule and checkpoint period).
     #[arg(long, default_value_t = 200)]
     pub epoch_len: usize,
-    /// Self-pairs: two overlapping crops of each scan of these pairs folders, randomly moved.
-    #[arg(long, conflicts_with = "data")]
-    pub self_pairs: Option<PathBuf>,
+    /// Overlap range of --synth pairs (fraction of source points within 5 cm / 30 cm at GT).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.1, 0.9])]
+    pub overlap: Vec<f64>,
+    /// Self-pairs: two overlapping crops of each scan, randomly moved. Scans: cloud files,
+    /// folders of them, or pairs folders (both clouds of each pair).
+    #[arg(long, num_args = 1.., conflicts_with = "data")]
+    pub self_pairs: Vec<PathBuf>,
     /// Pairs folders for the validation RR after each epoch (best.bpk keeps the best).
     #[arg(long, num_args = 1..)]
     pub val: Vec<PathBuf>,
@@ -63,12 +67,22 @@ pub struct TrainArgs {
 
 pub fn run(a: TrainArgs) -> Result<(), CliError> {
     let cfg = ModelConfig::load(&a.config)?;
+    if a.overlap.len() != 2 || !(0.0..=1.0).contains(&a.overlap[0]) || !(a.overlap[0]..=1.0).contains(&a.overlap[1]) {
+        return Err(CliError::Usage(format!("--overlap {:?}: need MIN,MAX with 0 ≤ MIN ≤ MAX ≤ 1", a.overlap)));
+    }
     let base = sgnet::device::device(&a.backend).map_err(CliError::Usage)?;
     let source: Box<dyn PairSource> = if let Some(kind) = &a.synth {
         let kind = if kind == "outdoor" { SceneKind::Outdoor } else { SceneKind::Indoor };
-        Box::new(SynthSource { kind, seed: a.seed, epoch_len: a.epoch_len.max(1), overlap: (0.1, 0.9) })
-    } else if let Some(dir) = &a.self_pairs {
-        Box::new(SelfPairs::from_pairs(dir, a.seed)?)
+        Box::new(SynthSource {
+            kind,
+            seed: a.seed,
+            epoch_len: a.epoch_len.max(1),
+            overlap: (a.overlap[0], a.overlap[1]),
+        })
+    } else if !a.self_pairs.is_empty() {
+        let sp = SelfPairs::from_paths(&a.self_pairs, cfg.backbone.init_voxel_size as f32, a.seed)?;
+        eprintln!("self-pairs from {} scans", sp.scans.len());
+        Box::new(sp)
     } else {
         let root = a.data.first().filter(|d| a.data.len() == 1 && d.join("metadata/train.pkl").exists());
         match root {

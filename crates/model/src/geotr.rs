@@ -5,7 +5,7 @@
 use crate::backbone::{BackboneOutput, BatchTensors, KpConvFpn};
 use crate::config::ModelConfig;
 use crate::matching::{point_to_node_partition, NodeCorrespondences, Partition};
-use crate::nn::{gather_padded, int_tensor, to_vec};
+use crate::nn::{float_tensor, gather_padded, int_tensor, to_vec};
 use crate::sgn::{augment, nearest_nodes, Fusion, HighOrderTransformer, SemanticEncoder};
 use crate::sinkhorn::LearnableLogOptimalTransport;
 use crate::transformer::{GeometricTransformer, TransformerOutput};
@@ -43,6 +43,15 @@ pub struct StageTimes {
     pub sinkhorn: f64,
 }
 
+/// The Sinkhorn's inputs in the graph: (B, K, K) scores, the learnable α (1), and the masks.
+pub struct FineInputs {
+    pub scores: Tensor<3>,
+    pub alpha: Tensor<1>,
+    pub row_masks: Vec<bool>,
+    pub col_masks: Vec<bool>,
+    pub num_iterations: usize,
+}
+
 /// Everything one inference pass produces; ref first, src second.
 pub struct GeoOutput {
     pub backbone: BackboneOutput,
@@ -52,8 +61,12 @@ pub struct GeoOutput {
     pub node_corr: NodeCorrespondences,
     /// Ground-truth node correspondences (training form only).
     pub gt_corr: Option<crate::matching::GtNodeCorrespondences>,
-    /// (B, K+1, K+1) log assignment with dustbins.
+    /// (B, K+1, K+1) log assignment with dustbins. In the training form on an autodiff device
+    /// this is the host Sinkhorn's value (no graph); the loss differentiates it through
+    /// `fine_inputs` with the host VJP.
     pub matching_scores: Tensor<3>,
+    /// Training form only: the Sinkhorn's differentiable inputs.
+    pub fine_inputs: Option<FineInputs>,
     /// (B·K) patch points and masks of the selected node pairs.
     pub ref_knn_points: Vec<[f32; 3]>,
     pub src_knn_points: Vec<[f32; 3]>,
@@ -361,8 +374,25 @@ impl GeoTransformer {
 
         let t = Instant::now();
         let mask = |m: &[bool]| Tensor::<2, Bool>::from_data(TensorData::new(m.to_vec(), [b, k]), device);
+        let mut fine_inputs = None;
         let matching_scores = if b == 0 {
             Tensor::zeros([0, k + 1, k + 1], device)
+        } else if train.is_some() && device.is_autodiff() {
+            // the 2·iters log-sum-exp graph costs more than the rest of the fine stage: run the
+            // iterations on the host and let the loss apply their exact VJP
+            let ot = &self.optimal_transport;
+            let alpha = ot.alpha.val();
+            let a = to_vec(alpha.clone())[0];
+            let out =
+                crate::sinkhorn::log_sinkhorn_host(&to_vec(scores.clone()), b, k, k, &rm, &sm, a, ot.num_iterations);
+            fine_inputs = Some(FineInputs {
+                scores,
+                alpha,
+                row_masks: rm.clone(),
+                col_masks: sm.clone(),
+                num_iterations: ot.num_iterations,
+            });
+            float_tensor(out, [b, k + 1, k + 1], device)
         } else {
             self.optimal_transport.forward(scores, mask(&rm), mask(&sm))
         };
@@ -376,6 +406,7 @@ impl GeoTransformer {
             node_corr,
             gt_corr: gt,
             matching_scores,
+            fine_inputs,
             ref_knn_points,
             src_knn_points,
             ref_knn_masks: rm,

@@ -11,7 +11,7 @@ const INF: f64 = 1e12;
 pub struct LearnableLogOptimalTransport {
     /// The dustbin score α (a scalar in the checkpoint).
     pub alpha: Param<Tensor<1>>,
-    num_iterations: usize,
+    pub num_iterations: usize,
 }
 
 /// Max-shifted log-sum-exp along `dim` (kept).
@@ -51,9 +51,22 @@ impl LearnableLogOptimalTransport {
         row_masks: Tensor<2, Bool>,
         col_masks: Tensor<2, Bool>,
     ) -> Tensor<3> {
+        log_sinkhorn_graph(scores, self.alpha.val(), row_masks, col_masks, self.num_iterations)
+    }
+}
+
+/// The Sinkhorn as a tensor graph (autodiff through every iteration), α a (1) tensor.
+pub fn log_sinkhorn_graph(
+    scores: Tensor<3>,
+    alpha: Tensor<1>,
+    row_masks: Tensor<2, Bool>,
+    col_masks: Tensor<2, Bool>,
+    num_iterations: usize,
+) -> Tensor<3> {
+    {
         let [b, m, n] = scores.dims();
         let device = scores.device();
-        let alpha = self.alpha.val().reshape([1, 1, 1]);
+        let alpha = alpha.reshape([1, 1, 1]);
         let padded_col = alpha.clone().expand([b, m, 1]);
         let padded_row = alpha.expand([b, 1, n + 1]);
         let padded = Tensor::cat(vec![Tensor::cat(vec![scores, padded_col], 2), padded_row], 1);
@@ -75,7 +88,7 @@ impl LearnableLogOptimalTransport {
             Tensor::cat(vec![norm.clone().expand([b, n]), n_r.log() + norm.clone()], 1).mask_fill(col_invalid, -INF);
         let mut u = Tensor::<2>::zeros([b, m + 1], &device);
         let mut v = Tensor::<2>::zeros([b, n + 1], &device);
-        for _ in 0..self.num_iterations {
+        for _ in 0..num_iterations {
             u = log_mu.clone() - logsumexp(padded.clone() + v.unsqueeze_dim::<3>(1), 2).reshape([b, m + 1]);
             v = log_nu.clone() - logsumexp(padded.clone() + u.clone().unsqueeze_dim::<3>(2), 1).reshape([b, n + 1]);
         }
@@ -118,6 +131,58 @@ pub fn log_sinkhorn_host(
     out
 }
 
+/// Training form of [`log_sinkhorn_host`]: the output and, for a given ∂L/∂output (same shape),
+/// ∂L/∂scores (B, M, N) and ∂L/∂α — exact reverse mode through the unrolled iterations, on the
+/// host in f64, ~100× cheaper than differentiating the graph of 2·iters log-sum-exps. None when
+/// a problem leaves the f64 scaling range (the caller then uses the graph path).
+#[allow(clippy::too_many_arguments)]
+pub fn log_sinkhorn_host_vjp(
+    scores: &[f32],
+    b: usize,
+    m: usize,
+    n: usize,
+    rm: &[bool],
+    cm: &[bool],
+    alpha: f32,
+    iters: usize,
+    grad_out: &[f32],
+) -> Option<(Vec<f32>, Vec<f32>, f64)> {
+    use rayon::prelude::*;
+    let (m1, n1) = (m + 1, n + 1);
+    if iters == 0 {
+        return None;
+    }
+    let per: Vec<Option<(Vec<f32>, Vec<f32>)>> = (0..b)
+        .into_par_iter()
+        .map(|bi| {
+            let p = Problem { scores, bi, m, n, rm, cm, alpha, iters };
+            let sc = p.scaling()?;
+            let (mut z, mut gz) = (vec![0f32; m1 * n1], vec![0f32; m1 * n1]);
+            p.write_output(&sc, &mut z);
+            p.vjp(&sc, &grad_out[bi * m1 * n1..(bi + 1) * m1 * n1], &mut gz);
+            Some((z, gz))
+        })
+        .collect();
+    let mut out = Vec::with_capacity(b * m1 * n1);
+    let mut g_scores = vec![0f32; b * m * n];
+    let mut g_alpha = 0f64;
+    for (bi, r) in per.into_iter().enumerate() {
+        let (z, gz) = r?;
+        out.extend_from_slice(&z);
+        for i in 0..m1 {
+            for j in 0..n1 {
+                let v = gz[i * n1 + j];
+                if i == m || j == n {
+                    g_alpha += v as f64;
+                } else {
+                    g_scores[(bi * m + i) * n + j] = v;
+                }
+            }
+        }
+    }
+    Some((out, g_scores, g_alpha))
+}
+
 /// One batch entry of [`log_sinkhorn_host`].
 struct Problem<'a> {
     scores: &'a [f32],
@@ -128,6 +193,19 @@ struct Problem<'a> {
     cm: &'a [bool],
     alpha: f32,
     iters: usize,
+}
+
+/// The scaling-domain iterates of one problem over its valid rows and columns (dustbins last).
+struct Scaling {
+    rows: Vec<usize>,
+    cols: Vec<usize>,
+    k: Vec<f64>,
+    rmax: Vec<f32>,
+    mu: Vec<f64>,
+    nu: Vec<f64>,
+    alphas: Vec<f64>,
+    betas: Vec<f64>,
+    log_norm: f64,
 }
 
 /// e^x for x ≤ 0 (log-sum-exp terms), branch-free so that it vectorises: Cody–Waite reduction
@@ -194,19 +272,18 @@ impl Problem<'_> {
     /// The same iteration in the scaling domain: with K = exp(Z − rowmax) and α = e^{u+rowmax},
     /// β = e^v, the updates are α = μ / Kβ and β = ν / Kᵀα — two f64 mat-vecs per iteration
     /// instead of two full passes of exponentials, so it is ~10× faster. Mathematically equal to
-    /// the log-domain updates; false (z untouched) when the scalings leave the f64 range, which
-    /// needs score spreads above ~700 and then the log domain runs instead.
+    /// the log-domain updates; None when the scalings leave the f64 range, which needs score
+    /// spreads above ~700 (then the log domain runs instead). Keeps every iterate for the VJP.
     #[inline(always)]
-    fn solve_scaling(&self, z: &mut [f32]) -> bool {
+    fn scaling(&self) -> Option<Scaling> {
         let Problem { scores, bi, m, n, rm, cm, alpha, iters } = *self;
-        let (m1, n1) = (m + 1, n + 1);
-        let rows: Vec<usize> = (0..m1).filter(|&i| i == m || rm[bi * m + i]).collect();
-        let cols: Vec<usize> = (0..n1).filter(|&j| j == n || cm[bi * n + j]).collect();
-        let (nr, nc) = ((rows.len() - 1) as f64, (cols.len() - 1) as f64);
-        if nr == 0.0 || nc == 0.0 {
-            return false;
-        }
+        let rows: Vec<usize> = (0..=m).filter(|&i| i == m || rm[bi * m + i]).collect();
+        let cols: Vec<usize> = (0..=n).filter(|&j| j == n || cm[bi * n + j]).collect();
         let (r, c) = (rows.len(), cols.len());
+        let (nr, nc) = ((r - 1) as f64, (c - 1) as f64);
+        if r == 1 || c == 1 {
+            return None;
+        }
         let score = |i: usize, j: usize| if i == m || j == n { alpha } else { scores[(bi * m + i) * n + j] };
         // K over the valid rows and columns only (row-major r × c); masked entries contribute 0
         let mut k = vec![0f64; r * c];
@@ -221,13 +298,18 @@ impl Problem<'_> {
         let norm = 1.0 / (nr + nc);
         let mu: Vec<f64> = (0..r).map(|a| if a == r - 1 { nc * norm } else { norm }).collect();
         let nu: Vec<f64> = (0..c).map(|b| if b == c - 1 { nr * norm } else { norm }).collect();
-        let (mut al, mut be) = (vec![0f64; r], vec![1f64; c]);
-        let mut kt_a = vec![0f64; c];
-        for _ in 0..iters {
+        // alphas[t] = α^{t+1}; betas[t] = β^t (β^0 = 1)
+        let mut alphas = vec![0f64; iters * r];
+        let mut betas = vec![1f64; (iters + 1) * c];
+        for t in 0..iters {
+            let (prev, rest) = betas.split_at_mut((t + 1) * c);
+            let be = &prev[t * c..];
+            let al = &mut alphas[t * r..(t + 1) * r];
             for a in 0..r {
                 let row = &k[a * c..(a + 1) * c];
-                al[a] = mu[a] / row.iter().zip(&be).map(|(x, y)| x * y).sum::<f64>();
+                al[a] = mu[a] / row.iter().zip(be).map(|(x, y)| x * y).sum::<f64>();
             }
+            let kt_a = &mut rest[..c];
             kt_a.fill(0.0);
             for a in 0..r {
                 let w = al[a];
@@ -236,24 +318,90 @@ impl Problem<'_> {
                 }
             }
             for b in 0..c {
-                be[b] = nu[b] / kt_a[b];
+                kt_a[b] = nu[b] / kt_a[b];
             }
         }
-        if !al.iter().chain(&be).all(|x| x.is_finite() && *x > 0.0) {
+        if !alphas.iter().chain(&betas).all(|x| x.is_finite() && *x > 0.0) {
+            return None;
+        }
+        Some(Scaling { rows, cols, k, rmax, mu, nu, alphas, betas, log_norm: norm.ln() })
+    }
+
+    /// Z + u + v − norm with u = ln α − rowmax, v = ln β; masked entries at −INF.
+    fn write_output(&self, sc: &Scaling, z: &mut [f32]) {
+        let Problem { scores, bi, m, n, alpha, iters, .. } = *self;
+        let (r, c) = (sc.rows.len(), sc.cols.len());
+        let al = &sc.alphas[(iters - 1) * r..iters * r];
+        let lb: Vec<f64> = sc.betas[iters * c..].iter().map(|x| x.ln()).collect();
+        z.fill(-INF as f32);
+        for (a, &i) in sc.rows.iter().enumerate() {
+            let ua = al[a].ln() - sc.rmax[a] as f64 - sc.log_norm;
+            for (b, &j) in sc.cols.iter().enumerate() {
+                let zij = if i == m || j == n { alpha } else { scores[(bi * m + i) * n + j] };
+                z[i * (n + 1) + j] = (zij as f64 + ua + lb[b]) as f32;
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn solve_scaling(&self, z: &mut [f32]) -> bool {
+        if self.iters == 0 {
             return false;
         }
-        // Z + u + v − norm with u = ln α − rowmax, v = ln β; masked entries stay at −INF
-        let log_norm = norm.ln();
-        let inf = INF as f32;
-        z.fill(-inf);
-        let lb: Vec<f64> = be.iter().map(|x| x.ln()).collect();
-        for (a, &i) in rows.iter().enumerate() {
-            let ua = al[a].ln() - rmax[a] as f64 - log_norm;
-            for (b, &j) in cols.iter().enumerate() {
-                z[i * n1 + j] = (score(i, j) as f64 + ua + lb[b]) as f32;
+        match self.scaling() {
+            Some(sc) => {
+                self.write_output(&sc, z);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Reverse mode through the unrolled iterations (the reference differentiates the same
+    /// 100 updates with autograd): given G = ∂L/∂out, returns ∂L/∂Z over the padded matrix.
+    /// With A^t = K·α^t·β^{t−1}/μ (row softmax) and B^t = K·α^t·β^t/ν (column softmax), the
+    /// adjoints run gu −= B^t·gv, gv ← −A^tᵀ·gu, and ∂L/∂Z = G − K ⊙ Σ_t (α^t y^tᵀ + p^t β^{t−1}ᵀ).
+    fn vjp(&self, sc: &Scaling, grad_out: &[f32], gz: &mut [f32]) {
+        let Problem { n, iters, .. } = *self;
+        let (r, c) = (sc.rows.len(), sc.cols.len());
+        let n1 = n + 1;
+        let g = |a: usize, b: usize| grad_out[sc.rows[a] * n1 + sc.cols[b]] as f64;
+        let mut gu: Vec<f64> = (0..r).map(|a| (0..c).map(|b| g(a, b)).sum()).collect();
+        let mut gv: Vec<f64> = (0..c).map(|b| (0..r).map(|a| g(a, b)).sum()).collect();
+        let mut acc = vec![0f64; r * c];
+        let (mut y, mut p) = (vec![0f64; c], vec![0f64; r]);
+        for t in (0..iters).rev() {
+            let al = &sc.alphas[t * r..(t + 1) * r];
+            let be = &sc.betas[(t + 1) * c..(t + 2) * c];
+            let be_prev = &sc.betas[t * c..(t + 1) * c];
+            for b in 0..c {
+                y[b] = be[b] * gv[b] / sc.nu[b];
+            }
+            for a in 0..r {
+                let row = &sc.k[a * c..(a + 1) * c];
+                gu[a] -= al[a] * row.iter().zip(&y).map(|(x, w)| x * w).sum::<f64>();
+                p[a] = al[a] * gu[a] / sc.mu[a];
+            }
+            gv.fill(0.0);
+            for a in 0..r {
+                let (row, acc_row) = (&sc.k[a * c..(a + 1) * c], &mut acc[a * c..(a + 1) * c]);
+                let (xa, pa) = (al[a], p[a]);
+                for b in 0..c {
+                    gv[b] -= row[b] * pa;
+                    acc_row[b] += xa * y[b] + pa * be_prev[b];
+                }
+            }
+            for b in 0..c {
+                gv[b] *= be_prev[b];
+            }
+            gu.fill(0.0);
+        }
+        gz.fill(0.0);
+        for (a, &i) in sc.rows.iter().enumerate() {
+            for (b, &j) in sc.cols.iter().enumerate() {
+                gz[i * n1 + j] = (g(a, b) - sc.k[a * c + b] * acc[a * c + b]) as f32;
             }
         }
-        true
     }
 
     #[inline(always)]

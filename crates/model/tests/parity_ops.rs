@@ -127,6 +127,43 @@ fn sinkhorn_cases() {
     }
 }
 
+/// The host VJP (training) equals autodiff through the graph's unrolled iterations, on the
+/// reference case B (masks) with a loss weighting every valid entry differently.
+#[test]
+fn sinkhorn_host_gradient_equals_graph_autodiff() {
+    let Some(d) = ops("sinkhorn") else { return };
+    let device = Device::flex().autodiff();
+    let (_, alpha) = f32s(&d.join("alpha.npy"));
+    let mut ot = sgnet_model::sinkhorn::LearnableLogOptimalTransport::new(100, &device);
+    ot.set_alpha(alpha[0], &device);
+    let (shape, scores) = f32s(&d.join("B_scores.npy"));
+    let (b, m, n) = (shape[0], shape[1], shape[2]);
+    let (rm, cm) = (bools(&d.join("B_row_masks.npy")), bools(&d.join("B_col_masks.npy")));
+    let to_mask = |v: Vec<bool>, s: [usize; 2]| Tensor::<2, Bool>::from_data(TensorData::new(v, s), &device);
+    // a loss like the fine loss: −Σ w ⊙ out over valid entries, w varying
+    let w: Vec<f32> = (0..b * (m + 1) * (n + 1)).map(|e| ((e * 37) % 11) as f32 * 0.01).collect();
+    let x = float_tensor(scores.clone(), [b, m, n], &device).require_grad();
+    let out = ot.forward_graph(x.clone(), to_mask(rm.clone(), [b, m]), to_mask(cm.clone(), [b, n]));
+    let valid: Vec<f32> = (0..b * (m + 1) * (n + 1))
+        .map(|e| {
+            let (bi, i, j) = (e / ((m + 1) * (n + 1)), e / (n + 1) % (m + 1), e % (n + 1));
+            ((i == m || rm[bi * m + i]) && (j == n || cm[bi * n + j])) as u8 as f32
+        })
+        .collect();
+    let wv: Vec<f32> = w.iter().zip(&valid).map(|(a, b)| -a * b).collect();
+    let loss = (out * float_tensor(wv.clone(), [b, m + 1, n + 1], &device)).sum();
+    let grads = loss.backward();
+    let want = to_vec(x.grad(&grads).unwrap());
+    let want_alpha = to_vec(ot.alpha.val().grad(&grads).unwrap())[0];
+    let (_, got, got_alpha) =
+        sgnet_model::sinkhorn::log_sinkhorn_host_vjp(&scores, b, m, n, &rm, &cm, alpha[0], 100, &wv).unwrap();
+    let scale = want.iter().fold(0f32, |a, v| a.max(v.abs()));
+    let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max) / scale;
+    eprintln!("sinkhorn VJP: max |Δ| / max |g| = {worst:.3e}; dα graph {want_alpha:.6} host {got_alpha:.6}");
+    assert!(worst < 1e-4, "{worst}");
+    assert!(((got_alpha as f32) - want_alpha).abs() <= 1e-4 * (1.0 + want_alpha.abs()));
+}
+
 #[test]
 fn superpoint_matching_and_partition() {
     let Some(d) = ops("superpoint_matching") else { return };

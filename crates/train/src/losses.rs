@@ -88,21 +88,20 @@ pub fn coarse_matching_loss(
     (mean_of(row, &row_ok, m) + mean_of(col, &col_ok, n)) / 2.0
 }
 
-/// SPEC §8.2. `matching_scores` (B, K+1, K+1) log-assignment; patch points (B·K) and masks;
-/// `transform` maps src into ref; `radius` = fine_loss.positive_radius.
-#[allow(clippy::too_many_arguments)]
-pub fn fine_matching_loss(
-    matching_scores: Tensor<3>,
+/// SPEC §8.2 labels: 1 where a ref and a src patch point lie within `radius` at the GT, on the
+/// src dustbin for ref points without a match and on the ref dustbin for unmatched src points.
+/// Returns the (B, K+1, K+1) labels and their count.
+pub fn fine_labels(
+    b: usize,
+    k: usize,
     ref_points: &[[f32; 3]],
     src_points: &[[f32; 3]],
     ref_masks: &[bool],
     src_masks: &[bool],
     transform: &Rigid,
     radius: f32,
-) -> Tensor<1> {
-    let device = matching_scores.device();
-    let [b, k1, _] = matching_scores.dims();
-    let k = k1 - 1;
+) -> (Vec<f32>, f64) {
+    let k1 = k + 1;
     let src_t = transform.apply_all(src_points);
     let r2 = radius * radius;
     let mut labels = vec![0f32; b * k1 * k1];
@@ -132,6 +131,70 @@ pub fn fine_matching_loss(
         }
     }
     let count = labels.iter().filter(|&&l| l > 0.0).count().max(1) as f64;
+    (labels, count)
+}
+
+/// SPEC §8.2. `matching_scores` (B, K+1, K+1) log-assignment; patch points (B·K) and masks;
+/// `transform` maps src into ref; `radius` = fine_loss.positive_radius.
+#[allow(clippy::too_many_arguments)]
+pub fn fine_matching_loss(
+    matching_scores: Tensor<3>,
+    ref_points: &[[f32; 3]],
+    src_points: &[[f32; 3]],
+    ref_masks: &[bool],
+    src_masks: &[bool],
+    transform: &Rigid,
+    radius: f32,
+) -> Tensor<1> {
+    let device = matching_scores.device();
+    let [b, k1, _] = matching_scores.dims();
+    let (labels, count) = fine_labels(b, k1 - 1, ref_points, src_points, ref_masks, src_masks, transform, radius);
     let l = float_tensor(labels, [b, k1, k1], &device);
     -(matching_scores * l).sum() / count
+}
+
+/// The fine loss of the training form: the Sinkhorn ran on the host (`out.matching_scores` holds
+/// its value), so the loss is its value plus a zero-valued surrogate Σ S ⊙ ∂L/∂S + α·∂L/∂α whose
+/// gradient is the exact reverse mode through the iterations ([`log_sinkhorn_host_vjp`]).
+/// Falls back to the graph Sinkhorn where the host scaling leaves the f64 range.
+///
+/// [`log_sinkhorn_host_vjp`]: sgnet_model::sinkhorn::log_sinkhorn_host_vjp
+#[allow(clippy::too_many_arguments)]
+pub fn fine_matching_loss_host(
+    fine: &sgnet_model::geotr::FineInputs,
+    ref_points: &[[f32; 3]],
+    src_points: &[[f32; 3]],
+    transform: &Rigid,
+    radius: f32,
+) -> Tensor<1> {
+    let device = fine.scores.device();
+    let [b, k, _] = fine.scores.dims();
+    let k1 = k + 1;
+    let (rm, cm) = (&fine.row_masks, &fine.col_masks);
+    let (labels, count) = fine_labels(b, k, ref_points, src_points, rm, cm, transform, radius);
+    let grad_out: Vec<f32> = labels.iter().map(|l| -(*l as f64 / count) as f32).collect();
+    let alpha = sgnet_model::nn::to_vec(fine.alpha.clone())[0];
+    let scores = sgnet_model::nn::to_vec(fine.scores.clone());
+    let iters = fine.num_iterations;
+    match sgnet_model::sinkhorn::log_sinkhorn_host_vjp(&scores, b, k, k, rm, cm, alpha, iters, &grad_out) {
+        Some((out, g_scores, g_alpha)) => {
+            let value = -labels.iter().zip(&out).map(|(l, o)| (*l * *o) as f64).sum::<f64>() / count;
+            let surrogate =
+                (fine.scores.clone() * float_tensor(g_scores, [b, k, k], &device)).sum() + fine.alpha.clone() * g_alpha;
+            surrogate.clone() - surrogate.detach() + value
+        }
+        None => {
+            let mask =
+                |m: &[bool]| Tensor::<2, Bool>::from_data(burn::tensor::TensorData::new(m.to_vec(), [b, k]), &device);
+            let ms = sgnet_model::sinkhorn::log_sinkhorn_graph(
+                fine.scores.clone(),
+                fine.alpha.clone(),
+                mask(rm),
+                mask(cm),
+                iters,
+            );
+            let l = float_tensor(labels, [b, k1, k1], &device);
+            -(ms * l).sum() / count
+        }
+    }
 }

@@ -9,8 +9,10 @@ use sgnet_geom::{grid_subsample, Rigid, VoxelOrder};
 /// Scene primitives: ray casting is analytic.
 #[derive(Debug, Clone)]
 enum Shape {
-    /// Axis-aligned box seen from outside.
-    Box { lo: Vector3<f64>, hi: Vector3<f64> },
+    /// Box seen from outside: centre, half extents, turned by `yaw` about z.
+    Box { c: Vector3<f64>, half: Vector3<f64>, yaw: f64 },
+    /// Sphere (balls, lamps, rounded clutter).
+    Sphere { c: Vector3<f64>, r: f64 },
     /// The inside of an axis-aligned box (a room's walls, floor and ceiling).
     Room { lo: Vector3<f64>, hi: Vector3<f64> },
     /// Vertical cylinder (axis z) from z0 to z1.
@@ -55,7 +57,18 @@ impl Scene {
         let mut best = max;
         for s in &self.shapes {
             let t = match s {
-                Shape::Box { lo, hi } => ray_box(o, d, lo, hi).map(|(t0, _)| t0).filter(|&t| t > 1e-6),
+                Shape::Box { c, half, yaw } => {
+                    // the ray in the box frame: translate, then turn by −yaw
+                    let (sn, cs) = yaw.sin_cos();
+                    let turn = |v: Vector3<f64>| Vector3::new(cs * v.x + sn * v.y, -sn * v.x + cs * v.y, v.z);
+                    ray_box(&turn(o - c), &turn(*d), &-half, half).map(|(t0, _)| t0).filter(|&t| t > 1e-6)
+                }
+                Shape::Sphere { c, r } => {
+                    let oc = o - c;
+                    let b = oc.dot(d);
+                    let disc = b * b - (oc.norm_squared() - r * r);
+                    (disc >= 0.0).then(|| -b - disc.sqrt()).filter(|&t| t > 1e-6)
+                }
                 Shape::Room { lo, hi } => ray_box(o, d, lo, hi).map(|(_, t1)| t1).filter(|&t| t > 1e-6),
                 Shape::Ground { h } => (d.z.abs() > 1e-9).then(|| (h - o.z) / d.z).filter(|&t| t > 1e-6),
                 Shape::Cylinder { c, r, z0, z1 } => {
@@ -82,26 +95,83 @@ impl Scene {
         (best < max).then_some(best)
     }
 
-    /// A random room (3–7 m × 3–7 m × 2.5–3.2 m) with boxes (furniture, clutter) and cylinders.
+    /// A random room (3–7 m × 3–7 m × 2.5–3.2 m) furnished with turned boxes (cabinets,
+    /// clutter), tables and chairs built from slabs and legs, shelves on the walls, cylinders and
+    /// spheres: many distinct corners, edges and curved patches at superpoint scale.
     pub fn indoor(rng: &mut Rng) -> Scene {
         let (w, l, h) = (3.0 + 4.0 * rng.uniform(), 3.0 + 4.0 * rng.uniform(), 2.5 + 0.7 * rng.uniform());
         let mut shapes = vec![Shape::Room { lo: Vector3::new(0.0, 0.0, 0.0), hi: Vector3::new(w, l, h) }];
-        let n = 6 + (rng.uniform() * 10.0) as usize;
-        for _ in 0..n {
-            let (sx, sy, sz) = (0.2 + 1.3 * rng.uniform(), 0.2 + 1.3 * rng.uniform(), 0.1 + 1.6 * rng.uniform());
-            let (x, y) = (rng.uniform() * (w - sx), rng.uniform() * (l - sy));
-            // on the floor, or on top of something (table clutter)
-            let z = if rng.uniform() < 0.8 { 0.0 } else { 0.7 + 0.3 * rng.uniform() };
-            shapes.push(Shape::Box { lo: Vector3::new(x, y, z), hi: Vector3::new(x + sx, y + sy, z + sz) });
+        let at = |rng: &mut Rng, margin: f64| {
+            (margin + rng.uniform() * (w - 2.0 * margin).max(0.1), margin + rng.uniform() * (l - 2.0 * margin).max(0.1))
+        };
+        let slab = |shapes: &mut Vec<Shape>, c: Vector3<f64>, half: Vector3<f64>, yaw: f64| {
+            shapes.push(Shape::Box { c, half, yaw })
+        };
+        let yaw_of = |rng: &mut Rng| {
+            if rng.uniform() < 0.5 {
+                (rng.uniform() * 4.0).floor() * std::f64::consts::FRAC_PI_2
+            } else {
+                rng.uniform() * std::f64::consts::TAU
+            }
+        };
+        // cabinets, boxes and clutter, on the floor or on top of something
+        for _ in 0..4 + (rng.uniform() * 8.0) as usize {
+            let half = Vector3::new(0.1 + 0.6 * rng.uniform(), 0.1 + 0.6 * rng.uniform(), 0.05 + 0.8 * rng.uniform());
+            let (x, y) = at(rng, 0.3);
+            let z0 = if rng.uniform() < 0.75 { 0.0 } else { 0.7 + 0.3 * rng.uniform() };
+            slab(&mut shapes, Vector3::new(x, y, z0 + half.z), half, yaw_of(rng));
+        }
+        // tables and chairs: a top on four legs (chairs with a back)
+        for _ in 0..1 + (rng.uniform() * 4.0) as usize {
+            let chair = rng.uniform() < 0.5;
+            let (hx, hy) = if chair {
+                (0.2 + 0.05 * rng.uniform(), 0.2 + 0.05 * rng.uniform())
+            } else {
+                (0.3 + 0.5 * rng.uniform(), 0.3 + 0.3 * rng.uniform())
+            };
+            let top = if chair { 0.42 + 0.06 * rng.uniform() } else { 0.7 + 0.1 * rng.uniform() };
+            let (x, y) = at(rng, 0.6);
+            let yaw = yaw_of(rng);
+            let (sn, cs) = yaw.sin_cos();
+            let place = |u: f64, v: f64| Vector3::new(x + cs * u - sn * v, y + sn * u + cs * v, 0.0);
+            slab(&mut shapes, place(0.0, 0.0) + Vector3::new(0.0, 0.0, top), Vector3::new(hx, hy, 0.02), yaw);
+            let leg = 0.02 + 0.02 * rng.uniform();
+            for (su, sv) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
+                let c = place(su * (hx - leg), sv * (hy - leg)) + Vector3::new(0.0, 0.0, top / 2.0);
+                slab(&mut shapes, c, Vector3::new(leg, leg, top / 2.0), yaw);
+            }
+            if chair {
+                let back = 0.35 + 0.1 * rng.uniform();
+                let c = place(-(hx - 0.02), 0.0) + Vector3::new(0.0, 0.0, top + back / 2.0);
+                slab(&mut shapes, c, Vector3::new(0.02, hy, back / 2.0), yaw);
+            }
+        }
+        // shelves and frames on the walls
+        for _ in 0..(rng.uniform() * 4.0) as usize {
+            let along = 0.2 + 0.6 * rng.uniform();
+            let depth = 0.02 + 0.2 * rng.uniform();
+            let z = 0.8 + (h - 1.2) * rng.uniform();
+            let hz = 0.02 + 0.3 * rng.uniform();
+            let c = match (rng.uniform() * 4.0) as usize {
+                0 => Vector3::new(depth, along + rng.uniform() * (l - 2.0 * along), z),
+                1 => Vector3::new(w - depth, along + rng.uniform() * (l - 2.0 * along), z),
+                2 => Vector3::new(along + rng.uniform() * (w - 2.0 * along), depth, z),
+                _ => Vector3::new(along + rng.uniform() * (w - 2.0 * along), l - depth, z),
+            };
+            let across_x = c.y <= depth + 1e-9 || c.y >= l - depth - 1e-9;
+            let half = if across_x { Vector3::new(along, depth, hz) } else { Vector3::new(depth, along, hz) };
+            slab(&mut shapes, c, half, 0.0);
         }
         for _ in 0..(rng.uniform() * 4.0) as usize {
             let r = 0.05 + 0.25 * rng.uniform();
-            shapes.push(Shape::Cylinder {
-                c: [r + rng.uniform() * (w - 2.0 * r), r + rng.uniform() * (l - 2.0 * r)],
-                r,
-                z0: 0.0,
-                z1: 0.4 + 1.5 * rng.uniform(),
-            });
+            let (x, y) = at(rng, r + 0.05);
+            shapes.push(Shape::Cylinder { c: [x, y], r, z0: 0.0, z1: 0.4 + 1.5 * rng.uniform() });
+        }
+        for _ in 0..(rng.uniform() * 4.0) as usize {
+            let r = 0.08 + 0.25 * rng.uniform();
+            let (x, y) = at(rng, r + 0.05);
+            let z = if rng.uniform() < 0.5 { r } else { 0.75 + r };
+            shapes.push(Shape::Sphere { c: Vector3::new(x, y, z), r });
         }
         Scene { kind: SceneKind::Indoor, shapes, area: ([0.6, w - 0.6], [0.6, l - 0.6], 1.2 + 0.6 * rng.uniform()) }
     }
@@ -118,9 +188,11 @@ impl Scene {
                 let depth = 8.0 + 10.0 * rng.uniform();
                 let y0 = side * (width / 2.0 + 2.0 * rng.uniform());
                 let (ya, yb) = if side < 0.0 { (y0 - depth, y0) } else { (y0, y0 + depth) };
+                let top = 4.0 + 15.0 * rng.uniform();
                 shapes.push(Shape::Box {
-                    lo: Vector3::new(x, ya, 0.0),
-                    hi: Vector3::new(x + bl * 0.9, yb, 4.0 + 15.0 * rng.uniform()),
+                    c: Vector3::new(x + bl * 0.45, (ya + yb) / 2.0, top / 2.0),
+                    half: Vector3::new(bl * 0.45, (yb - ya) / 2.0, top / 2.0),
+                    yaw: 0.0,
                 });
             }
             x += bl;
@@ -136,7 +208,8 @@ impl Scene {
         }
         for _ in 0..25 {
             let (cx, cy) = ((rng.uniform() - 0.5) * len, (rng.uniform() - 0.5) * (width - 3.0));
-            shapes.push(Shape::Box { lo: Vector3::new(cx, cy, 0.0), hi: Vector3::new(cx + 4.2, cy + 1.8, 1.5) });
+            let yaw = (rng.uniform() - 0.5) * 0.6;
+            shapes.push(Shape::Box { c: Vector3::new(cx, cy, 0.75), half: Vector3::new(2.1, 0.9, 0.75), yaw });
         }
         Scene { kind: SceneKind::Outdoor, shapes, area: ([-len / 4.0, len / 4.0], [-1.0, 1.0], 1.73) }
     }
@@ -316,6 +389,49 @@ impl SelfPairs {
             .into_iter()
             .flat_map(|p| [(format!("{}_ref", p.name), p.ref_points), (format!("{}_src", p.name), p.src_points)])
             .collect();
+        Ok(SelfPairs { scans, seed })
+    }
+
+    /// Scans from paths: a pairs-folder tree (both clouds of each pair), a folder of cloud files
+    /// (any format sgnet-io reads; NaN points of organised depth images dropped), or one file.
+    /// Each scan is voxel-subsampled at `voxel` (the model's input resolution), because raw
+    /// sensor clouds are far denser than what the network was built for.
+    pub fn from_paths(paths: &[std::path::PathBuf], voxel: f32, seed: u64) -> Result<Self, crate::trainer::TrainError> {
+        let read = |p: &std::path::Path| -> Result<(String, Vec<[f32; 3]>), crate::trainer::TrainError> {
+            let opts = sgnet_io::ReadOptions { drop_non_finite: true, ..Default::default() };
+            let pts = sgnet_io::read_point_cloud_with(p, opts)?.points;
+            let name = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            Ok((name, grid_subsample(&pts, voxel, VoxelOrder::Sorted)))
+        };
+        let mut scans = Vec::new();
+        for p in paths {
+            if p.is_file() {
+                scans.push(read(p)?);
+            } else if crate::trainer::find_pairs(p).is_ok() {
+                let pairs = SelfPairs::from_pairs(p, seed)?;
+                scans.extend(pairs.scans);
+            } else {
+                let mut files: Vec<_> = std::fs::read_dir(p)
+                    .map_err(|source| sgnet_io::Error::Read { path: p.clone(), source })?
+                    .flatten()
+                    .map(|e| e.path())
+                    .filter(|f| {
+                        let ext = f.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+                        f.is_file()
+                            && matches!(ext.as_deref(), Some("ply" | "pcd" | "npy" | "pth" | "bin" | "xyz" | "pts"))
+                    })
+                    .collect();
+                files.sort();
+                for f in files {
+                    scans.push(read(&f)?);
+                }
+            }
+        }
+        // crops of fewer than a few hundred points carry no superpoint structure
+        scans.retain(|(_, pts)| pts.len() >= 2000);
+        if scans.is_empty() {
+            return Err(crate::trainer::TrainError::NoData(paths.first().cloned().unwrap_or_default()));
+        }
         Ok(SelfPairs { scans, seed })
     }
 

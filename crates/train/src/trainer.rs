@@ -292,7 +292,10 @@ pub fn training_losses(
         circle,
     );
     let [b, _, _] = out.matching_scores.dims();
-    let f = if b > 0 {
+    let radius = mcfg.matching.ground_truth_matching_radius as f32;
+    let f = if let (true, Some(fine)) = (b > 0, &out.fine_inputs) {
+        crate::losses::fine_matching_loss_host(fine, &out.ref_knn_points, &out.src_knn_points, transform, radius)
+    } else if b > 0 {
         fine_matching_loss(
             out.matching_scores.clone(),
             &out.ref_knn_points,
