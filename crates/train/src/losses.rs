@@ -91,6 +91,7 @@ pub fn coarse_matching_loss(
 /// SPEC §8.2 labels: 1 where a ref and a src patch point lie within `radius` at the GT, on the
 /// src dustbin for ref points without a match and on the ref dustbin for unmatched src points.
 /// Returns the (B, K+1, K+1) labels and their count.
+#[allow(clippy::too_many_arguments)]
 pub fn fine_labels(
     b: usize,
     k: usize,
@@ -159,7 +160,6 @@ pub fn fine_matching_loss(
 /// Falls back to the graph Sinkhorn where the host scaling leaves the f64 range.
 ///
 /// [`log_sinkhorn_host_vjp`]: sgnet_model::sinkhorn::log_sinkhorn_host_vjp
-#[allow(clippy::too_many_arguments)]
 pub fn fine_matching_loss_host(
     fine: &sgnet_model::geotr::FineInputs,
     ref_points: &[[f32; 3]],
