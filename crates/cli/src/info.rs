@@ -1,4 +1,5 @@
-//! `sgnet info`: what a file holds, so users can check units and density before registering.
+//! `sgnet info`: what a file holds, so users can check units and density before registering;
+//! `sgnet downsample`: the voxel grid of SPEC §2.1 as a file-to-file tool.
 
 use crate::CliError;
 use sgnet_geom::stats::{bounds, estimate_spacing};
@@ -32,5 +33,24 @@ pub fn run(files: &[PathBuf], drop_invalid: bool, json: bool) -> Result<(), CliE
             }
         }
     }
+    Ok(())
+}
+
+pub fn downsample(
+    input: &std::path::Path,
+    output: &std::path::Path,
+    voxel: f64,
+    scale: f64,
+    drop_invalid: bool,
+) -> Result<(), CliError> {
+    if !(voxel.is_finite() && voxel > 0.0) || !(scale.is_finite() && scale > 0.0) {
+        return Err(CliError::Usage(format!("--voxel {voxel} --scale {scale}: both must be positive")));
+    }
+    let opts = ReadOptions { drop_non_finite: drop_invalid, ..Default::default() };
+    let cloud = read_point_cloud_with(input, opts)?;
+    let pts = sgnet::pipeline::scale_points(&cloud.points, scale);
+    let out = sgnet_geom::grid_subsample(&pts, voxel as f32, sgnet_geom::VoxelOrder::Sorted);
+    sgnet_io::write_ply(output, &out)?;
+    println!("{}: {} → {} points (voxel {voxel}, scale {scale})", output.display(), cloud.len(), out.len());
     Ok(())
 }

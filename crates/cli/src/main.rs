@@ -53,6 +53,20 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Voxel-grid downsampling (one point per occupied voxel: the centroid, as the reference's
+    /// grid_subsample), written as binary PLY; `--scale` multiplies the coordinates first.
+    Downsample {
+        input: PathBuf,
+        output: PathBuf,
+        /// Voxel edge in output units.
+        #[arg(long)]
+        voxel: f64,
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// Skip points with NaN/inf coordinates instead of failing.
+        #[arg(long)]
+        drop_invalid: bool,
+    },
     /// Benchmarks: the network on the demo pair (default) or `prep` (pyramid only).
     #[command(args_conflicts_with_subcommands = true)]
     Bench {
@@ -185,6 +199,9 @@ impl CliError {
 fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Info { files, drop_invalid, json } => info::run(&files, drop_invalid, json),
+        Command::Downsample { input, output, voxel, scale, drop_invalid } => {
+            info::downsample(&input, &output, voxel, scale, drop_invalid)
+        }
         Command::Bench { what: Some(BenchWhat::Prep { pair, runs, json }), .. } => {
             bench::prep(pair.as_deref(), runs, json)
         }

@@ -4,7 +4,7 @@
 use crate::eval_cmd::{evaluate_pairs, summarize, EvalOptions};
 use crate::CliError;
 use sgnet_model::config::ModelConfig;
-use sgnet_train::synth::{SceneKind, SelfPairs, SynthSource};
+use sgnet_train::synth::{Mixed, SceneKind, SelfPairs, SynthSource};
 use sgnet_train::trainer::{Augment, PairSource, TrainConfig, TrainHooks, Validation};
 use std::path::PathBuf;
 
@@ -16,7 +16,7 @@ pub struct TrainArgs {
     #[arg(long, num_args = 1..)]
     pub data: Vec<PathBuf>,
     /// Draw a new synthetic pair every step instead of --data: indoor or outdoor.
-    #[arg(long, value_parser = ["indoor", "outdoor"], conflicts_with_all = ["data", "self_pairs"])]
+    #[arg(long, value_parser = ["indoor", "outdoor"], conflicts_with = "data")]
     pub synth: Option<String>,
     /// Steps per epoch of --synth / --self-pairs (the schedule and checkpoint period).
     #[arg(long, default_value_t = 200)]
@@ -25,7 +25,8 @@ pub struct TrainArgs {
     #[arg(long, value_delimiter = ',', default_values_t = [0.1, 0.9])]
     pub overlap: Vec<f64>,
     /// Self-pairs: two overlapping crops of each scan, randomly moved. Scans: cloud files,
-    /// folders of them, or pairs folders (both clouds of each pair).
+    /// folders of them, or pairs folders (both clouds of each pair). With --synth, the steps
+    /// alternate between the two.
     #[arg(long, num_args = 1.., conflicts_with = "data")]
     pub self_pairs: Vec<PathBuf>,
     /// Pairs folders for the validation RR after each epoch (best.bpk keeps the best).
@@ -71,38 +72,47 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         return Err(CliError::Usage(format!("--overlap {:?}: need MIN,MAX with 0 ≤ MIN ≤ MAX ≤ 1", a.overlap)));
     }
     let base = sgnet::device::device(&a.backend).map_err(CliError::Usage)?;
-    let source: Box<dyn PairSource> = if let Some(kind) = &a.synth {
+    let synth = a.synth.as_ref().map(|kind| {
         let kind = if kind == "outdoor" { SceneKind::Outdoor } else { SceneKind::Indoor };
         Box::new(SynthSource {
             kind,
             seed: a.seed,
             epoch_len: a.epoch_len.max(1),
             overlap: (a.overlap[0], a.overlap[1]),
-        })
-    } else if !a.self_pairs.is_empty() {
-        let sp = SelfPairs::from_paths(&a.self_pairs, cfg.backbone.init_voxel_size as f32, a.seed)?;
-        eprintln!("self-pairs from {} scans", sp.scans.len());
-        Box::new(sp)
+        }) as Box<dyn PairSource>
+    });
+    let selfp = if a.self_pairs.is_empty() {
+        None
     } else {
-        let root = a.data.first().filter(|d| a.data.len() == 1 && d.join("metadata/train.pkl").exists());
-        match root {
-            Some(r) => {
-                let ds = sgnet_train::datasets::threedmatch(r, "train")
-                    .or_else(|_| sgnet_train::datasets::kitti(r, "train"))?;
-                eprintln!("{}", ds.summary("training set"));
-                Box::new(ds)
-            }
-            None if a.data.is_empty() => {
-                return Err(CliError::Usage(
-                    "give --data (pairs folders or a benchmark root), --synth or --self-pairs".into(),
-                ))
-            }
-            None => {
-                let mut folders = Vec::new();
-                for d in &a.data {
-                    folders.extend(sgnet_train::trainer::find_pairs(d)?);
+        let mut sp = SelfPairs::from_paths(&a.self_pairs, cfg.backbone.init_voxel_size as f32, a.seed)?;
+        sp.epoch_len = a.epoch_len.max(1);
+        eprintln!("self-pairs from {} scans", sp.scans.len());
+        Some(Box::new(sp) as Box<dyn PairSource>)
+    };
+    let source: Box<dyn PairSource> = match (synth, selfp) {
+        (Some(x), Some(y)) => Box::new(Mixed { sources: vec![x, y], epoch_len: a.epoch_len.max(1) }),
+        (Some(x), None) | (None, Some(x)) => x,
+        (None, None) => {
+            let root = a.data.first().filter(|d| a.data.len() == 1 && d.join("metadata/train.pkl").exists());
+            match root {
+                Some(r) => {
+                    let ds = sgnet_train::datasets::threedmatch(r, "train")
+                        .or_else(|_| sgnet_train::datasets::kitti(r, "train"))?;
+                    eprintln!("{}", ds.summary("training set"));
+                    Box::new(ds)
                 }
-                Box::new(folders)
+                None if a.data.is_empty() => {
+                    return Err(CliError::Usage(
+                        "give --data (pairs folders or a benchmark root), --synth or --self-pairs".into(),
+                    ))
+                }
+                None => {
+                    let mut folders = Vec::new();
+                    for d in &a.data {
+                        folders.extend(sgnet_train::trainer::find_pairs(d)?);
+                    }
+                    Box::new(folders)
+                }
             }
         }
     };

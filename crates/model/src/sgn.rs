@@ -509,7 +509,78 @@ impl PosKernel<'_> {
 }
 
 /// One (i, j) of a triangle embedding: channel maxima and the winning (table row, weight).
-type MaxRow = (Vec<f32>, Vec<(u32, f32)>);
+/// Training form of the triangle-embedding max: per (i, j) and angle kind, the flat table index
+/// (row·d + channel) and interpolation weight of the winning anchor of every channel (first
+/// maximum on ties, as the strict `>` of the inference kernels).
+struct ArgmaxKernel<'a> {
+    angles: &'a [f32],
+    kk: usize,
+    rows: usize,
+    d: usize,
+    /// `block_table` layout per angle kind.
+    blocked: &'a [Vec<f32>],
+}
+
+impl ArgmaxKernel<'_> {
+    fn run(&self, ij: usize, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { self.run_avx512(ij, idx, wts) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { self.run_avx2(ij, idx, wts) };
+            }
+        }
+        self.run_generic(ij, idx, wts)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn run_avx512(&self, ij: usize, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
+        self.run_generic(ij, idx, wts)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn run_avx2(&self, ij: usize, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
+        self.run_generic(ij, idx, wts)
+    }
+
+    #[inline(always)]
+    fn run_generic(&self, ij: usize, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
+        let (kk, d, rows) = (self.kk, self.d, self.rows);
+        let mut look = vec![(0u32, 0f32); kk];
+        for (t, (out_i, out_w)) in idx.into_iter().zip(wts).enumerate() {
+            for (s, l) in look.iter_mut().enumerate() {
+                *l = angle_lookup(self.angles[(ij * kk + s) * 3 + t], rows);
+            }
+            // channel blocks of the (value, slope) table: fixed-width loops that vectorise
+            for b in 0..d.div_ceil(CB) {
+                let tab = &self.blocked[t][b * rows * 2 * CB..(b + 1) * rows * 2 * CB];
+                let mut v = [f32::NEG_INFINITY; CB];
+                let mut best = [0u32; CB];
+                for (s, &(lo, w)) in look.iter().enumerate() {
+                    let r: &[f32; 2 * CB] = tab[lo as usize * 2 * CB..][..2 * CB].try_into().expect("block row");
+                    let code = s as u32;
+                    for c in 0..CB {
+                        let e = r[c] + r[CB + c] * w;
+                        let m = e > v[c];
+                        v[c] = if m { e } else { v[c] };
+                        best[c] = if m { code } else { best[c] };
+                    }
+                }
+                for c in 0..CB.min(d - b * CB) {
+                    let (lo, w) = look[best[c] as usize];
+                    out_i[b * CB + c] = (lo as usize * d + b * CB + c) as i64;
+                    out_w[b * CB + c] = w;
+                }
+            }
+        }
+    }
+}
 
 /// Table step of the angle embedding (degrees, SPEC §12.6).
 pub const ANGLE_STEP_DEG: f32 = 0.1;
@@ -568,55 +639,63 @@ impl HighOrderTransformer {
         let scale = (1.0 / self.sigma_a) as f32;
         let grid: Vec<f32> = (0..rows).map(|b| b as f32 * ANGLE_STEP_DEG * scale).collect();
         let emb = self.embedding.forward(float_tensor(grid, [rows], device));
-        let mut g = Vec::with_capacity(3);
-        for t in 0..3 {
-            let table = self.angle_proj[t].forward(emb.clone());
-            let [_, d] = table.dims();
-            // gradients wanted: an autodiff device (non-leaf tensors do not report require_grad)
-            let grad = device.is_autodiff();
-            let host = to_vec(table.clone().detach());
-            // per (i, j, channel): the value of the max, and (row, weight) of the winning anchor
-            let per: Vec<MaxRow> = (0..n * n)
-                .into_par_iter()
-                .map(|ij| {
-                    let mut v = vec![f32::NEG_INFINITY; d];
-                    let mut a = vec![(0u32, 0f32); if grad { d } else { 0 }];
-                    for s in 0..kk {
-                        let (lo, w) = angle_lookup(angles[(ij * kk + s) * 3 + t], rows);
-                        let lo = lo as usize;
-                        let (r0, r1) = (&host[lo * d..(lo + 1) * d], &host[(lo + 1) * d..(lo + 2) * d]);
-                        for c in 0..d {
-                            let e = r0[c] + (r1[c] - r0[c]) * w;
-                            if e > v[c] {
-                                v[c] = e;
-                                if grad {
-                                    a[c] = (lo as u32, w);
+        let tables: Vec<Tensor<2>> = (0..3).map(|t| self.angle_proj[t].forward(emb.clone())).collect();
+        let d = tables[0].dims()[1];
+        // gradients wanted: an autodiff device (non-leaf tensors do not report require_grad)
+        if !device.is_autodiff() || kk == 0 {
+            let host: Vec<Vec<f32>> = tables.iter().map(|t| to_vec(t.clone())).collect();
+            let g = (0..3)
+                .map(|t| {
+                    let per: Vec<Vec<f32>> = (0..n * n)
+                        .into_par_iter()
+                        .map(|ij| {
+                            let mut v = vec![if kk == 0 { 0.0 } else { f32::NEG_INFINITY }; d];
+                            for s in 0..kk {
+                                let (lo, w) = angle_lookup(angles[(ij * kk + s) * 3 + t], rows);
+                                let lo = lo as usize;
+                                let (r0, r1) = (&host[t][lo * d..(lo + 1) * d], &host[t][(lo + 1) * d..(lo + 2) * d]);
+                                for c in 0..d {
+                                    let e = r0[c] + (r1[c] - r0[c]) * w;
+                                    v[c] = if e > v[c] { e } else { v[c] };
                                 }
                             }
-                        }
-                    }
-                    (v, a)
+                            v
+                        })
+                        .collect();
+                    float_tensor(per.into_iter().flatten().collect(), [n * n, d], device)
                 })
                 .collect();
-            let mut val: Vec<f32> = per.iter().flat_map(|p| p.0.iter().copied()).collect();
-            let arg: Vec<(u32, f32)> = per.into_iter().flat_map(|p| p.1).collect();
-            if kk == 0 {
-                val.iter_mut().for_each(|v| *v = 0.0);
-            }
-            let gt = if grad && kk > 0 {
-                let flat = table.reshape([rows * d]);
-                let i0: Vec<i64> =
-                    arg.iter().enumerate().map(|(e, &(lo, _))| (lo as usize * d + e % d) as i64).collect();
-                let i1: Vec<i64> = i0.iter().map(|&i| i + d as i64).collect();
-                let w = float_tensor(arg.iter().map(|a| a.1).collect(), [n * n * d], device);
-                let a = flat.clone().select(0, int_tensor(i0, [n * n * d], device));
-                let b = flat.select(0, int_tensor(i1, [n * n * d], device));
-                (a.clone() + (b - a) * w).reshape([n * n, d])
-            } else {
-                float_tensor(val, [n * n, d], device)
-            };
-            g.push(gt);
+            return TriangleEmbeddings { g };
         }
+        // with gradients: the winning (row, weight) per (i, j, channel) on the host, then the
+        // two table rows gathered and interpolated in the graph so that W_k gets the gradient
+        let host: Vec<Vec<f32>> = tables.iter().map(|t| to_vec(t.clone().detach())).collect();
+        let mut idx = vec![vec![0i64; n * n * d]; 3];
+        let mut wts = vec![vec![0f32; n * n * d]; 3];
+        {
+            let [i0, i1, i2] = &mut idx[..] else { unreachable!() };
+            let [w0, w1, w2] = &mut wts[..] else { unreachable!() };
+            let blocked: Vec<Vec<f32>> = host.iter().map(|t| block_table(t, rows, d)).collect();
+            let k = ArgmaxKernel { angles: &angles, kk, rows, d, blocked: &blocked };
+            i0.par_chunks_mut(d)
+                .zip(i1.par_chunks_mut(d))
+                .zip(i2.par_chunks_mut(d))
+                .zip(w0.par_chunks_mut(d).zip(w1.par_chunks_mut(d)).zip(w2.par_chunks_mut(d)))
+                .enumerate()
+                .for_each(|(ij, (((a, b), c), ((x, y), z)))| k.run(ij, [a, b, c], [x, y, z]));
+        }
+        let g = (0..3)
+            .map(|t| {
+                let table = tables[t].clone();
+                let lower = table.clone().reshape([rows * d]);
+                let upper = table.slice([1..rows, 0..d]).reshape([(rows - 1) * d]);
+                let ix = int_tensor(std::mem::take(&mut idx[t]), [n * n * d], device);
+                let w = float_tensor(std::mem::take(&mut wts[t]), [n * n * d], device);
+                let a = lower.select(0, ix.clone());
+                let b = upper.select(0, ix);
+                (a.clone() + (b - a) * w).reshape([n * n, d])
+            })
+            .collect();
         TriangleEmbeddings { g }
     }
 

@@ -200,4 +200,13 @@ fn hotr_host_and_graph_positional_inputs_agree() {
         // same arithmetic in the same order: bit-identical
         assert!(e == 0.0, "{name}: {e}");
     }
+    // the training form (arg-max on the host, rows gathered in the graph) gives the same values
+    let ad = Device::flex().autodiff();
+    let ho_ad = ho.clone().fork(&ad);
+    let ea = ho_ad.triangle_embeddings(&p, &anchors, kk, &ad);
+    for k in 0..3 {
+        let (a, b) = (to_vec(ea.g[k].clone()), to_vec(es.g[k].clone()));
+        let e = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        assert!(e <= 1e-6, "autodiff g[{k}]: {e}");
+    }
 }

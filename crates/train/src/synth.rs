@@ -379,17 +379,19 @@ impl crate::trainer::PairSource for SynthSource {
 pub struct SelfPairs {
     pub scans: Vec<(String, Vec<[f32; 3]>)>,
     pub seed: u64,
+    /// Steps per epoch (the schedule); every step cuts a new pair.
+    pub epoch_len: usize,
 }
 
 impl SelfPairs {
     /// Every cloud of the pairs folders under `root` (both sides of each pair) becomes a scan.
     pub fn from_pairs(root: &std::path::Path, seed: u64) -> Result<Self, crate::trainer::TrainError> {
         let pairs = crate::trainer::find_pairs(root)?;
-        let scans = pairs
+        let scans: Vec<(String, Vec<[f32; 3]>)> = pairs
             .into_iter()
             .flat_map(|p| [(format!("{}_ref", p.name), p.ref_points), (format!("{}_src", p.name), p.src_points)])
             .collect();
-        Ok(SelfPairs { scans, seed })
+        Ok(SelfPairs { epoch_len: scans.len(), scans, seed })
     }
 
     /// Scans from paths: a pairs-folder tree (both clouds of each pair), a folder of cloud files
@@ -432,7 +434,7 @@ impl SelfPairs {
         if scans.is_empty() {
             return Err(crate::trainer::TrainError::NoData(paths.first().cloned().unwrap_or_default()));
         }
-        Ok(SelfPairs { scans, seed })
+        Ok(SelfPairs { epoch_len: scans.len(), scans, seed })
     }
 
     /// The self-pair of step `i`.
@@ -476,10 +478,31 @@ fn random_unit(rng: &mut Rng) -> Vector3<f64> {
 
 impl crate::trainer::PairSource for SelfPairs {
     fn len(&self) -> usize {
-        self.scans.len()
+        self.epoch_len.max(1)
     }
     fn get(&self, i: usize) -> Result<Sample, crate::trainer::TrainError> {
         Ok(self.pair(i))
+    }
+    fn item_of_step(&self, iter: usize) -> usize {
+        iter
+    }
+}
+
+/// Several sources in turn: step n draws from source n mod k (its own step n div k), so each
+/// keeps its reproducible per-step stream.
+pub struct Mixed {
+    pub sources: Vec<Box<dyn crate::trainer::PairSource>>,
+    pub epoch_len: usize,
+}
+
+impl crate::trainer::PairSource for Mixed {
+    fn len(&self) -> usize {
+        self.epoch_len.max(1)
+    }
+    fn get(&self, i: usize) -> Result<Sample, crate::trainer::TrainError> {
+        let k = self.sources.len();
+        let s = &self.sources[i % k];
+        s.get(s.item_of_step(i / k))
     }
     fn item_of_step(&self, iter: usize) -> usize {
         iter
@@ -523,7 +546,7 @@ mod tests {
     fn self_pairs_overlap_at_their_ground_truth() {
         let mut rng = Rng(4);
         let s = synth_pair(SceneKind::Indoor, &mut rng, 0.2, 0.9).unwrap();
-        let sp = SelfPairs { scans: vec![("scan".into(), s.ref_points)], seed: 1 };
+        let sp = SelfPairs { scans: vec![("scan".into(), s.ref_points)], seed: 1, epoch_len: 1 };
         for i in 0..4 {
             let p = sp.pair(i);
             let at_gt = overlap(&p.src_points, &p.ref_points, &p.transform, 0.05);
