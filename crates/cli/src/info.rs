@@ -43,7 +43,7 @@ pub fn downsample(
     scale: f64,
     drop_invalid: bool,
 ) -> Result<(), CliError> {
-    if !(voxel.is_finite() && voxel > 0.0) || !(scale.is_finite() && scale > 0.0) {
+    if !(voxel.is_finite() && voxel > 0.0 && scale.is_finite() && scale > 0.0) {
         return Err(CliError::Usage(format!("--voxel {voxel} --scale {scale}: both must be positive")));
     }
     let opts = ReadOptions { drop_non_finite: drop_invalid, ..Default::default() };
