@@ -147,13 +147,13 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         on_step: Some(Box::new(|l| {
             bar.set_position(l.iter as u64);
             bar.set_message(format!(
-                "loss {:.3} (c {:.3} f {:.3}) lr {:.1e} {:.2} it/s",
-                l.loss, l.c_loss, l.f_loss, l.lr, l.it_per_s
+                "loss {:.3} (c {:.3} f {:.3}) PIR {:.2} lr {:.1e} {:.2} it/s",
+                l.loss, l.c_loss, l.f_loss, l.pir, l.lr, l.it_per_s
             ));
             if bar.is_hidden() && l.iter % 10 == 0 {
                 eprintln!(
-                    "iter {} epoch {} loss {:.4} (coarse {:.4}, fine {:.4}) lr {:.2e} {:.2} it/s",
-                    l.iter, l.epoch, l.loss, l.c_loss, l.f_loss, l.lr, l.it_per_s
+                    "iter {} epoch {} loss {:.4} (coarse {:.4}, fine {:.4}) PIR {:.3} lr {:.2e} {:.2} it/s",
+                    l.iter, l.epoch, l.loss, l.c_loss, l.f_loss, l.pir, l.lr, l.it_per_s
                 );
             }
         })),
@@ -198,8 +198,8 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
     bar.finish_and_clear();
     if let Some(l) = log.last() {
         println!(
-            "iter {} epoch {} loss {:.4} (coarse {:.4}, fine {:.4}) lr {:.2e} {:.2} it/s",
-            l.iter, l.epoch, l.loss, l.c_loss, l.f_loss, l.lr, l.it_per_s
+            "iter {} epoch {} loss {:.4} (coarse {:.4}, fine {:.4}) PIR {:.3} lr {:.2e} {:.2} it/s",
+            l.iter, l.epoch, l.loss, l.c_loss, l.f_loss, l.pir, l.lr, l.it_per_s
         );
     }
     Ok(())

@@ -149,6 +149,36 @@ impl GeoTransformer {
         Ok(m)
     }
 
+    /// SGN mode warm-started from a GEO-mode checkpoint of the same backbone and transformer
+    /// widths (SPEC A20): backbone, transformer and α copied; the transformer's input projection
+    /// gets zero rows for the HSE channels (cat[F̂, F̃]: F̂ first) and the fusion is [I | 0], so
+    /// the model starts as the GEO network exactly while HSE and HOTR begin to learn. The GEO
+    /// configuration is `cfg` with every SGN switch off and the input width of F̂ alone.
+    pub fn warm_start_from_geo(cfg: &ModelConfig, path: &Path, device: &Device) -> Result<Self, WeightsError> {
+        let mut geo_cfg = cfg.clone();
+        geo_cfg.sgn.use_aug = false;
+        geo_cfg.sgn.use_hse = false;
+        geo_cfg.sgn.use_hotr = false;
+        geo_cfg.geotransformer.input_dim = cfg.backbone.coarse_dim();
+        let geo = GeoTransformer::load(&geo_cfg, path, device)?;
+        let mut m = GeoTransformer::new(cfg, device);
+        m.backbone = geo.backbone;
+        m.optimal_transport = geo.optimal_transport;
+        let mut tr = geo.transformer;
+        let extra = cfg.geotransformer.input_dim - geo_cfg.geotransformer.input_dim;
+        if extra > 0 {
+            let w = tr.in_proj.weight.val(); // (in, out)
+            let [_, out] = w.dims();
+            let pad = Tensor::<2>::zeros([extra, out], device);
+            tr.in_proj.weight = burn::module::Param::from_tensor(Tensor::cat(vec![w, pad], 0));
+        }
+        m.transformer = tr;
+        if cfg.sgn.use_hotr {
+            m.fusion = Some(Fusion::warm_start(cfg.backbone.coarse_dim(), cfg.sgn.hotr.out_dim, device));
+        }
+        Ok(m)
+    }
+
     /// Saves as safetensors in the official GeoTransformer layout (PyTorch names and Linear
     /// orientation, `.KPConv.`, rank-0-compatible α) with the configuration as metadata, through a
     /// temp file + rename. What `load` reads back, and what other tools read as a state dict.

@@ -89,3 +89,30 @@ fn kitti_architecture_runs_on_a_lidar_pair() {
     let ms = to_vec(out.matching_scores);
     assert!(ms.iter().all(|x| x.is_finite()));
 }
+
+/// SPEC A20: SGN mode warm-started from GEO weights starts as the GEO network (AUG off, since
+/// it moves the superpoints; HSE's zero input rows and the [I | 0] fusion change nothing).
+#[test]
+fn sgn_warm_start_from_geo_equals_geo() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let device = Device::flex();
+    let gcfg = ModelConfig::load("small").unwrap();
+    let w = s.join("ref/small/small_model.safetensors");
+    let geo = GeoTransformer::load(&gcfg, &w, &device).unwrap();
+    let mut scfg = ModelConfig::load("sgnet-small").unwrap();
+    scfg.sgn.use_aug = false;
+    assert!(GeoTransformer::load(&scfg, &w, &device).is_err(), "a strict SGN load of GEO weights must fail");
+    device.seed(4);
+    let sgn = GeoTransformer::warm_start_from_geo(&scfg, &w, &device).unwrap();
+    let pair = s.join("data/pairs/3dm_kitchen_6to0_geotr");
+    let r = sgnet_io::read_point_cloud(pair.join("ref.npy")).unwrap().points;
+    let src = sgnet_io::read_point_cloud(pair.join("src.npy")).unwrap().points;
+    let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &gcfg.pyramid()).unwrap();
+    let (a, b) = (geo.forward(&gcfg, &pyr, &device), sgn.forward(&scfg, &pyr, &device));
+    assert_eq!(a.node_corr.ref_indices, b.node_corr.ref_indices);
+    assert_eq!(a.node_corr.src_indices, b.node_corr.src_indices);
+    let (x, y) = (to_vec(a.matching_scores), to_vec(b.matching_scores));
+    let worst = x.iter().zip(&y).filter(|(p, _)| **p > -1e11).map(|(p, q)| (p - q).abs()).fold(0f32, f32::max);
+    eprintln!("warm-started SGN vs GEO: max |Δ matching score| {worst:.2e}");
+    assert!(worst < 1e-4, "{worst}");
+}

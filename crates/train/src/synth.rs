@@ -234,7 +234,9 @@ impl Scene {
         match self.kind {
             SceneKind::Indoor => {
                 // depth camera: 58°×45° field of view, looking along +x of the sensor frame
-                let (nw, nh) = (200, 150);
+                // 120 × 90 rays: ~2.5 cm apart at 3 m, the fragment voxel (denser rays are
+                // averaged away by the grid and only cost generation time)
+                let (nw, nh) = (120, 90);
                 for v in 0..nh {
                     for u in 0..nw {
                         let ax = ((u as f64 + 0.5) / nw as f64 - 0.5) * 58f64.to_radians();
@@ -313,19 +315,25 @@ pub fn synth_pair(kind: SceneKind, rng: &mut Rng, min_overlap: f64, max_overlap:
         SceneKind::Indoor => (0.025, 3, 0.05, 1.0, 1.2),
         SceneKind::Outdoor => (0.3, 1, 0.3, 10.0, 0.3),
     };
-    for _ in 0..8 {
+    for _ in 0..3 {
         let p_ref = scene.random_pose(rng);
-        let p_src = scene.nearby_pose(&p_ref, step, turn, rng);
         let ref_points = scene.fragment(&p_ref, views, voxel, rng);
-        let src_points = scene.fragment(&p_src, views, voxel, rng);
-        if ref_points.len() < 500 || src_points.len() < 500 {
+        if ref_points.len() < 500 {
             continue;
         }
-        // src fragment coordinates → world → ref fragment coordinates
-        let transform = p_ref.inverse().compose(&p_src);
-        let ov = overlap(&src_points, &ref_points, &transform, radius as f32);
-        if (min_overlap..=max_overlap).contains(&ov) {
-            return Some(Sample { name: String::new(), ref_points, src_points, transform });
+        // the source pose is retried against the same reference fragment
+        for _ in 0..4 {
+            let p_src = scene.nearby_pose(&p_ref, step, turn, rng);
+            let src_points = scene.fragment(&p_src, views, voxel, rng);
+            if src_points.len() < 500 {
+                continue;
+            }
+            // src fragment coordinates → world → ref fragment coordinates
+            let transform = p_ref.inverse().compose(&p_src);
+            let ov = overlap(&src_points, &ref_points, &transform, radius as f32);
+            if (min_overlap..=max_overlap).contains(&ov) {
+                return Some(Sample { name: String::new(), ref_points: ref_points.clone(), src_points, transform });
+            }
         }
     }
     None

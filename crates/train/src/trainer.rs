@@ -243,6 +243,9 @@ pub struct StepLog {
     pub loss: f64,
     pub c_loss: f64,
     pub f_loss: f64,
+    /// Patch inlier ratio: share of the predicted superpoint correspondences that overlap at the
+    /// GT (GeoTransformer's PIR; the coarse loss moves slowly, this shows matching directly).
+    pub pir: f64,
     pub lr: f64,
     pub it_per_s: f64,
 }
@@ -323,13 +326,24 @@ pub fn train_step(
     seed: u64,
     circle: &CircleLossConfig,
     device: &Device,
-) -> (GeoTransformer, f64, f64) {
+) -> (GeoTransformer, f64, f64, f64) {
     let out = model.forward_train(mcfg, pyr, &sample.transform, seed, device);
     let (c, f) = training_losses(&out, mcfg, &sample.transform, circle, device);
     let (cv, fv) = (to_vec(c.clone())[0] as f64, to_vec(f.clone())[0] as f64);
+    let pir = patch_inlier_ratio(&out);
     let loss = c + f;
     let grads = GradientsParams::from_grads(loss.backward(), &model);
-    (optim.step(lr, model, grads), cv, fv)
+    (optim.step(lr, model, grads), cv, fv, pir)
+}
+
+/// Share of the predicted node correspondences that are GT-overlapping node pairs.
+pub fn patch_inlier_ratio(out: &sgnet_model::geotr::GeoOutput) -> f64 {
+    let Some(gt) = out.gt_corr.as_ref() else { return 0.0 };
+    let set: std::collections::HashSet<(u32, u32)> =
+        gt.ref_indices.iter().copied().zip(gt.src_indices.iter().copied()).collect();
+    let nc = &out.node_corr;
+    let hits = nc.ref_indices.iter().zip(&nc.src_indices).filter(|(r, s)| set.contains(&(**r, **s))).count();
+    hits as f64 / nc.ref_indices.len().max(1) as f64
 }
 
 /// Training pairs, read when needed (a benchmark's 20,642 pairs do not fit in memory).
@@ -507,7 +521,16 @@ pub fn train_with<D: PairSource + ?Sized>(
         (model, optim, st["iter"].as_u64().unwrap_or(0) as usize)
     } else {
         let model = match init {
-            Some(p) => GeoTransformer::load(mcfg, p, &device)?,
+            Some(p) => match GeoTransformer::load(mcfg, p, &device) {
+                Ok(m) => m,
+                // an SGN run from a GEO checkpoint: warm start (SPEC A20); the strict error if not
+                Err(e) if mcfg.sgn.use_aug || mcfg.sgn.use_hse || mcfg.sgn.use_hotr => {
+                    let m = GeoTransformer::warm_start_from_geo(mcfg, p, &device).map_err(|_| e)?;
+                    eprintln!("{}: GEO-mode weights; SGN modules warm-started (SPEC A20)", p.display());
+                    m
+                }
+                Err(e) => return Err(e.into()),
+            },
             None => GeoTransformer::new(mcfg, &device),
         };
         (model, adam(cfg), 0)
@@ -544,7 +567,7 @@ pub fn train_with<D: PairSource + ?Sized>(
             match p.pyramid {
                 Ok(pyr) => {
                     skipped = 0;
-                    let (m, c, f) =
+                    let (m, c, f, pir) =
                         train_step(model, &mut optim, mcfg, &p.sample, &pyr, lr, p.seed, &cfg.circle, &device);
                     model = m;
                     let entry = StepLog {
@@ -554,6 +577,7 @@ pub fn train_with<D: PairSource + ?Sized>(
                         loss: c + f,
                         c_loss: c,
                         f_loss: f,
+                        pir,
                         lr,
                         it_per_s: 1.0 / t.elapsed().as_secs_f64(),
                     };
