@@ -167,10 +167,11 @@ impl GeoTransformer {
         let mut tr = geo.transformer;
         let extra = cfg.geotransformer.input_dim - geo_cfg.geotransformer.input_dim;
         if extra > 0 {
-            let w = tr.in_proj.weight.val(); // (in, out)
-            let [_, out] = w.dims();
-            let pad = Tensor::<2>::zeros([extra, out], device);
-            tr.in_proj.weight = burn::module::Param::from_tensor(Tensor::cat(vec![w, pad], 0));
+            // rebuilt from host values: a parameter must be a leaf of the autodiff graph
+            let [rows, out] = tr.in_proj.weight.dims(); // (in, out)
+            let mut w = to_vec(tr.in_proj.weight.val());
+            w.resize((rows + extra) * out, 0.0);
+            tr.in_proj.weight = burn::module::Param::from_tensor(float_tensor(w, [rows + extra, out], device));
         }
         m.transformer = tr;
         if cfg.sgn.use_hotr {

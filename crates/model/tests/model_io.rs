@@ -115,4 +115,12 @@ fn sgn_warm_start_from_geo_equals_geo() {
     let worst = x.iter().zip(&y).filter(|(p, _)| **p > -1e11).map(|(p, q)| (p - q).abs()).fold(0f32, f32::max);
     eprintln!("warm-started SGN vs GEO: max |Δ matching score| {worst:.2e}");
     assert!(worst < 1e-4, "{worst}");
+    // on an autodiff device the parameters are graph leaves (a training run starts from it)
+    let ad = Device::flex().autodiff();
+    let sgn_ad = GeoTransformer::warm_start_from_geo(&scfg, &w, &ad).unwrap();
+    let out = sgn_ad.forward(&scfg, &pyr, &ad);
+    let [nb, k1, _] = out.matching_scores.dims();
+    let loss = out.matching_scores.slice([0..nb, 0..k1 - 1, 0..k1 - 1]).clamp_min(-50.0).sum();
+    let grads = loss.backward();
+    assert!(sgn_ad.transformer.in_proj.weight.val().grad(&grads).is_some());
 }
