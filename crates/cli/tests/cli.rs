@@ -668,3 +668,50 @@ fn train_on_self_pairs_of_a_real_scan() {
     let log = std::fs::read_to_string(dir.join("log.jsonl")).unwrap();
     assert!(log.lines().all(|l| l.contains("\"pair\":\"self_3dm_kitchen_6to5_")), "{log}");
 }
+
+/// `sgnet downsample`: one centroid per voxel, written as PLY; bad arguments are usage errors
+/// and write nothing.
+#[test]
+fn downsample_writes_the_voxel_grid() {
+    let dir = std::env::temp_dir().join(format!("sgnet-down-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    // 4 × 4 × 1 points 1 cm apart → 2 × 2 voxels of 2 cm
+    let mut txt = String::new();
+    for i in 0..4 {
+        for j in 0..4 {
+            txt += &format!("{} {} 0.005\n", 0.005 + 0.01 * i as f64, 0.005 + 0.01 * j as f64);
+        }
+    }
+    let src = dir.join("grid.xyz");
+    std::fs::write(&src, txt).unwrap();
+    let out = dir.join("down.ply");
+    let (code, stdout, err) = sgnet(&["downsample", src.to_str().unwrap(), out.to_str().unwrap(), "--voxel", "0.02"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(stdout.contains("16 → 4 points"), "{stdout}");
+    let pts = sgnet_io::read_point_cloud(&out).unwrap().points;
+    assert_eq!(pts.len(), 4);
+    assert!(pts
+        .iter()
+        .all(|p| ((p[0] - 0.01).abs() < 1e-6 || (p[0] - 0.03).abs() < 1e-6) && (p[2] - 0.005).abs() < 1e-6));
+    // --scale multiplies first: at ×2 the same voxel sees 1 point per 2 cm cell → 16
+    let (code, stdout, _) =
+        sgnet(&["downsample", src.to_str().unwrap(), out.to_str().unwrap(), "--voxel", "0.02", "--scale", "2"]);
+    assert_eq!(code, 0);
+    assert!(stdout.contains("16 → 16 points"), "{stdout}");
+    let bad = dir.join("bad.ply");
+    let (code, _, err) = sgnet(&["downsample", src.to_str().unwrap(), bad.to_str().unwrap(), "--voxel", "0"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("positive") && !bad.exists(), "{err}");
+}
+
+/// `--overlap` takes MIN,MAX within [0, 1].
+#[test]
+fn train_rejects_a_bad_overlap_range() {
+    for bad in ["0.5,0.2", "0.5", "-0.1,0.5", "0.2,1.5"] {
+        let arg = format!("--overlap={bad}");
+        let (code, _, err) = sgnet(&["train", "--config", "small", "--synth", "indoor", &arg, "--max-iters", "0"]);
+        assert_eq!(code, 2, "{bad}: {err}");
+        assert!(err.contains("--overlap"), "{bad}: {err}");
+    }
+}

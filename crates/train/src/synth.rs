@@ -567,4 +567,22 @@ mod tests {
             assert!(at_gt > 0.3 && at_gt > 3.0 * at_id.max(0.01), "self-pair {i}: GT {at_gt} identity {at_id}");
         }
     }
+    #[test]
+    fn mixed_sources_alternate_and_self_pairs_read_cloud_files() {
+        use crate::trainer::PairSource;
+        let dir = std::env::temp_dir().join(format!("sgnet-scans-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut rng = Rng(8);
+        let s = synth_pair(SceneKind::Indoor, &mut rng, 0.2, 0.9).unwrap();
+        sgnet_io::write_ply(dir.join("scan.ply"), &s.ref_points).unwrap();
+        std::fs::write(dir.join("notes.txt"), "not a cloud").unwrap();
+        let sp = SelfPairs::from_paths(std::slice::from_ref(&dir), 0.025, 3).unwrap();
+        assert_eq!(sp.scans.len(), 1, "only the cloud file is a scan");
+        let synth = SynthSource { kind: SceneKind::Indoor, seed: 2, epoch_len: 10, overlap: (0.2, 0.9) };
+        let mixed = Mixed { sources: vec![Box::new(synth), Box::new(sp)], epoch_len: 10 };
+        let names: Vec<String> = (0..4).map(|i| mixed.get(mixed.item_of_step(i)).unwrap().name).collect();
+        assert!(names[0].starts_with("synth") && names[2].starts_with("synth"), "{names:?}");
+        assert!(names[1].starts_with("self_scan_0") && names[3].starts_with("self_scan_1"), "{names:?}");
+        assert!(SelfPairs::from_paths(&[dir.join("missing")], 0.025, 3).is_err());
+    }
 }

@@ -525,12 +525,14 @@ pub fn train_with<D: PairSource + ?Sized>(
                 Ok(m) => m,
                 // an SGN run from a GEO checkpoint: warm start (SPEC A20); the strict error if not
                 Err(e) if mcfg.sgn.use_aug || mcfg.sgn.use_hse || mcfg.sgn.use_hotr => {
-                    let m = GeoTransformer::warm_start_from_geo(mcfg, p, &device).map_err(|w| {
-                        TrainError::Checkpoint {
+                    let m =
+                        GeoTransformer::warm_start_from_geo(mcfg, p, &device).map_err(|w| TrainError::Checkpoint {
                             path: p.to_path_buf(),
-                            msg: format!("not a {} checkpoint ({e}), nor GEO-mode weights to warm-start from ({w})", mcfg.name),
-                        }
-                    })?;
+                            msg: format!(
+                                "not a {} checkpoint ({e}), nor GEO-mode weights to warm-start from ({w})",
+                                mcfg.name
+                            ),
+                        })?;
                     eprintln!("{}: GEO-mode weights; SGN modules warm-started (SPEC A20)", p.display());
                     m
                 }
