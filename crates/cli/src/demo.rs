@@ -23,6 +23,9 @@ pub struct DemoArgs {
     /// Correspondence lines drawn (a random subset when there are more).
     #[arg(long, default_value_t = 150)]
     pub lines: usize,
+    /// `icp`: point-to-plane ICP after LGR.
+    #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
+    pub refine: String,
 }
 
 /// assets/demo of this checkout.
@@ -45,7 +48,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     let device = burn::prelude::Device::flex();
     let t = std::time::Instant::now();
     let model = GeoTransformer::load(&cfg, &weights, &device)?;
-    let opts = crate::eval_cmd::EvalOptions { scale: None, noise: 0.0, seed: 0 };
+    let opts = crate::eval_cmd::EvalOptions { scale: None, noise: 0.0, seed: 0, refine: a.refine == "icp" };
     let r =
         crate::eval_cmd::register_pair(&model, &cfg, &tgt, &src, &opts, &mut sgnet_train::trainer::Rng(0), &device)?;
     let time = t.elapsed().as_secs_f64();

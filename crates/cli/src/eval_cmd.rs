@@ -56,6 +56,9 @@ pub struct EvalArgs {
     /// Seed of the noise.
     #[arg(long, default_value_t = 7351)]
     pub seed: u64,
+    /// `icp`: point-to-plane ICP after LGR, as `register --refine icp`.
+    #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
+    pub refine: String,
 }
 
 /// What a pair shows, from its SOURCE.md ("Kind: indoor|outdoor|object").
@@ -136,6 +139,8 @@ pub struct EvalOptions {
     pub scale: Option<f64>,
     pub noise: f64,
     pub seed: u64,
+    /// Point-to-plane ICP after LGR (`--refine icp`).
+    pub refine: bool,
 }
 
 /// Registers and scores each pairs folder; `model` None = the ground truth as the prediction.
@@ -232,7 +237,7 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     let cfg = ModelConfig::load(&a.config)?;
     let device = burn::prelude::Device::flex();
     let model = load_model(&a, &cfg, &device)?;
-    let opts = EvalOptions { scale: parse_scale(&a)?, noise: 0.0, seed: a.seed };
+    let opts = EvalOptions { scale: parse_scale(&a)?, noise: 0.0, seed: a.seed, refine: a.refine == "icp" };
     if a.ablation {
         return crate::ablation::run(&a, &cfg, model, &opts, &device);
     }
@@ -412,6 +417,14 @@ pub fn register_pair(
     let t_in = sgnet::prepare_cloud(&t_sc, v0);
     let mut r = sgnet::register(m, cfg, &t_in, &s_in, device)?;
     r.transform.translation /= scale;
+    if opts.refine {
+        // on the noisy clouds in the caller's units, as a user's refinement would see them
+        let inv = 1.0 / scale;
+        let (s_u, t_u) = (sgnet::pipeline::scale_points(&s_sc, inv), sgnet::pipeline::scale_points(&t_sc, inv));
+        if let Err(e) = sgnet::pipeline::refine_icp(&mut r, &s_u, &t_u, v0, scale) {
+            eprintln!("warning: ICP refinement skipped: {e}");
+        }
+    }
     let inv = 1.0 / scale as f32;
     for p in r.ref_corr_points.iter_mut().chain(r.src_corr_points.iter_mut()) {
         for v in p.iter_mut() {
@@ -429,7 +442,7 @@ fn register_sample(
     a: &EvalArgs,
     device: &burn::prelude::Device,
 ) -> Result<sgnet::Registration, CliError> {
-    let opts = EvalOptions { scale: parse_scale(a)?, noise: 0.0, seed: a.seed };
+    let opts = EvalOptions { scale: parse_scale(a)?, noise: 0.0, seed: a.seed, refine: a.refine == "icp" };
     register_pair(m, cfg, &sample.ref_points, &sample.src_points, &opts, &mut sgnet_train::trainer::Rng(0), device)
 }
 

@@ -195,3 +195,19 @@ pub fn register(
         timings: Timings { preprocess, network: out.times.clone(), lgr: lgr_s, total: t_all.elapsed().as_secs_f64() },
     })
 }
+
+/// `--refine icp`: point-to-plane ICP from the network's pose on the caller's clouds, with
+/// correspondences within 2 input voxels (in the caller's units: `v0 / scale`). The transform is
+/// replaced on success; an ICP failure leaves it and is returned as the error.
+pub fn refine_icp(
+    r: &mut Registration,
+    src: &[[f32; 3]],
+    tgt: &[[f32; 3]],
+    v0: f64,
+    scale: f64,
+) -> Result<sgnet_reg::IcpResult, sgnet_reg::IcpError> {
+    let icfg = sgnet_reg::IcpConfig { max_correspondence_distance: (2.0 * v0 / scale) as f32, ..Default::default() };
+    let res = sgnet_reg::icp_point_to_plane(src, tgt, &r.transform, &icfg)?;
+    r.transform = res.transform;
+    Ok(res)
+}

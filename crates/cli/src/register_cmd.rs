@@ -98,12 +98,8 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     r.transform.translation /= scale;
     let mut refined = None;
     if a.refine == "icp" {
-        // correspondences within 2 input voxels, in the caller's units
-        let icfg =
-            sgnet_reg::IcpConfig { max_correspondence_distance: (2.0 * v0 / scale) as f32, ..Default::default() };
-        match sgnet_reg::icp_point_to_plane(&src.points, &tgt.points, &r.transform, &icfg) {
+        match sgnet::pipeline::refine_icp(&mut r, &src.points, &tgt.points, v0, scale) {
             Ok(res) => {
-                r.transform = res.transform;
                 refined = Some(
                     serde_json::json!({ "fitness": res.fitness, "inlier_rmse": res.inlier_rmse, "iterations": res.iterations, "converged": res.converged }),
                 );

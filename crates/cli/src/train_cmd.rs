@@ -172,7 +172,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
             let device = burn::prelude::Device::flex();
             let m = sgnet_model::geotr::GeoTransformer::load(&vcfg, weights, &device).map_err(|e| e.to_string())?;
             let hidden = indicatif::ProgressBar::hidden();
-            let opts = EvalOptions { scale: None, noise: 0.0, seed: 0 };
+            let opts = EvalOptions { scale: None, noise: 0.0, seed: 0, refine: false };
             let (res, _) =
                 evaluate_pairs(Some(&m), &vcfg, &val_dirs, &opts, &device, &hidden).map_err(|e| e.to_string())?;
             let sm = summarize(&res);

@@ -715,3 +715,31 @@ fn train_rejects_a_bad_overlap_range() {
         assert!(err.contains("--overlap"), "{bad}: {err}");
     }
 }
+
+/// `eval --refine icp` runs ICP after LGR on every pair (the pose changes; the run reports).
+#[test]
+fn eval_with_icp_refinement() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let w = s.join("ref/small/small_model.safetensors");
+    let pair = s.join("data/pairs/3dm_kitchen_6to5");
+    let run = |refine: &str| {
+        let (code, out, err) = sgnet(&[
+            "eval",
+            "--pairs",
+            pair.to_str().unwrap(),
+            "--weights",
+            w.to_str().unwrap(),
+            "--config",
+            "small",
+            "--refine",
+            refine,
+            "--json",
+        ]);
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        v["pairs"][0]["rre_deg"].as_f64().unwrap()
+    };
+    let (plain, icp) = (run("none"), run("icp"));
+    eprintln!("RRE without refinement {plain:.3}°, with ICP {icp:.3}°");
+    assert!((plain - icp).abs() > 1e-6, "ICP did not change the pose");
+}
