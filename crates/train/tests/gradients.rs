@@ -159,3 +159,85 @@ fn host_sinkhorn_gradients_equal_the_graph() {
     }
     eprintln!("{} parameters, worst relative gradient difference {worst:.2e}", h.len());
 }
+
+/// Finite differences along the analytic gradient, for parameters of every stage. The circle
+/// loss treats its weights as constants (detached, as the reference): with optimum = margin
+/// (0.1 / 1.4) each term is ls·(d − m)·(d − m)·s, whose true derivative is twice the
+/// detached-weight one, so (L(θ + εĝ) − L(θ − εĝ)) / 2ε must be 2‖g‖ exactly — any wrong backward
+/// on the way (attention, KPConv, normalisation) would break the ratio.
+#[test]
+fn coarse_gradient_matches_finite_differences() {
+    use burn::module::Param;
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let pair = load_pair(&s.join("data/pairs/3dm_kitchen_6to5")).unwrap();
+    let mcfg = ModelConfig::load("small").unwrap();
+    let device = Device::flex().autodiff();
+    device.seed(5);
+    let model = GeoTransformer::new(&mcfg, &device);
+    let pyr = collate(&mcfg, &pair).unwrap();
+    let loss_of = |m: &GeoTransformer| {
+        let out = m.forward_train(&mcfg, &pyr, &pair.transform, 1, &device);
+        training_losses(&out, &mcfg, &pair.transform, &CircleLossConfig::default(), &device).0
+    };
+    let loss = loss_of(&model);
+    let grads = loss.backward();
+    fn check<const D: usize>(
+        name: &str,
+        model: &GeoTransformer,
+        grads: &burn::tensor::Gradients,
+        get: fn(&mut GeoTransformer) -> &mut Param<Tensor<D>>,
+        loss_of: &dyn Fn(&GeoTransformer) -> Tensor<1>,
+    ) -> f64 {
+        let mut m = model.clone();
+        let p = get(&mut m).val();
+        let g = p.grad(grads).expect("gradient");
+        let gv = to_vec(g.clone());
+        let norm = gv.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+        let eps = 1e-3;
+        let dims = p.dims();
+        let base = to_vec(p.clone());
+        let shifted = |sign: f64| {
+            let mut m2 = model.clone();
+            let v: Vec<f32> =
+                base.iter().zip(&gv).map(|(b, g)| (*b as f64 + sign * eps * *g as f64 / norm) as f32).collect();
+            let t = Tensor::<D>::from_data(TensorData::new(v, dims), &p.device());
+            *get(&mut m2) = Param::from_tensor(t);
+            to_vec(loss_of(&m2))[0] as f64
+        };
+        let fd = (shifted(1.0) - shifted(-1.0)) / (2.0 * eps);
+        let rel = (fd - 2.0 * norm).abs() / (2.0 * norm).max(1e-12);
+        eprintln!("{name}: ‖g‖ {norm:.4e}, finite difference {fd:.4e}, relative error {rel:.3}");
+        rel
+    }
+    let lo: &dyn Fn(&GeoTransformer) -> Tensor<1> = &loss_of;
+    let errs = [
+        check("transformer.in_proj", &model, &grads, |m| &mut m.transformer.in_proj.weight, lo),
+        check("transformer.out_proj", &model, &grads, |m| &mut m.transformer.out_proj.weight, lo),
+        check(
+            "layer0.proj_q",
+            &model,
+            &grads,
+            |m| &mut m.transformer.transformer.layers[0].attention.attention.proj_q.weight,
+            lo,
+        ),
+        check(
+            "layer0.proj_p",
+            &model,
+            &grads,
+            |m| &mut m.transformer.transformer.layers[0].attention.attention.proj_p.as_mut().unwrap().weight,
+            lo,
+        ),
+        check(
+            "layer1.proj_k",
+            &model,
+            &grads,
+            |m| &mut m.transformer.transformer.layers[1].attention.attention.proj_k.weight,
+            lo,
+        ),
+        check("encoder4_3.kpconv", &model, &grads, |m| &mut m.backbone.encoder4_3.kpconv.weights, lo),
+        check("encoder2_1.kpconv", &model, &grads, |m| &mut m.backbone.encoder2_1.kpconv.weights, lo),
+        check("encoder1_1.kpconv", &model, &grads, |m| &mut m.backbone.encoder1_1.kpconv.weights, lo),
+    ];
+    // proj_p sits behind the k = 3 max of the angle embedding (piecewise): a few % off
+    assert!(errs.iter().all(|e| *e < 0.1), "{errs:?}");
+}
