@@ -29,6 +29,9 @@ pub struct TrainArgs {
     /// alternate between the two.
     #[arg(long, num_args = 1.., conflicts_with = "data")]
     pub self_pairs: Vec<PathBuf>,
+    /// Largest rotation (degrees) between the two crops of a self-pair (180: any orientation).
+    #[arg(long, default_value_t = 180.0)]
+    pub self_rotation: f64,
     /// Pairs folders for the validation RR after each epoch (best.bpk keeps the best).
     #[arg(long, num_args = 1..)]
     pub val: Vec<PathBuf>,
@@ -51,6 +54,10 @@ pub struct TrainArgs {
     /// auto (outdoor for configs with v₀ ≥ 0.1 m), indoor (SPEC §1.1), outdoor (§1.2) or none.
     #[arg(long, default_value = "auto", value_parser = ["auto", "indoor", "outdoor", "none"])]
     pub augment: String,
+    /// Largest augmentation rotation in degrees (180: any orientation, as GeoTransformer). Lower
+    /// values are a curriculum: small models learn rotation-variant KPConv features far faster.
+    #[arg(long, default_value_t = 180.0)]
+    pub augment_rotation: f64,
     /// Same as --augment none.
     #[arg(long)]
     pub no_augment: bool,
@@ -86,6 +93,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
     } else {
         let mut sp = SelfPairs::from_paths(&a.self_pairs, cfg.backbone.init_voxel_size as f32, a.seed)?;
         sp.epoch_len = a.epoch_len.max(1);
+        sp.max_angle = a.self_rotation.clamp(0.0, 180.0).to_radians();
         eprintln!("self-pairs from {} scans", sp.scans.len());
         Some(Box::new(sp) as Box<dyn PairSource>)
     };
@@ -124,7 +132,8 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         (_, "indoor") => Augment::indoor(),
         (_, "outdoor") => Augment::outdoor(),
         _ => Augment::for_config(&cfg),
-    };
+    }
+    .with_rotation(a.augment_rotation.clamp(0.0, 180.0).to_radians());
     let tcfg = TrainConfig {
         lr: a.lr,
         decay_every_epochs: a.decay_every,

@@ -389,6 +389,8 @@ pub struct SelfPairs {
     pub seed: u64,
     /// Steps per epoch (the schedule); every step cuts a new pair.
     pub epoch_len: usize,
+    /// Largest rotation of the moved crop (radians; π: any orientation).
+    pub max_angle: f64,
 }
 
 impl SelfPairs {
@@ -399,7 +401,7 @@ impl SelfPairs {
             .into_iter()
             .flat_map(|p| [(format!("{}_ref", p.name), p.ref_points), (format!("{}_src", p.name), p.src_points)])
             .collect();
-        Ok(SelfPairs { epoch_len: scans.len(), scans, seed })
+        Ok(SelfPairs { epoch_len: scans.len(), scans, seed, max_angle: std::f64::consts::PI })
     }
 
     /// Scans from paths: a pairs-folder tree (both clouds of each pair), a folder of cloud files
@@ -442,7 +444,7 @@ impl SelfPairs {
         if scans.is_empty() {
             return Err(crate::trainer::TrainError::NoData(paths.first().cloned().unwrap_or_default()));
         }
-        Ok(SelfPairs { epoch_len: scans.len(), scans, seed })
+        Ok(SelfPairs { epoch_len: scans.len(), scans, seed, max_angle: std::f64::consts::PI })
     }
 
     /// The self-pair of step `i`.
@@ -464,7 +466,7 @@ impl SelfPairs {
         };
         let ref_points = crop(&c_a, &mut rng);
         let src_world = crop(&c_b, &mut rng);
-        let angle = rng.uniform() * std::f64::consts::PI;
+        let angle = rng.uniform() * self.max_angle;
         let motion = Rigid::new(
             *Rotation3::from_axis_angle(&Unit::new_normalize(random_unit(&mut rng)), angle).matrix(),
             random_unit(&mut rng) * radius * rng.uniform(),
@@ -554,7 +556,12 @@ mod tests {
     fn self_pairs_overlap_at_their_ground_truth() {
         let mut rng = Rng(4);
         let s = synth_pair(SceneKind::Indoor, &mut rng, 0.2, 0.9).unwrap();
-        let sp = SelfPairs { scans: vec![("scan".into(), s.ref_points)], seed: 1, epoch_len: 1 };
+        let sp = SelfPairs {
+            scans: vec![("scan".into(), s.ref_points)],
+            seed: 1,
+            epoch_len: 1,
+            max_angle: std::f64::consts::PI,
+        };
         for i in 0..4 {
             let p = sp.pair(i);
             let at_gt = overlap(&p.src_points, &p.ref_points, &p.transform, 0.05);

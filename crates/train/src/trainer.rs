@@ -115,21 +115,25 @@ pub enum Augment {
     /// 3DMatch: Euler rotation, then uniform noise ±noise/2 per coordinate.
     Indoor {
         noise: f64,
+        /// Largest rotation in radians; ≥ π is the reference's Euler sampling (any orientation),
+        /// less a random axis with an angle in [0, max] (a curriculum for small models).
+        rotation: f64,
     },
     /// KITTI: noise first, rotation, scale s ~ U[lo, hi] of both clouds, shifts U[−shift, shift]³.
     Outdoor {
         noise: f64,
         scale: (f64, f64),
         shift: f64,
+        rotation: f64,
     },
 }
 
 impl Augment {
     pub fn indoor() -> Self {
-        Augment::Indoor { noise: 0.005 }
+        Augment::Indoor { noise: 0.005, rotation: std::f64::consts::PI }
     }
     pub fn outdoor() -> Self {
-        Augment::Outdoor { noise: 0.01, scale: (0.8, 1.2), shift: 2.0 }
+        Augment::Outdoor { noise: 0.01, scale: (0.8, 1.2), shift: 2.0, rotation: std::f64::consts::PI }
     }
     /// The dataset's rule for a model configuration: outdoor for LiDAR-scale inputs (v₀ ≥ 0.1 m).
     pub fn for_config(cfg: &ModelConfig) -> Self {
@@ -137,6 +141,14 @@ impl Augment {
             Self::outdoor()
         } else {
             Self::indoor()
+        }
+    }
+    /// The same augmentation with rotations up to `max` radians.
+    pub fn with_rotation(self, max: f64) -> Self {
+        match self {
+            Augment::None => Augment::None,
+            Augment::Indoor { noise, .. } => Augment::Indoor { noise, rotation: max },
+            Augment::Outdoor { noise, scale, shift, .. } => Augment::Outdoor { noise, scale, shift, rotation: max },
         }
     }
 }
@@ -151,12 +163,24 @@ fn jitter(pts: &mut [[f32; 3]], rng: &mut Rng, noise: f64) {
 
 /// Euler rotation A = Rx(c)·Ry(b)·Rz(a), angles in [0, 2π), applied to ref or src with probability
 /// ½ each, pose updated (SPEC §1.1).
-fn rotate(out: &mut Sample, rng: &mut Rng) {
+fn rotate(out: &mut Sample, rng: &mut Rng, max: f64) {
     let tau = std::f64::consts::TAU;
-    let (a, b, c) = (rng.uniform() * tau, rng.uniform() * tau, rng.uniform() * tau);
     let r =
         |axis: Vector3<f64>, ang: f64| *Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), ang).matrix();
-    let rot: Matrix3<f64> = r(Vector3::x(), c) * r(Vector3::y(), b) * r(Vector3::z(), a);
+    let rot: Matrix3<f64> = if max >= std::f64::consts::PI {
+        let (a, b, c) = (rng.uniform() * tau, rng.uniform() * tau, rng.uniform() * tau);
+        r(Vector3::x(), c) * r(Vector3::y(), b) * r(Vector3::z(), a)
+    } else {
+        // a uniform axis (normalised Gaussian) and an angle in [0, max]
+        let mut g = || (-2.0 * rng.uniform().max(1e-300).ln()).sqrt() * (tau * rng.uniform()).cos();
+        let axis = Vector3::new(g(), g(), g());
+        let angle = rng.uniform() * max;
+        if axis.norm() < 1e-9 {
+            Matrix3::identity()
+        } else {
+            r(axis, angle)
+        }
+    };
     let rot_t = Rigid::new(rot, Vector3::zeros());
     if rng.uniform() > 0.5 {
         out.ref_points = rot_t.apply_all(&out.ref_points);
@@ -172,15 +196,15 @@ pub fn augment(s: &Sample, rng: &mut Rng, aug: Augment) -> Sample {
     let mut out = s.clone();
     match aug {
         Augment::None => {}
-        Augment::Indoor { noise } => {
-            rotate(&mut out, rng);
+        Augment::Indoor { noise, rotation } => {
+            rotate(&mut out, rng, rotation);
             jitter(&mut out.ref_points, rng, noise);
             jitter(&mut out.src_points, rng, noise);
         }
-        Augment::Outdoor { noise, scale, shift } => {
+        Augment::Outdoor { noise, scale, shift, rotation } => {
             jitter(&mut out.ref_points, rng, noise);
             jitter(&mut out.src_points, rng, noise);
-            rotate(&mut out, rng);
+            rotate(&mut out, rng, rotation);
             let k = scale.0 + (scale.1 - scale.0) * rng.uniform();
             let mut shift3 = || Vector3::from_fn(|_, _| (rng.uniform() * 2.0 - 1.0) * shift);
             let (a_ref, a_src) = (shift3(), shift3());
@@ -652,6 +676,7 @@ mod tests {
         for (aug, tol) in [
             (Augment::None, 1e-5),
             (Augment::indoor(), 0.005 * 3f64.sqrt()),
+            (Augment::indoor().with_rotation(0.5), 0.005 * 3f64.sqrt()),
             (Augment::outdoor(), 1.2 * 0.01 * 3f64.sqrt()),
         ] {
             for k in 0..8 {
@@ -665,6 +690,15 @@ mod tests {
                 assert!(err <= tol + 1e-4, "{aug:?}: {err}");
                 if aug != Augment::None {
                     assert!(a.ref_points != s.ref_points || a.src_points != s.src_points);
+                }
+                if let Augment::Indoor { rotation, .. } = aug {
+                    // the applied rotation: T'·T⁻¹ on one side or T⁻¹·T' on the other
+                    let d1 = a.transform.rotation * t.rotation.transpose();
+                    let d2 = t.rotation.transpose() * a.transform.rotation;
+                    let ang = |m: Matrix3<f64>| ((m.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos();
+                    if rotation < 3.0 {
+                        assert!(ang(d1).min(ang(d2)) <= rotation + 1e-6, "{aug:?}: {}", ang(d1).min(ang(d2)));
+                    }
                 }
             }
         }
