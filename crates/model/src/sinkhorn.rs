@@ -96,9 +96,9 @@ pub fn log_sinkhorn_graph(
     }
 }
 
-/// Log-domain Sinkhorn of one batch on the host, in f32 with the graph path's operation order
-/// (the exponential and the sums are vectorised, so results agree with the graph to ~1e-6, not
-/// bit for bit).
+/// The Sinkhorn of one batch on the host: the scaling-domain iteration in f64 (same updates as the
+/// log domain; agrees with the graph to ~1e-6), falling back to the f32 log-domain iteration in
+/// the graph's operation order where the scalings would leave the f64 range.
 #[allow(clippy::too_many_arguments)]
 pub fn log_sinkhorn_host(
     scores: &[f32],

@@ -31,7 +31,16 @@ impl ModuleVisitor for Norms<'_> {
     }
 }
 
-fn grad_norms(which: &str) -> Option<Vec<(String, f64)>> {
+/// The small model (seeded) on the demo pair's pyramid, on an autodiff device.
+struct Setup {
+    pair: sgnet_train::trainer::Sample,
+    mcfg: ModelConfig,
+    device: Device,
+    model: GeoTransformer,
+    pyr: sgnet_geom::Pyramid,
+}
+
+fn setup() -> Option<Setup> {
     let s = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR"))?;
     let pair = load_pair(&s.join("data/pairs/3dm_kitchen_6to5")).unwrap();
     let mcfg = ModelConfig::load("small").unwrap();
@@ -39,6 +48,11 @@ fn grad_norms(which: &str) -> Option<Vec<(String, f64)>> {
     device.seed(5);
     let model = GeoTransformer::new(&mcfg, &device);
     let pyr = collate(&mcfg, &pair).unwrap();
+    Some(Setup { pair, mcfg, device, model, pyr })
+}
+
+fn grad_norms(which: &str) -> Option<Vec<(String, f64)>> {
+    let Setup { pair, mcfg, device, model, pyr } = setup()?;
     let out = model.forward_train(&mcfg, &pyr, &pair.transform, 1, &device);
     let (c, f) = training_losses(&out, &mcfg, &pair.transform, &CircleLossConfig::default(), &device);
     let loss = if which == "coarse" { c } else { f };
@@ -94,13 +108,7 @@ fn fine_grads(host: bool) -> Option<Vec<(String, Vec<f32>)>> {
             }
         }
     }
-    let s = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR"))?;
-    let pair = load_pair(&s.join("data/pairs/3dm_kitchen_6to5")).unwrap();
-    let mcfg = ModelConfig::load("small").unwrap();
-    let device = Device::flex().autodiff();
-    device.seed(5);
-    let model = GeoTransformer::new(&mcfg, &device);
-    let pyr = collate(&mcfg, &pair).unwrap();
+    let Setup { pair, mcfg, device, model, pyr } = setup()?;
     let out = model.forward_train(&mcfg, &pyr, &pair.transform, 1, &device);
     let fine = out.fine_inputs.as_ref().expect("training form keeps the Sinkhorn inputs");
     let radius = mcfg.matching.ground_truth_matching_radius as f32;
@@ -168,13 +176,7 @@ fn host_sinkhorn_gradients_equal_the_graph() {
 #[test]
 fn coarse_gradient_matches_finite_differences() {
     use burn::module::Param;
-    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
-    let pair = load_pair(&s.join("data/pairs/3dm_kitchen_6to5")).unwrap();
-    let mcfg = ModelConfig::load("small").unwrap();
-    let device = Device::flex().autodiff();
-    device.seed(5);
-    let model = GeoTransformer::new(&mcfg, &device);
-    let pyr = collate(&mcfg, &pair).unwrap();
+    let Some(Setup { pair, mcfg, device, model, pyr }) = setup() else { return };
     let loss_of = |m: &GeoTransformer| {
         let out = m.forward_train(&mcfg, &pyr, &pair.transform, 1, &device);
         training_losses(&out, &mcfg, &pair.transform, &CircleLossConfig::default(), &device).0
