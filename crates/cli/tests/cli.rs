@@ -172,9 +172,16 @@ fn register_errors_are_clear() {
     let pair = s.join("data/pairs/3dm_kitchen_6to0_geotr");
     let (src, tgt) = (pair.join("src.npy"), pair.join("ref.npy"));
     let (src, tgt) = (src.to_str().unwrap(), tgt.to_str().unwrap());
-    let (code, _, err) = sgnet(&["register", src, tgt]);
-    assert_eq!(code, 2, "{err}");
-    assert!(err.contains("--weights"), "{err}");
+    // without --weights: the bundled weights, or a usage error naming --weights
+    let (code, out, err) = sgnet(&["register", src, tgt, "--json"]);
+    if std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors").exists() {
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        assert!(v["transform"].is_array(), "{out}");
+    } else {
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains("--weights"), "{err}");
+    }
     // small weights into the full-size 3DMatch model: every misfit is listed
     let w = s.join("ref/small/small_model.pth.tar");
     let (code, _, err) = sgnet(&["register", src, tgt, "--weights", w.to_str().unwrap(), "--config", "3dmatch"]);
