@@ -522,37 +522,37 @@ struct ArgmaxKernel<'a> {
 }
 
 impl ArgmaxKernel<'_> {
-    fn run(&self, ij: usize, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
+    fn run(&self, ij: usize, look: &mut Vec<(u32, f32)>, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
                 // SAFETY: the feature was detected at run time.
-                return unsafe { self.run_avx512(ij, idx, wts) };
+                return unsafe { self.run_avx512(ij, look, idx, wts) };
             }
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the feature was detected at run time.
-                return unsafe { self.run_avx2(ij, idx, wts) };
+                return unsafe { self.run_avx2(ij, look, idx, wts) };
             }
         }
-        self.run_generic(ij, idx, wts)
+        self.run_generic(ij, look, idx, wts)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn run_avx512(&self, ij: usize, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
-        self.run_generic(ij, idx, wts)
+    fn run_avx512(&self, ij: usize, look: &mut Vec<(u32, f32)>, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
+        self.run_generic(ij, look, idx, wts)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn run_avx2(&self, ij: usize, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
-        self.run_generic(ij, idx, wts)
+    fn run_avx2(&self, ij: usize, look: &mut Vec<(u32, f32)>, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
+        self.run_generic(ij, look, idx, wts)
     }
 
     #[inline(always)]
-    fn run_generic(&self, ij: usize, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
+    fn run_generic(&self, ij: usize, look: &mut Vec<(u32, f32)>, idx: [&mut [i64]; 3], wts: [&mut [f32]; 3]) {
         let (kk, d, rows) = (self.kk, self.d, self.rows);
-        let mut look = vec![(0u32, 0f32); kk];
+        look.resize(kk, (0, 0.0));
         for (t, (out_i, out_w)) in idx.into_iter().zip(wts).enumerate() {
             for (s, l) in look.iter_mut().enumerate() {
                 *l = angle_lookup(self.angles[(ij * kk + s) * 3 + t], rows);
@@ -682,7 +682,9 @@ impl HighOrderTransformer {
                 .zip(i2.par_chunks_mut(d))
                 .zip(w0.par_chunks_mut(d).zip(w1.par_chunks_mut(d)).zip(w2.par_chunks_mut(d)))
                 .enumerate()
-                .for_each(|(ij, (((a, b), c), ((x, y), z)))| k.run(ij, [a, b, c], [x, y, z]));
+                .for_each_init(Vec::new, |look, (ij, (((a, b), c), ((x, y), z)))| {
+                    k.run(ij, look, [a, b, c], [x, y, z])
+                });
         }
         let g = (0..3)
             .map(|t| {

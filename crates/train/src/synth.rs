@@ -396,11 +396,7 @@ pub struct SelfPairs {
 impl SelfPairs {
     /// Every cloud of the pairs folders under `root` (both sides of each pair) becomes a scan.
     pub fn from_pairs(root: &std::path::Path, seed: u64) -> Result<Self, crate::trainer::TrainError> {
-        let pairs = crate::trainer::find_pairs(root)?;
-        let scans: Vec<(String, Vec<[f32; 3]>)> = pairs
-            .into_iter()
-            .flat_map(|p| [(format!("{}_ref", p.name), p.ref_points), (format!("{}_src", p.name), p.src_points)])
-            .collect();
+        let scans = scans_of(crate::trainer::find_pairs(root)?);
         Ok(SelfPairs { epoch_len: scans.len(), scans, seed, max_angle: std::f64::consts::PI })
     }
 
@@ -419,24 +415,28 @@ impl SelfPairs {
         for p in paths {
             if p.is_file() {
                 scans.push(read(p)?);
-            } else if crate::trainer::find_pairs(p).is_ok() {
-                let pairs = SelfPairs::from_pairs(p, seed)?;
-                scans.extend(pairs.scans);
-            } else {
-                let mut files: Vec<_> = std::fs::read_dir(p)
-                    .map_err(|source| sgnet_io::Error::Read { path: p.clone(), source })?
-                    .flatten()
-                    .map(|e| e.path())
-                    .filter(|f| {
-                        let ext = f.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
-                        f.is_file()
-                            && matches!(ext.as_deref(), Some("ply" | "pcd" | "npy" | "pth" | "bin" | "xyz" | "pts"))
-                    })
-                    .collect();
-                files.sort();
-                for f in files {
-                    scans.push(read(&f)?);
+                continue;
+            }
+            // pairs folders load once; a folder without any is read as cloud files
+            match crate::trainer::find_pairs(p) {
+                Ok(pairs) => scans.extend(scans_of(pairs)),
+                Err(crate::trainer::TrainError::NoData(_)) => {
+                    let mut files: Vec<_> = std::fs::read_dir(p)
+                        .map_err(|source| sgnet_io::Error::Read { path: p.clone(), source })?
+                        .flatten()
+                        .map(|e| e.path())
+                        .filter(|f| {
+                            let ext = f.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+                            f.is_file()
+                                && matches!(ext.as_deref(), Some("ply" | "pcd" | "npy" | "pth" | "bin" | "xyz" | "pts"))
+                        })
+                        .collect();
+                    files.sort();
+                    for f in files {
+                        scans.push(read(&f)?);
+                    }
                 }
+                Err(e) => return Err(e),
             }
         }
         // crops of fewer than a few hundred points carry no superpoint structure
@@ -496,6 +496,14 @@ impl crate::trainer::PairSource for SelfPairs {
     fn item_of_step(&self, iter: usize) -> usize {
         iter
     }
+}
+
+/// Both clouds of each pair as scans.
+fn scans_of(pairs: Vec<Sample>) -> Vec<(String, Vec<[f32; 3]>)> {
+    pairs
+        .into_iter()
+        .flat_map(|p| [(format!("{}_ref", p.name), p.ref_points), (format!("{}_src", p.name), p.src_points)])
+        .collect()
 }
 
 /// Several sources in turn: step n draws from source n mod k (its own step n div k), so each
