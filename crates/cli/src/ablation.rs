@@ -1,138 +1,53 @@
 //! `sgnet eval --ablation` (the AUG/HOTR/HSE rows of SGNet's ablation table, SPEC §12.9) and
 //! `sgnet eval --noise` (registration recall against Gaussian noise, with a PNG plot like the
-//! paper's noise figure).
+//! paper's noise figure): the rows come from `sgnet::evaluate`; this prints and plots them.
 
-use crate::eval_cmd::{evaluate_pairs, progress, summarize, EvalArgs, EvalOptions, Summary};
+use crate::eval_cmd::{Bar, EvalArgs};
 use crate::CliError;
-use burn::prelude::Device;
-use sgnet_model::config::ModelConfig;
-use sgnet_model::geotr::GeoTransformer;
-use std::path::PathBuf;
+use sgnet::evaluate::{ablation, noise_sweep, EvalOptions, Summary};
+use sgnet::{ModelConfig, Registrar};
 
-/// The rows of the ablation table: (name, use_aug, use_hotr, use_hse).
-pub const ROWS: [(&str, bool, bool, bool); 8] = [
-    ("geo", false, false, false),
-    ("aug", true, false, false),
-    ("hotr", false, true, false),
-    ("hse", false, false, true),
-    ("aug_hotr", true, true, false),
-    ("aug_hse", true, false, true),
-    ("hotr_hse", false, true, true),
-    ("sgnet", true, true, true),
-];
-
-/// Where a row's model comes from.
-enum RowModel {
-    /// Its own checkpoint in --ablation-weights.
-    File(PathBuf, GeoTransformer),
-    /// The main checkpoint with AUG and/or HOTR switched off at inference (no retraining).
-    Derived(GeoTransformer),
-    /// --oracle: no model.
-    Oracle,
-}
-
-fn row_file(dir: &std::path::Path, row: &str) -> Option<PathBuf> {
-    ["bpk", "safetensors", "pth.tar"].iter().map(|e| dir.join(format!("{row}.{e}"))).find(|p| p.exists())
-}
-
-pub fn run(
-    a: &EvalArgs,
-    cfg: &ModelConfig,
-    model: Option<GeoTransformer>,
-    opts: &EvalOptions,
-    device: &Device,
-) -> Result<(), CliError> {
-    let mut table: Vec<(&str, String, Option<Summary>)> = Vec::new();
-    for &(name, aug, hotr, hse) in &ROWS {
-        let mut rcfg = cfg.clone();
-        rcfg.sgn.use_aug = aug;
-        rcfg.sgn.use_hotr = hotr;
-        rcfg.sgn.use_hse = hse;
-        let row = if a.oracle {
-            Some(RowModel::Oracle)
-        } else if let Some(p) = a.ablation_weights.as_ref().and_then(|d| row_file(d, name)) {
-            if hse != cfg.sgn.use_hse {
-                // HSE changes the transformer's input width: the row's own config must say so
-                rcfg.geotransformer.input_dim = ModelConfig::load(&a.config)?.geotransformer.input_dim;
-            }
-            Some(RowModel::File(p.clone(), GeoTransformer::load(&rcfg, &p, device)?))
-        } else {
-            // derivable: HSE as in the checkpoint, AUG/HOTR only switched off
-            match &model {
-                Some(m) if hse == cfg.sgn.use_hse && (!aug || cfg.sgn.use_aug) && (!hotr || cfg.sgn.use_hotr) => {
-                    let mut d = m.clone();
-                    if !hotr {
-                        d.hotr = None;
-                        d.fusion = None;
-                    }
-                    Some(RowModel::Derived(d))
-                }
-                _ => None,
-            }
-        };
-        let (source, m) = match row {
-            None => {
-                eprintln!("ablation row {name}: no weights (put {name}.bpk in --ablation-weights); skipped");
-                table.push((name, "no weights".into(), None));
-                continue;
-            }
-            Some(RowModel::Oracle) => ("oracle".to_string(), None),
-            Some(RowModel::File(p, m)) => (p.display().to_string(), Some(m)),
-            Some(RowModel::Derived(m)) => ("--weights, switched off at inference".to_string(), Some(m)),
-        };
-        let bar = progress(a.pairs.len(), name);
-        let (results, _) = evaluate_pairs(m.as_ref(), &rcfg, &a.pairs, opts, device, &bar)?;
-        bar.finish_and_clear();
-        table.push((name, source, Some(summarize(&results))));
-    }
+pub fn run(a: &EvalArgs, cfg: &ModelConfig, reg: Option<&Registrar>, opts: &EvalOptions) -> Result<(), CliError> {
+    let table = ablation(cfg, reg, a.oracle, a.ablation_weights.as_deref(), &a.pairs, opts, &mut Bar::new())?;
     let tick = |b: bool| if b { "✓" } else { "" };
     let mut md = String::from(
         "| row | AUG | HOTR | HSE | RR (%) | RRE (°) | RTE (m) | weights |\n|---|---|---|---|---|---|---|---|\n",
     );
-    let mut json = Vec::new();
-    for ((name, source, sm), &(_, aug, hotr, hse)) in table.iter().zip(&ROWS) {
-        let (rr, rre, rte) =
-            sm.map(|s| (100.0 * s.registration_recall, s.rre_deg, s.rte_m)).unwrap_or((f64::NAN, f64::NAN, f64::NAN));
+    for r in &table {
+        if r.summary.is_none() {
+            eprintln!("ablation row {}: no weights (put {}.bpk in --ablation-weights); skipped", r.row, r.row);
+        }
+        let (rr, rre, rte) = r.summary.map(|s| (100.0 * s.registration_recall, s.rre_deg, s.rte_m)).unwrap_or((
+            f64::NAN,
+            f64::NAN,
+            f64::NAN,
+        ));
         md += &format!(
-            "| {name} | {} | {} | {} | {rr:.1} | {rre:.3} | {rte:.3} | {source} |\n",
-            tick(aug),
-            tick(hotr),
-            tick(hse)
-        );
-        json.push(
-            serde_json::json!({ "row": name, "aug": aug, "hotr": hotr, "hse": hse, "weights": source, "summary": sm }),
+            "| {} | {} | {} | {} | {rr:.1} | {rre:.3} | {rte:.3} | {} |\n",
+            r.row,
+            tick(r.aug),
+            tick(r.hotr),
+            tick(r.hse),
+            r.weights
         );
     }
     if let Some(p) = &a.markdown {
         sgnet_io::write_atomic(p, md.as_bytes())?;
     }
     if a.json {
-        println!("{}", serde_json::json!({ "ablation": json }));
+        println!("{}", serde_json::json!({ "ablation": table }));
     } else {
         print!("{md}");
     }
     Ok(())
 }
 
-pub fn noise(
-    a: &EvalArgs,
-    cfg: &ModelConfig,
-    model: Option<&GeoTransformer>,
-    levels: &[f64],
-    opts: &EvalOptions,
-    device: &Device,
-) -> Result<(), CliError> {
-    if let Some(bad) = levels.iter().find(|l| !l.is_finite() || **l < 0.0) {
-        return Err(CliError::Usage(format!("--noise {bad}: levels must be finite and ≥ 0")));
-    }
-    let mut rows = Vec::new();
-    for &sigma in levels {
-        let bar = progress(a.pairs.len(), &format!("σ={sigma}"));
-        let (results, _) = evaluate_pairs(model, cfg, &a.pairs, &EvalOptions { noise: sigma, ..*opts }, device, &bar)?;
-        bar.finish_and_clear();
-        rows.push((sigma, summarize(&results)));
-    }
-    plot_noise(&a.plot, &rows, &cfg.name)?;
+pub fn noise(a: &EvalArgs, reg: Option<&Registrar>, levels: &[f64], label: &str) -> Result<(), CliError> {
+    let rows = noise_sweep(reg, &a.pairs, levels, a.seed, &mut Bar::new()).map_err(|e| match e {
+        sgnet::Error::InvalidInput(m) => CliError::Usage(format!("--{m}")),
+        e => e.into(),
+    })?;
+    plot_noise(&a.plot, &rows, label)?;
     if a.json {
         let j: Vec<_> = rows.iter().map(|(s, sm)| serde_json::json!({ "sigma": s, "summary": sm })).collect();
         println!("{}", serde_json::json!({ "noise": j, "plot": a.plot }));

@@ -24,12 +24,7 @@ pub fn demo_pair() -> Pair {
 }
 
 pub fn load_pair(dir: &Path) -> Result<Pair, CliError> {
-    let pick = |names: &[&str]| names.iter().map(|n| dir.join(n)).find(|p| p.exists());
-    let r = pick(&["ref.npy", "tgt_xyz.ply"])
-        .ok_or_else(|| CliError::Usage(format!("{}: no ref.npy or tgt_xyz.ply", dir.display())))?;
-    let s = pick(&["src.npy", "src_xyz.ply"])
-        .ok_or_else(|| CliError::Usage(format!("{}: no src.npy or src_xyz.ply", dir.display())))?;
-    Ok((sgnet_io::read_point_cloud(r)?.points, sgnet_io::read_point_cloud(s)?.points))
+    Ok(sgnet::evaluate::load_pair(dir)?)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -114,11 +109,11 @@ pub fn network(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
     let model = sgnet_model::geotr::GeoTransformer::new(&cfg, &device);
     let (ref_, src) = demo_pair();
     let v0 = cfg.backbone.init_voxel_size;
-    let (ref_, src) = (sgnet::prepare_cloud(&ref_, v0), sgnet::prepare_cloud(&src, v0));
-    sgnet::register(&model, &cfg, &ref_, &src, &device)?; // warm-up
+    let (ref_, src) = (sgnet::pipeline::prepare_cloud(&ref_, v0), sgnet::pipeline::prepare_cloud(&src, v0));
+    sgnet::pipeline::register(&model, &cfg, &ref_, &src, &device)?; // warm-up
     let mut all = Vec::new();
     for _ in 0..runs.max(1) {
-        all.push(sgnet::register(&model, &cfg, &ref_, &src, &device)?.timings);
+        all.push(sgnet::pipeline::register(&model, &cfg, &ref_, &src, &device)?.timings);
     }
     let med = |f: fn(&sgnet::Timings) -> f64| median(all.iter().map(f).collect());
     let stages = [
@@ -177,7 +172,7 @@ pub fn calibrate(pairs: &[std::path::PathBuf], config: &str) -> Result<(), CliEr
     let mut data = Vec::new();
     for p in pairs {
         let (r, s) = load_pair(p)?;
-        data.push((sgnet::prepare_cloud(&r, v0), sgnet::prepare_cloud(&s, v0)));
+        data.push((sgnet::pipeline::prepare_cloud(&r, v0), sgnet::pipeline::prepare_cloud(&s, v0)));
     }
     let mut pc = cfg.pyramid();
     pc.neighbor_limits = vec![0; pc.num_stages];
@@ -199,14 +194,14 @@ pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError>
     let device = Device::flex();
     let (ref_, src) = demo_pair();
     let v0 = cfg.backbone.init_voxel_size;
-    let (ref_, src) = (sgnet::prepare_cloud(&ref_, v0), sgnet::prepare_cloud(&src, v0));
+    let (ref_, src) = (sgnet::pipeline::prepare_cloud(&ref_, v0), sgnet::pipeline::prepare_cloud(&src, v0));
     let time = |c: &sgnet_model::config::ModelConfig| -> Result<sgnet::Timings, CliError> {
         device.seed(7351);
         let model = sgnet_model::geotr::GeoTransformer::new(c, &device);
-        sgnet::register(&model, c, &ref_, &src, &device)?;
+        sgnet::pipeline::register(&model, c, &ref_, &src, &device)?;
         let mut all = Vec::new();
         for _ in 0..runs.max(1) {
-            all.push(sgnet::register(&model, c, &ref_, &src, &device)?);
+            all.push(sgnet::pipeline::register(&model, c, &ref_, &src, &device)?);
         }
         all.sort_by(|a, b| a.timings.total.total_cmp(&b.timings.total));
         Ok(all.swap_remove(all.len() / 2).timings)

@@ -3,10 +3,9 @@
 
 use crate::pictures::{draw_scene, Scene};
 use crate::CliError;
+use sgnet::Registrar;
 use sgnet_eval::{rre_deg, rte_m, THREEDMATCH_RMSE_THRESHOLD};
 use sgnet_geom::Rigid;
-use sgnet_model::config::ModelConfig;
-use sgnet_model::geotr::GeoTransformer;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -14,7 +13,7 @@ pub struct DemoArgs {
     /// Weights (default: the bundled ones, see `sgnet::bundled_weights`).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Configuration of the weights (default: the bundled model's).
+    /// Configuration of the weights (default: the checkpoint's own).
     #[arg(long)]
     pub config: Option<String>,
     /// Folder for before.png and after.png.
@@ -34,31 +33,33 @@ pub fn demo_dir() -> PathBuf {
 }
 
 pub fn run(a: DemoArgs) -> Result<(), CliError> {
-    let (weights, default_cfg) = match &a.weights {
-        Some(w) => (w.clone(), "3dmatch".to_string()),
-        None => sgnet::bundled_weights().ok_or(CliError::NotAvailable(
+    if a.weights.is_none() && sgnet::bundled_weights().is_none() {
+        return Err(CliError::NotAvailable(
             "bundled weights (assets/weights) are not in this checkout; pass --weights FILE",
-        ))?,
-    };
-    let cfg = ModelConfig::load(a.config.as_deref().unwrap_or(&default_cfg))?;
+        ));
+    }
     let dir = demo_dir();
     let tgt = sgnet_io::read_point_cloud(dir.join("ref.npy"))?.points;
     let src = sgnet_io::read_point_cloud(dir.join("src.npy"))?.points;
     let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?).orthonormalized();
-    let device = burn::prelude::Device::flex();
     let t = std::time::Instant::now();
-    let model = GeoTransformer::load(&cfg, &weights, &device)?;
-    let opts = crate::eval_cmd::EvalOptions { scale: None, noise: 0.0, seed: 0, refine: a.refine == "icp" };
-    let r =
-        crate::eval_cmd::register_pair(&model, &cfg, &tgt, &src, &opts, &mut sgnet_train::trainer::Rng(0), &device)?;
+    let mut b = Registrar::builder().refine(if a.refine == "icp" { sgnet::Refine::Icp } else { sgnet::Refine::None });
+    if let Some(w) = &a.weights {
+        b = b.weights(w);
+    }
+    if let Some(c) = &a.config {
+        b = b.config(c);
+    }
+    let reg = b.build()?;
+    let r = reg.register(&src, &tgt)?;
     let time = t.elapsed().as_secs_f64();
     let (rre, rte) = (rre_deg(&r.transform, &gt), rte_m(&r.transform, &gt));
     let rmse = sgnet_eval::point_rmse(&src, &r.transform, &gt);
     let ok = rmse < THREEDMATCH_RMSE_THRESHOLD;
     // correspondences: inlier when the GT maps the source point within 10 cm of its target point
-    let step = (r.ref_corr_points.len() / a.lines.max(1)).max(1);
+    let step = (r.tgt_corr_points.len() / a.lines.max(1)).max(1);
     let corr: Vec<([f32; 3], [f32; 3], bool)> = r
-        .ref_corr_points
+        .tgt_corr_points
         .iter()
         .zip(&r.src_corr_points)
         .step_by(step)
@@ -92,7 +93,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         },
     )?;
     println!("demo pair   {} (assets/demo, 3DMatch 7-scenes-redkitchen 6 → 0)", dir.join("SOURCE.md").display());
-    println!("weights     {} ({})", weights.display(), cfg.name);
+    println!("weights     {} ({})", reg.weights_path().display(), reg.config().name);
     println!(
         "RRE {rre:.3}°  RTE {:.3} m  RMSE {rmse:.3} m → {}",
         rte,
@@ -100,7 +101,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     );
     println!(
         "correspondences {} ({inliers}/{} drawn are inliers under the ground truth)",
-        r.ref_corr_points.len(),
+        r.tgt_corr_points.len(),
         corr.len()
     );
     println!("time        {time:.2} s (load + register)");

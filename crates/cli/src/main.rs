@@ -129,8 +129,9 @@ enum Command {
     Export {
         #[arg(long)]
         weights: PathBuf,
-        #[arg(long, default_value = "3dmatch")]
-        config: String,
+        /// Configuration (default: the checkpoint's own, or the built-in one it fits).
+        #[arg(long)]
+        config: Option<String>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -174,6 +175,8 @@ pub enum CliError {
     #[error(transparent)]
     Pipeline(#[from] sgnet::PipelineError),
     #[error(transparent)]
+    Lib(sgnet::Error),
+    #[error(transparent)]
     Config(#[from] sgnet_model::config::ConfigError),
     #[error(transparent)]
     Weights(#[from] sgnet_model::weights::WeightsError),
@@ -186,11 +189,26 @@ pub enum CliError {
     NotAvailable(&'static str),
 }
 
+impl From<sgnet::Error> for CliError {
+    /// The library's errors keep their own variants, so each prints once.
+    fn from(e: sgnet::Error) -> Self {
+        match e {
+            sgnet::Error::Io(e) => CliError::Io(e),
+            sgnet::Error::Pyramid(e) => CliError::Pyramid(e),
+            sgnet::Error::Pipeline(e) => CliError::Pipeline(e),
+            sgnet::Error::Config(e) => CliError::Config(e),
+            sgnet::Error::Weights(e) => CliError::Weights(e),
+            sgnet::Error::Train(e) => CliError::Train(e),
+            e => CliError::Lib(e),
+        }
+    }
+}
+
 impl CliError {
     fn exit_code(&self) -> u8 {
         match self {
             CliError::Usage(_) => 2,
-            CliError::NotAvailable(_) => 3,
+            CliError::NotAvailable(_) | CliError::Lib(sgnet::Error::NotAvailable(_)) => 3,
             _ => 1,
         }
     }
@@ -239,10 +257,10 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Train(args) => train_cmd::run(args),
         Command::Demo(args) => demo::run(args),
         Command::Export { weights, config, out } => {
-            let cfg = sgnet_model::config::ModelConfig::load(&config)?;
             let device = burn::prelude::Device::flex();
-            let m = sgnet_model::geotr::GeoTransformer::load(&cfg, &weights, &device)?;
-            m.save_safetensors(&cfg, &out)?;
+            let sgnet::LoadedModel { model, config: cfg, .. } =
+                sgnet::load_model(Some(&weights), config.as_deref(), &device)?;
+            model.save_safetensors(&cfg, &out)?;
             let mb = std::fs::metadata(&out).map(|m| m.len() as f64 / 1e6).unwrap_or(0.0);
             println!("{}: {} ({mb:.1} MB, official key names)", out.display(), cfg.name);
             Ok(())
@@ -255,10 +273,16 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            let mut said = e.to_string();
+            eprintln!("error: {said}");
             let mut src = std::error::Error::source(&e);
             while let Some(s) = src {
-                eprintln!("  caused by: {s}");
+                // a cause the message above already quotes is not said again
+                let text = s.to_string();
+                if !said.contains(&text) {
+                    eprintln!("  caused by: {text}");
+                    said = text;
+                }
                 src = s.source();
             }
             ExitCode::from(e.exit_code())

@@ -1,8 +1,8 @@
 //! `sgnet train` (SPEC §13): benchmark roots, pairs folders, on-the-fly synthetic pairs or
 //! self-pairs; progress bar; validation RR each epoch with the best checkpoint.
 
-use crate::eval_cmd::{evaluate_pairs, summarize, EvalOptions};
 use crate::CliError;
+use sgnet::evaluate::{evaluate_pairs, pair_dirs, summarize, EvalOptions};
 use sgnet_model::config::ModelConfig;
 use sgnet_train::synth::{Mixed, SceneKind, SelfPairs, SynthSource};
 use sgnet_train::trainer::{Augment, PairSource, TrainConfig, TrainHooks, Validation};
@@ -78,7 +78,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
     if a.overlap.len() != 2 || !(0.0..=1.0).contains(&a.overlap[0]) || !(a.overlap[0]..=1.0).contains(&a.overlap[1]) {
         return Err(CliError::Usage(format!("--overlap {:?}: need MIN,MAX with 0 ≤ MIN ≤ MAX ≤ 1", a.overlap)));
     }
-    let base = sgnet::device::device(&a.backend).map_err(CliError::Usage)?;
+    let base = sgnet::device::device(&a.backend)?;
     let synth = a.synth.as_ref().map(|kind| {
         let kind = if kind == "outdoor" { SceneKind::Outdoor } else { SceneKind::Indoor };
         Box::new(SynthSource {
@@ -180,10 +180,10 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         hooks.validate = Some(Box::new(move |weights: &std::path::Path| {
             let device = burn::prelude::Device::flex();
             let m = sgnet_model::geotr::GeoTransformer::load(&vcfg, weights, &device).map_err(|e| e.to_string())?;
-            let hidden = indicatif::ProgressBar::hidden();
-            let opts = EvalOptions { scale: None, noise: 0.0, seed: 0, refine: false };
+            let reg =
+                sgnet::Registrar::from_model(m, vcfg.clone(), device, Default::default()).map_err(|e| e.to_string())?;
             let (res, _) =
-                evaluate_pairs(Some(&m), &vcfg, &val_dirs, &opts, &device, &hidden).map_err(|e| e.to_string())?;
+                evaluate_pairs(Some(&reg), &val_dirs, &EvalOptions::default(), &mut ()).map_err(|e| e.to_string())?;
             let sm = summarize(&res);
             eprintln!("validation: RR {:.1}% over {} pairs", 100.0 * sm.registration_recall, sm.pairs);
             Ok(Validation {
@@ -212,19 +212,4 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         );
     }
     Ok(())
-}
-
-/// The pairs folders (holding gt.txt) at or below each root, sorted.
-pub fn pair_dirs(roots: &[PathBuf]) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let mut stack: Vec<PathBuf> = roots.to_vec();
-    while let Some(d) = stack.pop() {
-        if d.join("gt.txt").exists() {
-            out.push(d);
-        } else if let Ok(rd) = std::fs::read_dir(&d) {
-            stack.extend(rd.flatten().map(|e| e.path()).filter(|p| p.is_dir()));
-        }
-    }
-    out.sort();
-    out
 }

@@ -217,6 +217,11 @@ const BUILTIN: &[(&str, &str)] = &[
 ];
 
 impl ModelConfig {
+    /// The names of the built-in configurations (`configs/*.toml`).
+    pub fn builtin_names() -> impl Iterator<Item = &'static str> {
+        BUILTIN.iter().map(|(n, _)| *n)
+    }
+
     /// Parses TOML text; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let cfg: ModelConfig =

@@ -47,6 +47,8 @@ pub struct Registration {
     pub src_corr_points: Vec<[f32; 3]>,
     pub corr_scores: Vec<f32>,
     pub num_superpoint_correspondences: usize,
+    /// Superpoints per cloud: [ref, src].
+    pub superpoints: [usize; 2],
     /// Fraction of the dense correspondences that the final transform explains (0..1).
     pub confidence: f64,
     pub timings: Timings,
@@ -192,22 +194,23 @@ pub fn register(
         src_corr_points: lgr.src_corr_points,
         corr_scores: lgr.corr_scores,
         num_superpoint_correspondences: b,
+        superpoints: pyramid.lengths[s - 1],
         timings: Timings { preprocess, network: out.times.clone(), lgr: lgr_s, total: t_all.elapsed().as_secs_f64() },
     })
 }
 
-/// `--refine icp`: point-to-plane ICP from the network's pose on the caller's clouds, with
+/// Refinement by point-to-plane ICP from the network's pose on the caller's clouds, with
 /// correspondences within 2 input voxels (in the caller's units: `v0 / scale`). The transform is
 /// replaced on success; an ICP failure leaves it and is returned as the error.
 pub fn refine_icp(
-    r: &mut Registration,
+    transform: &mut Rigid,
     src: &[[f32; 3]],
     tgt: &[[f32; 3]],
     v0: f64,
     scale: f64,
 ) -> Result<sgnet_reg::IcpResult, sgnet_reg::IcpError> {
     let icfg = sgnet_reg::IcpConfig { max_correspondence_distance: (2.0 * v0 / scale) as f32, ..Default::default() };
-    let res = sgnet_reg::icp_point_to_plane(src, tgt, &r.transform, &icfg)?;
-    r.transform = res.transform;
+    let res = sgnet_reg::icp_point_to_plane(src, tgt, transform, &icfg)?;
+    *transform = res.transform;
     Ok(res)
 }

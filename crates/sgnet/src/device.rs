@@ -18,7 +18,7 @@ pub fn available() -> Vec<&'static str> {
 }
 
 /// `flex` (pure-Rust CPU, default), `wgpu`, `cuda` or `tch` when compiled in.
-pub fn device(name: &str) -> Result<Device, String> {
+pub fn device(name: &str) -> crate::Result<Device> {
     match name {
         "flex" | "cpu" => Ok(Device::flex()),
         #[cfg(feature = "wgpu")]
@@ -27,9 +27,9 @@ pub fn device(name: &str) -> Result<Device, String> {
         "cuda" => Ok(Device::cuda(0)),
         #[cfg(feature = "tch")]
         "tch" => Ok(Device::libtorch()),
-        other => Err(format!(
+        other => Err(crate::Error::NotAvailable(format!(
             "backend {other:?} is not in this build (available: {}); rebuild with `--features {other}`",
             available().join(", ")
-        )),
+        ))),
     }
 }
