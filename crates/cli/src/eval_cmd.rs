@@ -1,11 +1,13 @@
-//! `sgnet eval`: arguments in, tables/JSON/CSV/Markdown out; the evaluation itself is
-//! `sgnet::evaluate` (SPEC §9).
+//! `sgnet eval`: arguments in, tables/JSON/CSV/Markdown/PNG out; the evaluation itself is
+//! `sgnet::evaluate` (SPEC §9; the ablation rows of SPEC §12.9; noise sweeps).
 
 use crate::CliError;
 use sgnet::evaluate::{
-    benchmark_3dmatch, benchmark_kitti, evaluate_pairs, summarize, BenchPair, BenchmarkReport, EvalOptions, Progress,
+    ablation, benchmark_3dmatch, benchmark_kitti, confidence_report, evaluate_pairs, noise_sweep,
+    non_overlapping_pairs, rotation_sweep, summarize, BenchPair, BenchmarkReport, EvalOptions, PairResult, Progress,
+    Summary,
 };
-use sgnet::{Refine, Registrar};
+use sgnet::{ModelConfig, Refine, Registrar};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -52,9 +54,14 @@ pub struct EvalArgs {
     /// configs) added to both clouds; RR per level, plotted to --plot.
     #[arg(long, value_delimiter = ',', num_args = 1..)]
     pub noise: Option<Vec<f64>>,
-    /// PNG of RR against noise level (with --noise).
-    #[arg(long, default_value = "noise.png")]
-    pub plot: PathBuf,
+    /// Rotation robustness: comma-separated angles (degrees, 0–180); each source is rotated about
+    /// a seeded random axis through its centroid (ground truth updated); RR per angle, plotted to
+    /// --plot, and how well the confidence predicts success, non-overlapping pairs included.
+    #[arg(long, value_delimiter = ',', num_args = 1.., conflicts_with = "noise")]
+    pub rotate: Option<Vec<f64>>,
+    /// PNG of RR against the noise level or rotation angle (default noise.png / rotation.png).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     /// Seed of the noise.
     #[arg(long, default_value_t = 7351)]
     pub seed: u64,
@@ -137,14 +144,20 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         };
         return print_benchmark(&a, &report);
     }
-    let opts = EvalOptions { noise: 0.0, seed: a.seed };
+    let opts = EvalOptions { noise: 0.0, seed: a.seed, rotate_deg: 0.0 };
     if a.ablation {
         let cfg = config_of(&a, reg.as_ref())?;
-        return crate::ablation::run(&a, &cfg, reg.as_ref(), &opts);
+        return run_ablation(&a, &cfg, reg.as_ref(), &opts);
+    }
+    if let Some(angles) = &a.rotate {
+        let Some(reg) = reg.as_ref() else {
+            return Err(CliError::Usage("--rotate measures a model: drop --oracle".into()));
+        };
+        return run_rotate(&a, reg, angles);
     }
     if let Some(levels) = &a.noise {
         let label = config_of(&a, reg.as_ref())?.name;
-        return crate::ablation::noise(&a, reg.as_ref(), levels, &label);
+        return run_noise(&a, reg.as_ref(), levels, &label);
     }
     let mut bar = Bar::new();
     bar.start(a.pairs.len(), "eval");
@@ -246,7 +259,120 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     Ok(())
 }
 
+fn run_ablation(a: &EvalArgs, cfg: &ModelConfig, reg: Option<&Registrar>, opts: &EvalOptions) -> Result<(), CliError> {
+    let table = ablation(cfg, reg, a.oracle, a.ablation_weights.as_deref(), &a.pairs, opts, &mut Bar::new())?;
+    let tick = |b: bool| if b { "✓" } else { "" };
+    let mut md = String::from(
+        "| row | AUG | HOTR | HSE | RR (%) | RRE (°) | RTE (m) | weights |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in &table {
+        if r.summary.is_none() {
+            eprintln!("ablation row {}: no weights (put {}.bpk in --ablation-weights); skipped", r.row, r.row);
+        }
+        let (rr, rre, rte) = r.summary.map(|s| (100.0 * s.registration_recall, s.rre_deg, s.rte_m)).unwrap_or((
+            f64::NAN,
+            f64::NAN,
+            f64::NAN,
+        ));
+        md += &format!(
+            "| {} | {} | {} | {} | {rr:.1} | {rre:.3} | {rte:.3} | {} |\n",
+            r.row,
+            tick(r.aug),
+            tick(r.hotr),
+            tick(r.hse),
+            r.weights
+        );
+    }
+    if let Some(p) = &a.markdown {
+        sgnet_io::write_atomic(p, md.as_bytes())?;
+    }
+    if a.json {
+        println!("{}", serde_json::json!({ "ablation": table }));
+    } else {
+        print!("{md}");
+    }
+    Ok(())
+}
+
+fn run_noise(a: &EvalArgs, reg: Option<&Registrar>, levels: &[f64], label: &str) -> Result<(), CliError> {
+    let rows = noise_sweep(reg, &a.pairs, levels, a.seed, &mut Bar::new()).map_err(|e| match e {
+        sgnet::Error::InvalidInput(m) => CliError::Usage(format!("--{m}")),
+        e => e.into(),
+    })?;
+    let plot = a.plot.clone().unwrap_or_else(|| PathBuf::from("noise.png"));
+    crate::pictures::plot_noise(&plot, &rows, label)?;
+    if a.json {
+        let j: Vec<_> = rows.iter().map(|(s, sm)| serde_json::json!({ "sigma": s, "summary": sm })).collect();
+        println!("{}", serde_json::json!({ "noise": j, "plot": plot }));
+    } else {
+        println!("{:>10} {:>8} {:>9} {:>9}", "sigma", "RR(%)", "RRE(°)", "RTE(m)");
+        for (s, sm) in &rows {
+            println!("{s:>10.4} {:>8.1} {:>9.3} {:>9.3}", 100.0 * sm.registration_recall, sm.rre_deg, sm.rte_m);
+        }
+        println!("plot: {}", plot.display());
+    }
+    Ok(())
+}
+
+/// `--rotate`: RR per angle, the non-overlapping pairs, and the confidence's AUROC over all.
+fn run_rotate(a: &EvalArgs, reg: &Registrar, angles: &[f64]) -> Result<(), CliError> {
+    let usage = |e: sgnet::Error| match e {
+        sgnet::Error::InvalidInput(m) => CliError::Usage(format!("--rotate: {m}")),
+        e => e.into(),
+    };
+    let rows = rotation_sweep(Some(reg), &a.pairs, angles, a.seed, &mut Bar::new()).map_err(usage)?;
+    let negatives = non_overlapping_pairs(reg, &a.pairs, a.seed)?;
+    let all: Vec<&PairResult> = rows.iter().flat_map(|r| &r.pairs).chain(&negatives).collect();
+    let conf = confidence_report(&all, reg.options().min_confidence);
+    let plot = a.plot.clone().unwrap_or_else(|| PathBuf::from("rotation.png"));
+    let pts: Vec<(f64, Summary)> = rows.iter().map(|r| (r.angle_deg, r.summary)).collect();
+    crate::pictures::plot_recall(
+        &plot,
+        &pts,
+        &reg.config().name,
+        "Registration recall against the source's rotation",
+        "rotation of the source (degrees)",
+    )?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({ "rotation": rows, "non_overlapping": negatives, "confidence": conf, "plot": plot })
+        );
+        return Ok(());
+    }
+    println!("{:>9} {:>8} {:>9} {:>9}  per pair", "angle(°)", "RR(%)", "RRE(°)", "RTE(m)");
+    for r in &rows {
+        let marks: String = r.pairs.iter().map(|p| if p.success { '✓' } else { '·' }).collect();
+        println!(
+            "{:>9.1} {:>8.1} {:>9.3} {:>9.3}  {marks}",
+            r.angle_deg,
+            100.0 * r.summary.registration_recall,
+            r.summary.rre_deg,
+            r.summary.rte_m
+        );
+    }
+    println!("non-overlapping pairs (must fail):");
+    for n in &negatives {
+        println!("  {:<60} confidence {:.3} → {}", n.name, n.confidence.unwrap_or(0.0), n.status.unwrap_or("-"));
+    }
+    println!(
+        "confidence vs success over {} registrations ({} successes): AUROC {:.3}; best threshold {} (J {}); \
+         at the threshold in use ({:.3}) TPR {:.2}, FPR {:.2}",
+        conf.registrations,
+        conf.successes,
+        conf.auroc,
+        conf.best_threshold.map(|t| format!("{t:.3}")).unwrap_or("-".into()),
+        conf.best_j.map(|j| format!("{j:.2}")).unwrap_or("-".into()),
+        conf.threshold_in_use,
+        conf.true_positive_rate,
+        conf.false_positive_rate
+    );
+    println!("plot: {}", plot.display());
+    Ok(())
+}
+
 fn print_benchmark(a: &EvalArgs, report: &BenchmarkReport) -> Result<(), CliError> {
+    eprintln!("{}", report.dataset);
     let rows = &report.rows;
     let table = bench_tables(rows);
     write_tables(a, &table, rows)?;

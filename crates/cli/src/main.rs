@@ -19,7 +19,6 @@ fn keep_freed_pages() {
     }
 }
 
-mod ablation;
 mod bench;
 mod demo;
 mod eval_cmd;

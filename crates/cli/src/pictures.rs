@@ -1,4 +1,4 @@
-//! PNG output: the bundled font for plot text and an atomic PNG writer.
+//! PNG output: the bundled font for plot text, an atomic PNG writer, scene pictures and plots.
 
 use crate::CliError;
 
@@ -88,5 +88,51 @@ pub fn draw_scene(path: &std::path::Path, s: &Scene) -> Result<(), CliError> {
         Ok(())
     };
     draw().map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
+    write_png(path, &buf, w, h)
+}
+
+/// RR (%) against σ as a PNG, written atomically.
+pub fn plot_noise(
+    path: &std::path::Path,
+    rows: &[(f64, sgnet::evaluate::Summary)],
+    label: &str,
+) -> Result<(), CliError> {
+    plot_recall(path, rows, label, "Registration recall under Gaussian noise", "noise σ (model units)")
+}
+
+/// RR (%) against an x value (noise σ, rotation angle) as a PNG, written atomically.
+pub fn plot_recall(
+    path: &std::path::Path,
+    rows: &[(f64, sgnet::evaluate::Summary)],
+    label: &str,
+    title: &str,
+    x_desc: &str,
+) -> Result<(), CliError> {
+    use plotters::prelude::*;
+    register_font();
+    let (w, h) = (800u32, 500u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    let xmax = rows.iter().map(|r| r.0).fold(0.0, f64::max).max(1e-3) * 1.05;
+    let mut draw = || -> Result<(), Box<dyn std::error::Error>> {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 24))
+            .margin(16)
+            .x_label_area_size(44)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0f64..xmax, 0f64..100f64)?;
+        chart.configure_mesh().x_desc(x_desc).y_desc("RR (%)").draw()?;
+        let pts: Vec<(f64, f64)> = rows.iter().map(|(s, sm)| (*s, 100.0 * sm.registration_recall)).collect();
+        chart
+            .draw_series(LineSeries::new(pts.clone(), BLUE.stroke_width(2)))?
+            .label(label)
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
+        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 4, BLUE.filled())))?;
+        chart.configure_series_labels().border_style(BLACK).background_style(WHITE).draw()?;
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| CliError::Usage(format!("plot: {e}")))?;
     write_png(path, &buf, w, h)
 }

@@ -68,7 +68,7 @@ fn bad_input_is_a_clear_error_with_exit_code_1() {
     std::fs::write(&empty, "").unwrap();
     let (code, _, err) = sgnet(&["info", empty.to_str().unwrap()]);
     assert_eq!(code, 1);
-    assert!(err.contains("empty"), "{err}");
+    assert_eq!(err.matches("the file is empty").count(), 1, "the chain says each thing once: {err}");
 }
 
 #[test]
@@ -182,11 +182,21 @@ fn register_errors_are_clear() {
         assert_eq!(code, 2, "{err}");
         assert!(err.contains("--weights"), "{err}");
     }
-    // small weights into the full-size 3DMatch model: every misfit is listed
+    // small weights into the full-size 3DMatch model: the first misfits, their count, and which
+    // configuration the checkpoint is for, in one short message
     let w = s.join("ref/small/small_model.pth.tar");
     let (code, _, err) = sgnet(&["register", src, tgt, "--weights", w.to_str().unwrap(), "--config", "3dmatch"]);
     assert_eq!(code, 1);
-    assert!(err.contains("does not fit") && err.contains("backbone.encoder1_1") && err.contains("--config"), "{err}");
+    assert!(
+        err.contains("does not fit") && err.contains("backbone.encoder1_1") && err.contains("257 parameters"),
+        "{err}"
+    );
+    assert!(err.contains("the checkpoint is for small: use --config small"), "{err}");
+    assert!(err.len() < 1000, "{} bytes: {err}", err.len());
+    // without --config the configuration is found from the checkpoint itself
+    let (code, out, err) = sgnet(&["register", src, tgt, "--weights", w.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(serde_json::from_str::<serde_json::Value>(&out).unwrap()["config"], "small");
     // a corrupt checkpoint
     let dir = std::env::temp_dir().join(format!("sgnet-badw-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -535,6 +545,69 @@ fn eval_ablation_rows() {
         }
     }
     assert!(err.contains("no weights"), "{err}");
+}
+
+/// `eval --pairs` with no weights or config flags: the bundled weights with the configuration
+/// their file carries; each pair reports its confidence and status.
+#[test]
+fn eval_defaults_to_the_bundled_weights() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let bundled = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
+    if !bundled.exists() {
+        return;
+    }
+    let pair = s.join("data/pairs/3dm_kitchen_6to5");
+    let (code, out, err) = sgnet(&["eval", "--json", "--pairs", pair.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let p = &v["pairs"][0];
+    assert!(p["confidence"].as_f64().is_some_and(|c| (0.0..=1.0).contains(&c)), "{p}");
+    assert!(p["status"] == "ok" || p["status"] == "failed", "{p}");
+    // export reads the configuration from the checkpoint too
+    let dir = std::env::temp_dir().join(format!("sgnet-export-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out_w = dir.join("w.safetensors");
+    let (code, out, err) = sgnet(&["export", "--weights", bundled.to_str().unwrap(), "--out", out_w.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("sgnet-small"), "{out}");
+}
+
+/// `--rotate`: RR per angle with the ground truth carried along (at 0° the plain eval's numbers),
+/// non-overlapping pairs that come back failed, the confidence's AUROC, and a PNG plot.
+#[test]
+fn eval_rotation_sweep_and_confidence() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let dirs = shared_pairs(&s);
+    let dir = std::env::temp_dir().join(format!("sgnet-rot-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let png = dir.join("rot.png");
+    let w = s.join("ref/small/small_model.pth.tar");
+    let base = ["eval", "--weights", w.to_str().unwrap(), "--json", "--pairs", &dirs[2], &dirs[3]];
+    let mut args = base.to_vec();
+    args.extend(["--rotate", "0,90", "--plot", png.to_str().unwrap()]);
+    let (code, out, err) = sgnet(&args);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let rows = v["rotation"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[1]["angle_deg"], 90.0);
+    // at 0° the sweep is the plain evaluation
+    let (_, plain, _) = sgnet(&base);
+    let p: serde_json::Value = serde_json::from_str(plain.trim()).unwrap();
+    for k in ["rre_deg", "rte_m", "rmse_m"] {
+        assert_eq!(rows[0]["pairs"][0][k], p["pairs"][0][k], "{k}");
+    }
+    // different places: every one comes back failed, the disjoint random cubes included
+    let neg = v["non_overlapping"].as_array().unwrap();
+    assert!(neg.iter().any(|n| n["name"] == "two disjoint random cubes"), "{neg:?}");
+    assert!(neg.iter().all(|n| n["success"] == false && n["status"] != "ok"), "{neg:?}");
+    let c = &v["confidence"];
+    assert_eq!(c["registrations"].as_u64().unwrap() as usize, 4 + neg.len());
+    assert!(c["threshold_in_use"] == 0.1, "{c}");
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    let (code, _, err) = sgnet(&["eval", "--weights", w.to_str().unwrap(), "--rotate", "200", "--pairs", &dirs[2]]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("[0, 180]"), "{err}");
 }
 
 /// `--noise`: one RR per level and a PNG plot.

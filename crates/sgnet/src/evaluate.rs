@@ -69,16 +69,40 @@ pub struct PairResult {
     pub rte_m: f64,
     pub rmse_m: f64,
     pub time_s: f64,
-    /// The registration's confidence and status (None with the oracle).
+    /// The registration's confidence and status, "error" when the pipeline refused the pair
+    /// (None with the oracle).
     pub confidence: Option<f64>,
     pub status: Option<&'static str>,
 }
 
-/// How pairs are perturbed: Gaussian noise σ (model units, after scaling) from a seeded generator.
+/// How pairs are perturbed: Gaussian noise σ (model units, after scaling) and a rotation of each
+/// source by `rotate_deg` about a random axis through its centroid (the ground truth updated to
+/// match), both from generators seeded by (seed, pair index).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct EvalOptions {
     pub noise: f64,
     pub seed: u64,
+    pub rotate_deg: f64,
+}
+
+/// A rotation by `deg` about a uniformly random axis through the centroid of `points`.
+pub fn random_rotation_about_centroid(points: &[[f32; 3]], deg: f64, rng: &mut Rng) -> Rigid {
+    let z = 2.0 * rng.uniform() - 1.0;
+    let phi = std::f64::consts::TAU * rng.uniform();
+    let r = (1.0 - z * z).max(0.0).sqrt();
+    let axis = nalgebra::Vector3::new(r * phi.cos(), r * phi.sin(), z);
+    let n = points.len().max(1) as f64;
+    let c = points
+        .iter()
+        .fold(nalgebra::Vector3::zeros(), |a, p| a + nalgebra::Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+        / n;
+    let rot = Rigid::from_axis_angle(axis, deg.to_radians(), nalgebra::Vector3::zeros());
+    Rigid::new(rot.rotation, c - rot.rotation * c)
+}
+
+/// The source moved by `a` and the ground truth that still maps it onto the target: T·A⁻¹.
+pub fn move_source(src: &[[f32; 3]], gt: &Rigid, a: &Rigid) -> (Vec<[f32; 3]>, Rigid) {
+    (a.apply_all(src), gt.compose(&a.inverse()))
 }
 
 /// (ref/target, src) points.
@@ -150,24 +174,42 @@ pub fn evaluate_pairs(
         let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let (tgt, src) = load_pair(dir)?;
         let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?).orthonormalized();
+        let (src, gt) = if opts.rotate_deg != 0.0 {
+            // its own stream, so that noise draws stay what they were without rotation
+            let mut rng = sgnet_train::trainer::step_rng(opts.seed ^ ROTATION_STREAM, n);
+            move_source(&src, &gt, &random_rotation_about_centroid(&src, opts.rotate_deg, &mut rng))
+        } else {
+            (src, gt)
+        };
         let kind = Kind::of(dir);
         let t = Instant::now();
         let (est, confidence, status) = match reg {
-            None => (gt, None, None),
+            None => (Some(gt), None, None),
             Some(m) => {
                 let mut rng = sgnet_train::trainer::step_rng(opts.seed, n);
-                let r = register_pair(m, &tgt, &src, opts.noise, &mut rng)?;
-                timings.push(r.timings.clone());
-                (r.transform, Some(r.confidence), Some(r.status.as_str()))
+                match register_pair(m, &tgt, &src, opts.noise, &mut rng) {
+                    Ok(r) => {
+                        timings.push(r.timings.clone());
+                        (Some(r.transform), Some(r.confidence), Some(r.status.as_str()))
+                    }
+                    // the method refused the pair (e.g. too few superpoints): a failure, not an abort
+                    Err(Error::Pipeline(_) | Error::Pyramid(_)) => (None, Some(0.0), Some("error")),
+                    Err(e) => return Err(e),
+                }
             }
         };
         let time_s = t.elapsed().as_secs_f64();
-        let (rre, rte, rmse) = (rre_deg(&est, &gt), rte_m(&est, &gt), point_rmse(&src, &est, &gt));
-        debug_assert!(kind != Kind::Outdoor || kitti_success(&est, &gt) == kind.success(rre, rte, rmse));
+        let (rre, rte, rmse) = match &est {
+            Some(est) => (rre_deg(est, &gt), rte_m(est, &gt), point_rmse(&src, est, &gt)),
+            None => (f64::NAN, f64::NAN, f64::NAN),
+        };
+        debug_assert!(
+            kind != Kind::Outdoor || est.is_none_or(|e| kitti_success(&e, &gt) == kind.success(rre, rte, rmse))
+        );
         results.push(PairResult {
             name: name.clone(),
             kind: kind.name(),
-            success: kind.success(rre, rte, rmse),
+            success: est.is_some() && kind.success(rre, rte, rmse),
             rre_deg: rre,
             rte_m: rte,
             rmse_m: rmse,
@@ -211,6 +253,130 @@ pub fn summarize(results: &[PairResult]) -> Summary {
     }
 }
 
+/// Seed salt of the rotation draws.
+const ROTATION_STREAM: u64 = 0x5EED_0FA0_7A7E;
+
+/// The pairs registered with every source rotated by each angle (degrees).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RotationRow {
+    pub angle_deg: f64,
+    pub summary: Summary,
+    pub pairs: Vec<PairResult>,
+}
+
+/// RR per rotation angle over the pairs folders.
+pub fn rotation_sweep(
+    reg: Option<&Registrar>,
+    dirs: &[PathBuf],
+    angles_deg: &[f64],
+    seed: u64,
+    progress: &mut dyn Progress,
+) -> Result<Vec<RotationRow>> {
+    if let Some(bad) = angles_deg.iter().find(|a| !a.is_finite() || **a < 0.0 || **a > 180.0) {
+        return Err(Error::InvalidInput(format!("rotation {bad}: angles must lie in [0, 180] degrees")));
+    }
+    let mut rows = Vec::new();
+    for &angle in angles_deg {
+        progress.start(dirs.len(), &format!("{angle}°"));
+        let (pairs, _) = evaluate_pairs(reg, dirs, &EvalOptions { noise: 0.0, seed, rotate_deg: angle }, progress)?;
+        progress.finish();
+        rows.push(RotationRow { angle_deg: angle, summary: summarize(&pairs), pairs });
+    }
+    Ok(rows)
+}
+
+/// Uniform random points in a cube of edge `edge` at `origin`: a cloud without structure.
+fn random_cube(n: usize, origin: [f32; 3], edge: f32, rng: &mut Rng) -> Vec<[f32; 3]> {
+    (0..n)
+        .map(|_| {
+            let mut p = origin;
+            for v in p.iter_mut() {
+                *v += edge * rng.uniform() as f32;
+            }
+            p
+        })
+        .collect()
+}
+
+/// Pairs that do not overlap, which must come back failed: each pair's source against the target
+/// of the next pair of another kind (indoor / outdoor / object: different places), and two
+/// disjoint cubes of random points.
+#[allow(clippy::type_complexity)]
+pub fn non_overlapping_pairs(reg: &Registrar, dirs: &[PathBuf], seed: u64) -> Result<Vec<PairResult>> {
+    let kinds: Vec<Kind> = dirs.iter().map(|d| Kind::of(d)).collect();
+    let name = |d: &PathBuf| d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    // (name, source, target)
+    let mut cases: Vec<(String, Vec<[f32; 3]>, Vec<[f32; 3]>)> = Vec::new();
+    for i in 0..dirs.len() {
+        if let Some(j) = (1..dirs.len()).map(|k| (i + k) % dirs.len()).find(|&j| kinds[j] != kinds[i]) {
+            let (_, src) = load_pair(&dirs[i])?;
+            let (tgt, _) = load_pair(&dirs[j])?;
+            cases.push((format!("{} src vs {} tgt", name(&dirs[i]), name(&dirs[j])), src, tgt));
+        }
+    }
+    let mut rng = Rng(seed ^ 0xC0BE);
+    let a = random_cube(4000, [0.0; 3], 2.0, &mut rng);
+    let b = random_cube(4000, [10.0, 0.0, 0.0], 2.0, &mut rng);
+    cases.push(("two disjoint random cubes".into(), a, b));
+    let mut out = Vec::new();
+    for (name, src, tgt) in cases {
+        let t = Instant::now();
+        let (confidence, status) = match reg.register(&src, &tgt) {
+            Ok(r) => (r.confidence, r.status.as_str()),
+            // refused outright (e.g. no superpoints at any scale): as good as failed
+            Err(Error::Pipeline(_) | Error::Pyramid(_)) => (0.0, "failed"),
+            Err(e) => return Err(e),
+        };
+        out.push(PairResult {
+            name,
+            kind: "none",
+            success: false,
+            rre_deg: f64::NAN,
+            rte_m: f64::NAN,
+            rmse_m: f64::NAN,
+            time_s: t.elapsed().as_secs_f64(),
+            confidence: Some(confidence),
+            status: Some(status),
+        });
+    }
+    Ok(out)
+}
+
+/// How well `confidence` predicts success over a set of registrations.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ConfidenceReport {
+    pub registrations: usize,
+    pub successes: usize,
+    pub auroc: f64,
+    /// Youden's threshold on these registrations and its J (TPR − FPR).
+    pub best_threshold: Option<f64>,
+    pub best_j: Option<f64>,
+    /// The threshold behind `status: failed` and how it sorts these registrations.
+    pub threshold_in_use: f64,
+    pub true_positive_rate: f64,
+    pub false_positive_rate: f64,
+}
+
+pub fn confidence_report(results: &[&PairResult], threshold_in_use: f64) -> ConfidenceReport {
+    let rows: Vec<(f64, bool)> = results.iter().filter_map(|r| r.confidence.map(|c| (c, r.success))).collect();
+    let (scores, labels): (Vec<f64>, Vec<bool>) = rows.iter().copied().unzip();
+    let best = sgnet_eval::youden_threshold(&scores, &labels);
+    let rate = |l: bool| {
+        let n = labels.iter().filter(|&&x| x == l).count();
+        rows.iter().filter(|(c, x)| *x == l && *c >= threshold_in_use).count() as f64 / n.max(1) as f64
+    };
+    ConfidenceReport {
+        registrations: rows.len(),
+        successes: labels.iter().filter(|&&l| l).count(),
+        auroc: sgnet_eval::auroc(&scores, &labels),
+        best_threshold: best.map(|b| b.0),
+        best_j: best.map(|b| b.1),
+        threshold_in_use,
+        true_positive_rate: rate(true),
+        false_positive_rate: rate(false),
+    }
+}
+
 /// RR per Gaussian σ (model units) over the pairs folders.
 pub fn noise_sweep(
     reg: Option<&Registrar>,
@@ -225,7 +391,7 @@ pub fn noise_sweep(
     let mut rows = Vec::new();
     for &sigma in levels {
         progress.start(dirs.len(), &format!("σ={sigma}"));
-        let (results, _) = evaluate_pairs(reg, dirs, &EvalOptions { noise: sigma, seed }, progress)?;
+        let (results, _) = evaluate_pairs(reg, dirs, &EvalOptions { noise: sigma, seed, rotate_deg: 0.0 }, progress)?;
         progress.finish();
         rows.push((sigma, summarize(&results)));
     }
@@ -349,6 +515,9 @@ pub struct BenchmarkReport {
     pub inlier_ratio: f64,
     pub feature_matching_recall: f64,
     pub oracle: bool,
+    /// Pairs listed, on disk, skipped (what the dataset loader found).
+    #[serde(skip)]
+    pub dataset: String,
     #[serde(skip)]
     pub rows: Vec<BenchPair>,
 }
@@ -497,6 +666,7 @@ pub fn benchmark_3dmatch(
         inlier_ratio: ir,
         feature_matching_recall: fmr,
         oracle: reg.is_none(),
+        dataset: ds.summary(bench),
         rows,
     })
 }
@@ -563,6 +733,7 @@ pub fn benchmark_kitti(
         inlier_ratio: ir,
         feature_matching_recall: f64::NAN,
         oracle: reg.is_none(),
+        dataset: ds.summary("KITTI"),
         rows,
     })
 }
@@ -571,6 +742,22 @@ pub fn benchmark_kitti(
 mod tests {
     use super::*;
     use nalgebra::Vector3;
+
+    #[test]
+    fn a_rotated_source_keeps_its_ground_truth() {
+        let src: Vec<[f32; 3]> = (0..50).map(|i| [i as f32 * 0.1, (i % 7) as f32, (i % 3) as f32 + 5.0]).collect();
+        let gt = Rigid::from_axis_angle(Vector3::new(0.2, 1.0, 0.1), 0.4, Vector3::new(1.0, -2.0, 0.5));
+        for deg in [0.0, 90.0, 180.0] {
+            let a = random_rotation_about_centroid(&src, deg, &mut Rng(deg as u64));
+            // acos is ill-conditioned at 180°: 1e-3° is the f64 limit there
+            assert!((rre_deg(&a, &Rigid::identity()) - deg).abs() < 1e-3, "{deg}");
+            let (moved, gt2) = move_source(&src, &gt, &a);
+            // the new pose maps the moved source where the old one mapped the original
+            for (p, q) in gt2.apply_all(&moved).iter().zip(gt.apply_all(&src)) {
+                assert!((0..3).all(|k| (p[k] - q[k]).abs() < 1e-4), "{p:?} {q:?}");
+            }
+        }
+    }
 
     #[test]
     fn added_noise_has_the_requested_sigma() {

@@ -271,7 +271,12 @@ pub struct StepLog {
     /// GT (GeoTransformer's PIR; the coarse loss moves slowly, this shows matching directly).
     pub pir: f64,
     pub lr: f64,
+    /// Steps per second of wall-clock time: from the end of the previous logged step (or the
+    /// start of the loop) to the end of this one, so waiting for data, checkpoints and validation
+    /// count.
     pub it_per_s: f64,
+    /// Seconds of the training step alone (forward, losses, backward, Adam).
+    pub step_s: f64,
 }
 
 pub fn adam(cfg: &TrainConfig) -> ModuleOptimizer {
@@ -588,6 +593,7 @@ pub fn train_with<D: PairSource + ?Sized>(
             });
             queues.push(rx);
         }
+        let mut last = Instant::now();
         for iter0 in start..target {
             let p = queues[(iter0 - start) % workers].recv().map_err(|_| ck("a data worker stopped".into()))??;
             debug_assert_eq!(p.iter, iter0);
@@ -610,8 +616,10 @@ pub fn train_with<D: PairSource + ?Sized>(
                         f_loss: f,
                         pir,
                         lr,
-                        it_per_s: 1.0 / t.elapsed().as_secs_f64(),
+                        step_s: t.elapsed().as_secs_f64(),
+                        it_per_s: 1.0 / last.elapsed().as_secs_f64(),
                     };
+                    last = Instant::now();
                     writeln!(logf, "{}", serde_json::to_string(&entry).unwrap_or_default())
                         .map_err(|e| ck(e.to_string()))?;
                     if let Some(f) = hooks.on_step.as_mut() {

@@ -38,21 +38,26 @@ struct Setup {
     device: Device,
     model: GeoTransformer,
     pyr: sgnet_geom::Pyramid,
+    /// burn's RNG is global: a test seeding it while another draws would get another model.
+    _serial: std::sync::MutexGuard<'static, ()>,
 }
+
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn setup() -> Option<Setup> {
     let s = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR"))?;
+    let serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let pair = load_pair(&s.join("data/pairs/3dm_kitchen_6to5")).unwrap();
     let mcfg = ModelConfig::load("small").unwrap();
     let device = Device::flex().autodiff();
     device.seed(5);
     let model = GeoTransformer::new(&mcfg, &device);
     let pyr = collate(&mcfg, &pair).unwrap();
-    Some(Setup { pair, mcfg, device, model, pyr })
+    Some(Setup { pair, mcfg, device, model, pyr, _serial: serial })
 }
 
 fn grad_norms(which: &str) -> Option<Vec<(String, f64)>> {
-    let Setup { pair, mcfg, device, model, pyr } = setup()?;
+    let Setup { pair, mcfg, device, model, pyr, _serial: _held } = setup()?;
     let out = model.forward_train(&mcfg, &pyr, &pair.transform, 1, &device);
     let (c, f) = training_losses(&out, &mcfg, &pair.transform, &CircleLossConfig::default(), &device);
     let loss = if which == "coarse" { c } else { f };
@@ -108,7 +113,7 @@ fn fine_grads(host: bool) -> Option<Vec<(String, Vec<f32>)>> {
             }
         }
     }
-    let Setup { pair, mcfg, device, model, pyr } = setup()?;
+    let Setup { pair, mcfg, device, model, pyr, _serial: _held } = setup()?;
     let out = model.forward_train(&mcfg, &pyr, &pair.transform, 1, &device);
     let fine = out.fine_inputs.as_ref().expect("training form keeps the Sinkhorn inputs");
     let radius = mcfg.matching.ground_truth_matching_radius as f32;
@@ -176,7 +181,7 @@ fn host_sinkhorn_gradients_equal_the_graph() {
 #[test]
 fn coarse_gradient_matches_finite_differences() {
     use burn::module::Param;
-    let Some(Setup { pair, mcfg, device, model, pyr }) = setup() else { return };
+    let Some(Setup { pair, mcfg, device, model, pyr, _serial: _held }) = setup() else { return };
     let loss_of = |m: &GeoTransformer| {
         let out = m.forward_train(&mcfg, &pyr, &pair.transform, 1, &device);
         training_losses(&out, &mcfg, &pair.transform, &CircleLossConfig::default(), &device).0

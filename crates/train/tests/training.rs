@@ -32,10 +32,11 @@ fn loss_falls_and_resume_is_exact() {
     let (t0, t1) = (mean(0..3, |l| l.loss), mean(9..12, |l| l.loss));
     assert!(c1 < 0.75 * c0, "coarse loss must fall by ≥ 25%: {c0} → {c1}");
     assert!(t1 < 0.92 * t0, "total loss must fall by ≥ 8%: {t0} → {t1}");
-    assert!(full.iter().all(|l| l.loss.is_finite() && l.it_per_s > 0.0));
+    assert!(full.iter().all(|l| l.loss.is_finite() && l.it_per_s > 0.0 && l.step_s > 0.0));
+    assert!(full.iter().all(|l| 1.0 / l.it_per_s >= 0.999 * l.step_s), "wall-clock time covers the step");
     let log = std::fs::read_to_string(root.join("full/log.jsonl")).unwrap();
     let v: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
-    for k in ["iter", "epoch", "loss", "c_loss", "f_loss", "lr", "it_per_s"] {
+    for k in ["iter", "epoch", "loss", "c_loss", "f_loss", "lr", "it_per_s", "step_s"] {
         assert!(v.get(k).is_some(), "log field {k}");
     }
 

@@ -1,0 +1,102 @@
+"""The Python package end to end: numpy in, poses out, bad input as Python exceptions.
+
+Reads the shared reference data (../shared, or $SGNET_SHARED); skips without it unless
+SGNET_REQUIRE_SHARED=1 (CI).
+"""
+
+import os
+import pathlib
+
+import numpy as np
+import pytest
+
+import sgnet
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+SHARED = pathlib.Path(os.environ.get("SGNET_SHARED", ROOT.parent / "shared"))
+
+
+def shared() -> pathlib.Path:
+    if not (SHARED / "ref").is_dir():
+        if os.environ.get("SGNET_REQUIRE_SHARED") == "1":
+            pytest.fail(f"SGNET_REQUIRE_SHARED=1 but the shared folder is missing at {SHARED}")
+        pytest.skip(f"shared test data not found at {SHARED} (set SGNET_SHARED)")
+    return SHARED
+
+
+def rotation_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    r = a[:3, :3].T @ b[:3, :3]
+    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))))
+
+
+def test_small_reference_checkpoint_reproduces_the_reference_pose():
+    s = shared()
+    pair = s / "data/pairs/3dm_kitchen_6to0_geotr"
+    src = np.load(pair / "src.npy")
+    tgt = np.load(pair / "ref.npy")
+    reg = sgnet.Registrar(weights=s / "ref/small/small_model.pth.tar")
+    assert reg.config == "small", "the configuration comes from the checkpoint's parameters"
+    res = reg.register(src, tgt)
+    want = np.load(s / "ref/small/estimated_transform.npy")
+    t = res.transform
+    assert t.shape == (4, 4) and t.dtype == np.float64
+    assert rotation_angle_deg(t, want) < 0.02
+    assert np.linalg.norm(t[:3, 3] - want[:3, 3]) < 1e-3
+    # random-init reference weights: few correspondences agree, and the status says so
+    assert res.status == "failed" and "confidence" in res.failure_reason
+    src_c, tgt_c = res.correspondences
+    assert src_c.shape == tgt_c.shape and src_c.shape[1] == 3 and src_c.shape[0] > 1000
+    assert set(res.timings) >= {"preprocess", "backbone", "lgr", "total"}
+    # float32 input and any __array__ object give the same pose
+    class Cloud:
+        def __init__(self, a):
+            self.a = a
+
+        def __array__(self, dtype=None, copy=None):
+            return self.a
+
+    res32 = reg.register(Cloud(src.astype(np.float32)), tgt.astype(np.float32))
+    assert np.allclose(res32.transform, t, atol=1e-6)
+
+
+def test_bundled_weights_register_a_real_pair():
+    s = shared()
+    pair = s / "data/pairs/3dm_kitchen_6to5"
+    reg = sgnet.Registrar()
+    res = reg.register(sgnet.read_cloud(pair / "src_xyz.ply"), sgnet.read_cloud(pair / "tgt_xyz.ply"))
+    gt = np.loadtxt(pair / "gt.txt")
+    assert rotation_angle_deg(res.transform, gt) < 5.0, res
+    assert res.status == "ok" and 0.0 < res.confidence <= 1.0
+
+
+def test_bad_arrays_raise_value_error():
+    reg = sgnet.Registrar()
+    good = np.random.default_rng(0).uniform(size=(500, 3))
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        reg.register(np.zeros((10, 2)), good)
+    with pytest.raises(ValueError, match="NaN"):
+        bad = good.copy()
+        bad[7, 1] = np.nan
+        reg.register(bad, good)
+    with pytest.raises(ValueError, match="at least"):
+        reg.register(good[:3], good)
+    with pytest.raises(ValueError, match="numeric"):
+        reg.register(np.array([["a", "b", "c"]] * 20), good)
+
+
+def test_files_and_checkpoints_raise_the_right_exceptions(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        sgnet.read_cloud(tmp_path / "missing.ply")
+    empty = tmp_path / "empty.ply"
+    empty.write_bytes(b"")
+    with pytest.raises(ValueError, match="empty"):
+        sgnet.read_cloud(empty)
+    with pytest.raises(FileNotFoundError):
+        sgnet.Registrar(weights=tmp_path / "missing.safetensors")
+    s = shared()
+    with pytest.raises(ValueError) as e:
+        sgnet.Registrar(weights=s / "ref/small/small_model.pth.tar", config="3dmatch")
+    msg = str(e.value)
+    assert len(msg) < 1000 and "is for small" in msg, msg
+    with pytest.raises(ValueError, match="refine"):
+        sgnet.Registrar(refine="fast")
