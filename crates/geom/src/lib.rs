@@ -5,12 +5,14 @@
 //! - [`neighbors`] — strict, sorted radius neighbours and a kd-tree wrapper (SPEC §2.3).
 //! - [`pyramid`] — the stacked multi-level batch and neighbour-limit calibration (SPEC §2.1, §2.4).
 //! - [`iss`] — ISS keypoint saliency (SPEC §12.3).
+//! - [`features`] — rotation-invariant per-point shape features (optional backbone inputs).
 //! - [`procrustes`] — weighted Kabsch with the reflection fix (SPEC §7).
 //! - [`rigid`] — rigid transforms on f32 point arrays.
 //! - [`stats`] — point spacing and bounds for reports and auto-scaling.
 
 mod primes;
 
+pub mod features;
 pub mod grid;
 pub mod iss;
 pub mod neighbors;
@@ -19,6 +21,7 @@ pub mod pyramid;
 pub mod rigid;
 pub mod stats;
 
+pub use features::{local_shape_features, SHAPE_FEATURES};
 pub use grid::{grid_subsample, grid_subsample_stacked, VoxelOrder};
 pub use neighbors::{radius_search, squared_distance, CloudIndex, NeighborMatrix};
 pub use procrustes::weighted_procrustes;

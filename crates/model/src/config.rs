@@ -15,6 +15,18 @@ pub struct BackboneConfig {
     pub input_dim: usize,
     pub init_dim: usize,
     pub output_dim: usize,
+    /// What each input point carries into the first KPConv: `ones` (GeoTransformer: a constant)
+    /// or `shape` (rotation-invariant local shape features, `input_dim` = 7).
+    pub input_features: InputFeatures,
+}
+
+/// Per-point inputs of the backbone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InputFeatures {
+    #[default]
+    Ones,
+    Shape,
 }
 
 impl Default for BackboneConfig {
@@ -29,6 +41,7 @@ impl Default for BackboneConfig {
             input_dim: 1,
             init_dim: 64,
             output_dim: 256,
+            input_features: InputFeatures::Ones,
         }
     }
 }
@@ -252,6 +265,12 @@ impl ModelConfig {
         if self.neighbor_limits.len() != b.num_stages {
             return Err(format!("neighbor_limits needs {} entries (one per stage)", b.num_stages));
         }
+        if b.input_features == InputFeatures::Shape && b.input_dim != sgnet_geom::SHAPE_FEATURES {
+            return Err(format!(
+                "backbone.input_features = \"shape\" needs backbone.input_dim = {}",
+                sgnet_geom::SHAPE_FEATURES
+            ));
+        }
         if b.group_norm == 0 || !(b.init_dim / 2).is_multiple_of(b.group_norm) {
             return Err(format!("group_norm {} must divide the bottleneck width {}", b.group_norm, b.init_dim / 2));
         }
@@ -309,6 +328,13 @@ mod tests {
         assert!(e.to_string().contains("init_dimm"), "{e}");
         let e = ModelConfig::from_toml("neighbor_limits = [1, 2]\n", "t").unwrap_err();
         assert!(e.to_string().contains("neighbor_limits"), "{e}");
+        let e = ModelConfig::from_toml("[backbone]\ninput_features = \"shape\"\n", "t").unwrap_err();
+        assert!(e.to_string().contains("input_dim = 7"), "{e}");
+        let e = ModelConfig::from_toml("[backbone]\ninput_features = \"normals\"\n", "t").unwrap_err();
+        assert!(e.to_string().contains("normals"), "{e}");
+        let c = ModelConfig::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/small-shape.toml")).unwrap();
+        assert_eq!(c.backbone.input_features, InputFeatures::Shape);
+        assert_eq!(ModelConfig::load("small").unwrap().backbone.input_features, InputFeatures::Ones);
         let e = ModelConfig::from_toml("[sgn]\nuse_hse = true\n", "t").unwrap_err();
         assert!(e.to_string().contains("sgn.hse.dim"), "{e}");
     }

@@ -119,6 +119,25 @@ fn safetensors_scalar(bytes: &[u8], key: &str) -> Option<f32> {
     Some(f32::from_le_bytes(bytes.get(a..a + 4)?.try_into().ok()?))
 }
 
+/// The backbone's per-point inputs (`backbone.input_features`): GeoTransformer's ones, or the
+/// rotation-invariant shape features of each level-0 point's radius neighbourhood.
+pub fn input_features(cfg: &ModelConfig, pyramid: &Pyramid, device: &Device) -> Tensor<2> {
+    let n0 = pyramid.points[0].len();
+    match cfg.backbone.input_features {
+        crate::config::InputFeatures::Ones => Tensor::<2>::ones([n0, cfg.backbone.input_dim], device),
+        crate::config::InputFeatures::Shape => {
+            let f = sgnet_geom::local_shape_features(
+                &pyramid.points[0],
+                &pyramid.neighbors[0],
+                cfg.backbone.init_radius(),
+                cfg.neighbor_limits[0],
+            );
+            let flat: Vec<f32> = f.iter().flatten().copied().collect();
+            float_tensor(flat, [n0, sgnet_geom::SHAPE_FEATURES], device)
+        }
+    }
+}
+
 impl GeoTransformer {
     /// Random initialisation (training from scratch, benchmarks).
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
@@ -233,11 +252,10 @@ impl GeoTransformer {
         device: &Device,
     ) -> GeoOutput {
         let s = cfg.backbone.num_stages;
-        let n0 = pyramid.points[0].len();
         let bt = BatchTensors::new(pyramid, device);
         let mut times = StageTimes::default();
         let t = Instant::now();
-        let feats = Tensor::<2>::ones([n0, cfg.backbone.input_dim], device);
+        let feats = input_features(cfg, pyramid, device);
         let (e11, stages) = self.backbone.encode(feats, &bt);
         let feats_c = stages[s - 1].clone();
         let _ = to_vec(feats_c.clone().slice([0..1, 0..1])); // sync for honest timing
