@@ -91,10 +91,11 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
     let selfp = if a.self_pairs.is_empty() {
         None
     } else {
-        let mut sp = SelfPairs::from_paths(&a.self_pairs, cfg.backbone.init_voxel_size as f32, a.seed)?;
+        let mut sp = SelfPairs::from_paths(&a.self_pairs, &cfg, a.seed)?;
         sp.epoch_len = a.epoch_len.max(1);
         sp.max_angle = a.self_rotation.clamp(0.0, 180.0).to_radians();
-        eprintln!("self-pairs from {} scans", sp.scans.len());
+        let rescaled = sp.scales.iter().filter(|&&x| x != 1.0).count();
+        eprintln!("self-pairs from {} scans ({rescaled} brought to the model's scale)", sp.scans.len());
         Some(Box::new(sp) as Box<dyn PairSource>)
     };
     let source: Box<dyn PairSource> = match (synth, selfp) {

@@ -1,4 +1,5 @@
-//! Cloud statistics for reports and auto-scaling: bounds and the typical point spacing.
+//! Cloud statistics for reports and auto-scaling: bounds, the typical point spacing, and the
+//! scale that brings a cloud to a trained number of superpoints.
 
 use crate::neighbors::CloudIndex;
 
@@ -39,4 +40,40 @@ mod tests {
         let s = super::estimate_spacing(&pts, 1000).unwrap();
         assert!((s - 0.025).abs() < 1e-6, "{s}");
     }
+}
+
+/// Superpoint counts per cloud that the models were trained with (3DMatch fragments give 300–700
+/// at 20 cm; KITTI sweeps a few hundred at 4.8 m).
+pub const SUPERPOINT_RANGE: (usize, usize) = (100, 1500);
+/// The count [`scale_for_superpoints`] aims at when a cloud is outside that range.
+pub const SUPERPOINT_TARGET: usize = 400;
+
+fn superpoints_at(points: &[[f32; 3]], sp_voxel: f64, scale: f64) -> usize {
+    crate::grid_subsample(points, (sp_voxel / scale) as f32, crate::VoxelOrder::Sorted).len()
+}
+
+/// The factor α by which both clouds are multiplied so that the larger one has a trained number of
+/// superpoints at the voxel `sp_voxel`: 1 when its count is already in [`SUPERPOINT_RANGE`], else
+/// the α (log-bisection) that brings it to [`SUPERPOINT_TARGET`]. One rule for inference and for
+/// bringing training scans to the model's scale.
+pub fn scale_for_superpoints(a: &[[f32; 3]], b: &[[f32; 3]], sp_voxel: f64) -> f64 {
+    let count = |s: f64| superpoints_at(a, sp_voxel, s).max(superpoints_at(b, sp_voxel, s));
+    // a sparse cloud cannot have more superpoints than ~1/40 of its points (3DMatch: ~1/47)
+    let n_min = a.len().min(b.len());
+    let target = SUPERPOINT_TARGET.min((n_min / 40).max(8));
+    let low = SUPERPOINT_RANGE.0.min(target);
+    let n1 = count(1.0);
+    if (low..=SUPERPOINT_RANGE.1).contains(&n1) {
+        return 1.0;
+    }
+    let (mut lo, mut hi) = if n1 < low { (0.0f64, 12.0f64) } else { (-12.0f64, 0.0f64) };
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if count(mid.exp2()) < target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    hi.exp2()
 }

@@ -230,6 +230,11 @@ const BUILTIN: &[(&str, &str)] = &[
 ];
 
 impl ModelConfig {
+    /// The superpoint voxel: v₀ · 2^(stages − 1).
+    pub fn superpoint_voxel(&self) -> f64 {
+        self.backbone.init_voxel_size * (1u64 << (self.backbone.num_stages - 1)) as f64
+    }
+
     /// The names of the built-in configurations (`configs/*.toml`).
     pub fn builtin_names() -> impl Iterator<Item = &'static str> {
         BUILTIN.iter().map(|(n, _)| *n)

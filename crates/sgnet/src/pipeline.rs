@@ -54,42 +54,14 @@ pub struct Registration {
     pub timings: Timings,
 }
 
-/// Superpoint counts per cloud that the models were trained with (3DMatch fragments give
-/// 300–700 at 20 cm; KITTI sweeps a few hundred at 4.8 m).
-pub const SUPERPOINT_RANGE: (usize, usize) = (100, 1500);
-/// The count [`choose_scale`] aims at when a cloud is outside that range.
-pub const SUPERPOINT_TARGET: usize = 400;
-
-fn superpoints_at(points: &[[f32; 3]], sp_voxel: f64, scale: f64) -> usize {
-    sgnet_geom::grid_subsample(points, (sp_voxel / scale) as f32, sgnet_geom::VoxelOrder::Sorted).len()
-}
+pub use sgnet_geom::stats::{SUPERPOINT_RANGE, SUPERPOINT_TARGET};
 
 /// The factor α by which both clouds are multiplied so that they reach the model at its trained
-/// scale: 1 when the larger cloud's superpoint count is already in [`SUPERPOINT_RANGE`] (3DMatch
-/// fragments for the 3DMatch models, sweeps for KITTI), else the α (log-bisection) that brings it
-/// to [`SUPERPOINT_TARGET`] — objects in millimetres grow, long-range LiDAR shrinks. The transform
-/// found in scaled coordinates maps back exactly: R unchanged, t / α.
+/// scale ([`sgnet_geom::stats::scale_for_superpoints`] at the config's superpoint voxel): objects
+/// in millimetres grow, long-range LiDAR shrinks. The transform found in scaled coordinates maps
+/// back exactly: R unchanged, t / α.
 pub fn choose_scale(ref_: &[[f32; 3]], src: &[[f32; 3]], cfg: &ModelConfig) -> f64 {
-    let sp = cfg.backbone.init_voxel_size * (1u64 << (cfg.backbone.num_stages - 1)) as f64;
-    let count = |a: f64| superpoints_at(ref_, sp, a).max(superpoints_at(src, sp, a));
-    // a sparse cloud cannot have more superpoints than ~1/40 of its points (3DMatch: ~1/47)
-    let n_min = ref_.len().min(src.len());
-    let target = SUPERPOINT_TARGET.min((n_min / 40).max(8));
-    let low = SUPERPOINT_RANGE.0.min(target);
-    let n1 = count(1.0);
-    if (low..=SUPERPOINT_RANGE.1).contains(&n1) {
-        return 1.0;
-    }
-    let (mut lo, mut hi) = if n1 < low { (0.0f64, 12.0f64) } else { (-12.0f64, 0.0f64) };
-    for _ in 0..40 {
-        let mid = 0.5 * (lo + hi);
-        if count(mid.exp2()) < target {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    hi.exp2()
+    sgnet_geom::stats::scale_for_superpoints(ref_, src, cfg.superpoint_voxel())
 }
 
 /// Multiplies coordinates by `scale`.
