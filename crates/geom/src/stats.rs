@@ -32,16 +32,6 @@ pub fn bounds(points: &[[f32; 3]]) -> Option<([f32; 3], [f32; 3])> {
     }))
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn spacing_of_a_grid() {
-        let pts: Vec<[f32; 3]> = (0..400).map(|i| [(i % 20) as f32 * 0.025, (i / 20) as f32 * 0.025, 0.0]).collect();
-        let s = super::estimate_spacing(&pts, 1000).unwrap();
-        assert!((s - 0.025).abs() < 1e-6, "{s}");
-    }
-}
-
 /// Superpoint counts per cloud that the models were trained with (3DMatch fragments give 300–700
 /// at 20 cm; KITTI sweeps a few hundred at 4.8 m).
 pub const SUPERPOINT_RANGE: (usize, usize) = (100, 1500);
@@ -76,4 +66,14 @@ pub fn scale_for_superpoints(a: &[[f32; 3]], b: &[[f32; 3]], sp_voxel: f64) -> f
         }
     }
     hi.exp2()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn spacing_of_a_grid() {
+        let pts: Vec<[f32; 3]> = (0..400).map(|i| [(i % 20) as f32 * 0.025, (i / 20) as f32 * 0.025, 0.0]).collect();
+        let s = super::estimate_spacing(&pts, 1000).unwrap();
+        assert!((s - 0.025).abs() < 1e-6, "{s}");
+    }
 }
