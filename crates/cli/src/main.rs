@@ -104,21 +104,33 @@ enum Command {
         #[arg(long, default_value_t = 7351)]
         seed: u64,
     },
-    /// Write synthetic pairs folders (procedural rooms / streets, virtual depth camera / LiDAR).
+    /// Write pairs folders with exact ground truth: synthetic (procedural rooms / streets, virtual
+    /// depth camera / LiDAR) or self-pairs of real scans (`--kind self --scans PATH...`: two
+    /// independently sampled, overlapping crops of one scan) — e.g. a validation set.
     Synth {
         #[arg(long)]
         out: PathBuf,
         #[arg(long, default_value_t = 10)]
         num: usize,
-        #[arg(long, value_parser = ["indoor", "outdoor"], default_value = "indoor")]
+        #[arg(long, value_parser = ["indoor", "outdoor", "self"], default_value = "indoor")]
         kind: String,
+        /// Scans (cloud files or folders) for `--kind self`, brought to --config's scale.
+        #[arg(long, num_args = 1..)]
+        scans: Vec<PathBuf>,
+        /// Configuration whose scale self-pairs are cut at.
+        #[arg(long, default_value = "3dmatch")]
+        config: String,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Overlap range of the pairs (fraction of source points near the target at GT).
+        /// Overlap range of the synthetic pairs (fraction of source points near the target at GT).
         #[arg(long, default_value_t = 0.1)]
         min_overlap: f64,
         #[arg(long, default_value_t = 0.9)]
         max_overlap: f64,
+        /// Each source is then rotated about its centroid by an angle drawn uniformly from
+        /// [0, DEG] about a random axis (ground truth updated): pairs at any orientation.
+        #[arg(long, default_value_t = 0.0)]
+        rotation: f64,
     },
     /// Evaluate on pairs folders: per-pair RRE/RTE/RMSE/success/time and the summary.
     Eval(eval_cmd::EvalArgs),
@@ -238,15 +250,51 @@ fn run(cli: Cli) -> Result<(), CliError> {
             println!("{}: {} (random initialisation, seed {seed})", out.display(), cfg.name);
             Ok(())
         }
-        Command::Synth { out, num, kind, seed, min_overlap, max_overlap } => {
-            use sgnet_train::synth::{synth_pair, write_pair, SceneKind};
+        Command::Synth { out, num, kind, scans, config, seed, min_overlap, max_overlap, rotation } => {
+            use sgnet_train::synth::{synth_pair, write_pair, SceneKind, SelfPairs};
+            if !(0.0..=180.0).contains(&rotation) {
+                return Err(CliError::Usage(format!("--rotation {rotation}: expected degrees in [0, 180]")));
+            }
+            let selfp = if kind == "self" {
+                if scans.is_empty() {
+                    return Err(CliError::Usage("--kind self needs --scans (cloud files or folders)".into()));
+                }
+                let cfg = sgnet_model::config::ModelConfig::load(&config)?;
+                let mut sp = SelfPairs::from_paths(&scans, &cfg, seed)?;
+                sp.max_angle = 0.0; // the rotation below, uniform in angle, replaces the crop's own
+                Some(sp)
+            } else {
+                None
+            };
             let k = if kind == "outdoor" { SceneKind::Outdoor } else { SceneKind::Indoor };
             let mut rng = sgnet_train::trainer::Rng(seed);
             let mut written = 0;
             while written < num {
-                let Some(mut s) = synth_pair(k, &mut rng, min_overlap, max_overlap) else { continue };
-                s.name = format!("synth_{kind}_{seed}_{written:05}");
-                write_pair(&s, &out.join(&s.name), &format!("Kind: {kind}; seed {seed}, pair {written}"))?;
+                let mut s = match &selfp {
+                    Some(sp) => sp.pair(written),
+                    None => match synth_pair(k, &mut rng, min_overlap, max_overlap) {
+                        Some(s) => s,
+                        None => continue,
+                    },
+                };
+                if rotation > 0.0 {
+                    let mut r = sgnet_train::trainer::step_rng(seed ^ 0x0207, written);
+                    let deg = rotation * r.uniform();
+                    let a = sgnet::evaluate::random_rotation_about_centroid(&s.src_points, deg, &mut r);
+                    (s.src_points, s.transform) = sgnet::evaluate::move_source(&s.src_points, &s.transform, &a);
+                }
+                let scene = s.name.clone();
+                s.name = if selfp.is_some() {
+                    format!("self_{seed}_{written:05}")
+                } else {
+                    format!("synth_{kind}_{seed}_{written:05}")
+                };
+                // eval reads the success rule from "Kind:"; self-pairs are in the model's units
+                let rule = if kind == "outdoor" { "outdoor" } else { "indoor" };
+                let note = format!(
+                    "Kind: {rule}; {kind}, seed {seed}, pair {written} ({scene}); source rotated by up to {rotation}°"
+                );
+                write_pair(&s, &out.join(&s.name), &note)?;
                 eprintln!("{}: {} / {} points", s.name, s.src_points.len(), s.ref_points.len());
                 written += 1;
             }

@@ -610,6 +610,54 @@ fn eval_rotation_sweep_and_confidence() {
     assert!(err.contains("[0, 180]"), "{err}");
 }
 
+/// `synth --kind self`: validation pairs cut from a real scan (independent views), rotated to any
+/// orientation, with a ground truth the oracle confirms.
+#[test]
+fn synth_self_pairs_of_a_real_scan_at_any_rotation() {
+    let scan = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/train-scans/pcl_office1.ply");
+    let out = std::env::temp_dir().join(format!("sgnet-selfval-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let (code, _, err) = sgnet(&[
+        "synth",
+        "--kind",
+        "self",
+        "--scans",
+        scan.to_str().unwrap(),
+        "--config",
+        "small",
+        "--num",
+        "3",
+        "--rotation",
+        "180",
+        "--seed",
+        "9",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let mut dirs: Vec<String> =
+        std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().path().to_string_lossy().into_owned()).collect();
+    dirs.sort();
+    assert_eq!(dirs.len(), 3);
+    let angles: Vec<f64> = dirs
+        .iter()
+        .map(|d| {
+            let t = sgnet_io::read_transform(std::path::Path::new(d).join("gt.txt")).unwrap();
+            rotation_angle_deg(&t, &[[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0; 4]])
+        })
+        .collect();
+    assert!(angles.iter().any(|&a| a > 30.0), "{angles:?}");
+    let mut args = vec!["eval", "--oracle", "--json", "--pairs"];
+    args.extend(dirs.iter().map(|d| d.as_str()));
+    let (code, out_json, err) = sgnet(&args);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out_json.trim()).unwrap();
+    assert_eq!(v["summary"]["registration_recall"], 1.0);
+    let (code, _, err) = sgnet(&["synth", "--kind", "self", "--out", out.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--scans"), "{err}");
+}
+
 /// `--noise`: one RR per level and a PNG plot.
 #[test]
 fn eval_noise_levels_and_plot() {

@@ -347,7 +347,7 @@ pub fn write_pair(s: &Sample, dir: &std::path::Path, note: &str) -> Result<(), s
     sgnet_io::write_ply(dir.join("tgt_xyz.ply"), &s.ref_points)?;
     sgnet_io::write_transform(dir.join("gt.txt"), &s.transform.to_rows(), sgnet_io::TransformFormat::Text)?;
     let md = format!(
-        "# {}\n\nSynthetic pair written by `sgnet synth` ({note}).\n\n- SOURCE cloud: `src_xyz.ply` ({} points)\n- TARGET cloud: `tgt_xyz.ply` ({} points)\n- `gt.txt`: 4x4 row-major T mapping SOURCE into the TARGET frame (exact: both fragments come from known sensor poses).\n",
+        "# {}\n\nPair written by `sgnet synth` ({note}).\n\n- SOURCE cloud: `src_xyz.ply` ({} points)\n- TARGET cloud: `tgt_xyz.ply` ({} points)\n- `gt.txt`: 4x4 row-major T mapping SOURCE into the TARGET frame (exact: both clouds come from known poses).\n",
         s.name,
         s.src_points.len(),
         s.ref_points.len()
