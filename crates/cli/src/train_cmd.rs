@@ -67,6 +67,10 @@ pub struct TrainArgs {
     /// Data threads preparing pairs ahead of the model.
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
+    /// Model replicas, one thread each: every optimizer step averages the gradients of this many
+    /// pairs (both cores of a 2-core CPU busy; the pairs per step grow with it).
+    #[arg(long, default_value_t = 1)]
+    pub replicas: usize,
     #[arg(long, default_value = "flex")]
     pub backend: String,
     #[arg(long, default_value_t = 7351)]
@@ -143,6 +147,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         max_iters: a.max_iters.unwrap_or(source.len()),
         grad_clip: a.grad_clip,
         workers: a.workers,
+        replicas: a.replicas.max(1),
         ..Default::default()
     };
     eprintln!(

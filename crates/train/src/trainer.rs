@@ -239,6 +239,9 @@ pub struct TrainConfig {
     pub grad_clip: Option<f32>,
     /// Threads that load, augment and collate pairs ahead of the model.
     pub workers: usize,
+    /// Model replicas, one thread each: every optimizer step takes this many pairs, one per
+    /// replica, and averages their gradients (1: one pair per step, as GeoTransformer).
+    pub replicas: usize,
 }
 
 impl Default for TrainConfig {
@@ -254,6 +257,7 @@ impl Default for TrainConfig {
             circle: CircleLossConfig::default(),
             grad_clip: None,
             workers: 2,
+            replicas: 1,
         }
     }
 }
@@ -271,11 +275,11 @@ pub struct StepLog {
     /// GT (GeoTransformer's PIR; the coarse loss moves slowly, this shows matching directly).
     pub pir: f64,
     pub lr: f64,
-    /// Steps per second of wall-clock time: from the end of the previous logged step (or the
-    /// start of the loop) to the end of this one, so waiting for data, checkpoints and validation
-    /// count.
+    /// Pairs per second of wall-clock time: the pairs of this optimizer step over the time from
+    /// the end of the previous one (or the start of the loop) to the end of this one, so waiting
+    /// for data, checkpoints and validation count.
     pub it_per_s: f64,
-    /// Seconds of the training step alone (forward, losses, backward, Adam).
+    /// Seconds of the optimizer step alone (forward, losses, backward of its pairs, Adam).
     pub step_s: f64,
 }
 
@@ -343,6 +347,51 @@ pub fn training_losses(
     (c, f)
 }
 
+/// Forward (training form), losses and backward of one pair: its gradients, coarse and fine loss
+/// and PIR.
+#[allow(clippy::too_many_arguments)]
+pub fn pair_gradients(
+    model: &GeoTransformer,
+    mcfg: &ModelConfig,
+    sample: &Sample,
+    pyr: &sgnet_geom::Pyramid,
+    seed: u64,
+    circle: &CircleLossConfig,
+    device: &Device,
+) -> (GradientsParams, f64, f64, f64) {
+    let out = model.forward_train(mcfg, pyr, &sample.transform, seed, device);
+    let (c, f) = training_losses(&out, mcfg, &sample.transform, circle, device);
+    let (cv, fv) = (to_vec(c.clone())[0] as f64, to_vec(f.clone())[0] as f64);
+    let pir = patch_inlier_ratio(&out);
+    let loss = c + f;
+    (GradientsParams::from_grads(loss.backward(), model), cv, fv, pir)
+}
+
+/// The mean of the replicas' gradients, parameter by parameter (a parameter one replica has no
+/// gradient for counts as zero there, as in a summed loss).
+pub fn average_gradients(model: &GeoTransformer, mut grads: Vec<GradientsParams>) -> GradientsParams {
+    use burn::module::{ModuleVisitor, Param};
+    if grads.len() == 1 {
+        return grads.pop().unwrap_or_default();
+    }
+    struct Mean<'a> {
+        grads: &'a mut [GradientsParams],
+        out: GradientsParams,
+    }
+    impl ModuleVisitor for Mean<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let n = self.grads.len() as f32;
+            let parts: Vec<Tensor<D>> = self.grads.iter_mut().filter_map(|g| g.remove::<D>(param.id)).collect();
+            if let Some(sum) = parts.into_iter().reduce(|a, b| a + b) {
+                self.out.register(param.id, sum / n);
+            }
+        }
+    }
+    let mut v = Mean { grads: &mut grads, out: GradientsParams::new() };
+    model.visit(&mut v);
+    v.out
+}
+
 /// Forward (training form), losses, backward, one Adam step.
 #[allow(clippy::too_many_arguments)]
 pub fn train_step(
@@ -356,13 +405,8 @@ pub fn train_step(
     circle: &CircleLossConfig,
     device: &Device,
 ) -> (GeoTransformer, f64, f64, f64) {
-    let out = model.forward_train(mcfg, pyr, &sample.transform, seed, device);
-    let (c, f) = training_losses(&out, mcfg, &sample.transform, circle, device);
-    let (cv, fv) = (to_vec(c.clone())[0] as f64, to_vec(f.clone())[0] as f64);
-    let pir = patch_inlier_ratio(&out);
-    let loss = c + f;
-    let grads = GradientsParams::from_grads(loss.backward(), &model);
-    (optim.step(lr, model, grads), cv, fv, pir)
+    let (grads, c, f, pir) = pair_gradients(&model, mcfg, sample, pyr, seed, circle, device);
+    (optim.step(lr, model, grads), c, f, pir)
 }
 
 /// Share of the predicted node correspondences that are GT-overlapping node pairs.
@@ -483,14 +527,17 @@ pub fn step_rng(seed: u64, iter: usize) -> Rng {
 }
 
 /// A pair made ready for the model by a worker.
-struct Prepared {
-    iter: usize,
-    sample: Sample,
-    seed: u64,
-    pyramid: Result<sgnet_geom::Pyramid, TrainError>,
+/// A training pair as the loop consumes it: point-limited, augmented, collated, with the seed of
+/// its GT patch sampling; all drawn from (seed, step).
+pub struct Prepared {
+    pub iter: usize,
+    pub sample: Sample,
+    pub seed: u64,
+    pub pyramid: Result<sgnet_geom::Pyramid, TrainError>,
 }
 
-fn prepare<D: PairSource + ?Sized>(
+/// The pair of step `iter`, exactly as the loop's data workers prepare it.
+pub fn prepare<D: PairSource + ?Sized>(
     data: &D,
     mcfg: &ModelConfig,
     cfg: &TrainConfig,
@@ -594,32 +641,69 @@ pub fn train_with<D: PairSource + ?Sized>(
             queues.push(rx);
         }
         let mut last = Instant::now();
-        for iter0 in start..target {
-            let p = queues[(iter0 - start) % workers].recv().map_err(|_| ck("a data worker stopped".into()))??;
-            debug_assert_eq!(p.iter, iter0);
+        let replicas = cfg.replicas.max(1);
+        let mut iter0 = start;
+        while iter0 < target {
+            // the pairs of this optimizer step: one per replica, in step order
+            let batch = replicas.min(target - iter0);
+            let mut prepared = Vec::with_capacity(batch);
+            for it in iter0..iter0 + batch {
+                let p = queues[(it - start) % workers].recv().map_err(|_| ck("a data worker stopped".into()))??;
+                debug_assert_eq!(p.iter, it);
+                prepared.push(p);
+            }
             let epoch = iter0 / data.len();
             let lr = cfg.lr * cfg.lr_decay.powi((epoch / cfg.decay_every_epochs.max(1)) as i32);
-            let iter = iter0 + 1;
             let t = Instant::now();
-            match p.pyramid {
-                Ok(pyr) => {
-                    skipped = 0;
-                    let (m, c, f, pir) =
-                        train_step(model, &mut optim, mcfg, &p.sample, &pyr, lr, p.seed, &cfg.circle, &device);
-                    model = m;
+            let mut ready = Vec::new();
+            for p in prepared {
+                match p.pyramid {
+                    Ok(pyr) => ready.push((p.iter, p.sample, p.seed, pyr)),
+                    // a pair that does not fit is skipped (and the run fails when none of an epoch fits)
+                    Err(e @ (TrainError::Scale { .. } | TrainError::Pyramid { .. })) => {
+                        skipped += 1;
+                        if skipped >= data.len() {
+                            return Err(e);
+                        }
+                        eprintln!("skipping: {e}");
+                    }
+                    Err(e) => return Err(e),
+                }
+            }
+            if !ready.is_empty() {
+                skipped = 0;
+                // replica 0 on this thread, the others on their own
+                let results: Vec<(GradientsParams, f64, f64, f64)> = std::thread::scope(|s| {
+                    let handles: Vec<_> = ready[1..]
+                        .iter()
+                        .map(|(_, sample, seed, pyr)| {
+                            let (m, dev) = (model.clone(), device.clone());
+                            s.spawn(move || pair_gradients(&m, mcfg, sample, pyr, *seed, &cfg.circle, &dev))
+                        })
+                        .collect();
+                    let (_, sample, seed, pyr) = &ready[0];
+                    let mut out = vec![pair_gradients(&model, mcfg, sample, pyr, *seed, &cfg.circle, &device)];
+                    out.extend(handles.into_iter().map(|h| h.join().expect("a replica thread panicked")));
+                    out
+                });
+                let losses: Vec<(f64, f64, f64)> = results.iter().map(|r| (r.1, r.2, r.3)).collect();
+                let grads = average_gradients(&model, results.into_iter().map(|r| r.0).collect());
+                model = optim.step(lr, model, grads);
+                let (step_s, wall) = (t.elapsed().as_secs_f64(), last.elapsed().as_secs_f64());
+                last = Instant::now();
+                for ((it, sample, _, _), (c, f, pir)) in ready.iter().zip(losses) {
                     let entry = StepLog {
-                        iter,
+                        iter: it + 1,
                         epoch,
-                        pair: p.sample.name.clone(),
+                        pair: sample.name.clone(),
                         loss: c + f,
                         c_loss: c,
                         f_loss: f,
                         pir,
                         lr,
-                        step_s: t.elapsed().as_secs_f64(),
-                        it_per_s: 1.0 / last.elapsed().as_secs_f64(),
+                        step_s,
+                        it_per_s: ready.len() as f64 / wall,
                     };
-                    last = Instant::now();
                     writeln!(logf, "{}", serde_json::to_string(&entry).unwrap_or_default())
                         .map_err(|e| ck(e.to_string()))?;
                     if let Some(f) = hooks.on_step.as_mut() {
@@ -627,17 +711,12 @@ pub fn train_with<D: PairSource + ?Sized>(
                     }
                     log.push(entry);
                 }
-                // a pair that does not fit is skipped (and the run fails when none of an epoch fits)
-                Err(e @ (TrainError::Scale { .. } | TrainError::Pyramid { .. })) => {
-                    skipped += 1;
-                    if skipped >= data.len() {
-                        return Err(e);
-                    }
-                    eprintln!("skipping: {e}");
-                }
-                Err(e) => return Err(e),
             }
-            if iter % data.len() == 0 || iter == target {
+            let end = iter0 + batch;
+            iter0 = end;
+            let iter = end;
+            // an epoch boundary inside this step's pairs, or the last step
+            if (end - batch + 1..=end).any(|it| it % data.len() == 0) || iter == target {
                 // temp file + rename: an interrupted save never leaves a truncated checkpoint
                 let (tm, to) = (run.0.join("model.tmp.bpk"), run.0.join("optim.tmp.bpk"));
                 model.save(mcfg, &tm)?;

@@ -77,3 +77,60 @@ fn loss_falls_on_a_synthetic_pair() {
     assert!(f1 < 0.95 * f0, "fine loss must fall by ≥ 5%: {f0} → {f1}");
     assert!(t1 < 0.9 * t0, "total loss must fall by ≥ 10%: {t0} → {t1}");
 }
+
+/// `replicas = 2`: each optimizer step averages the gradients of two pairs computed on two
+/// threads; the run equals one device accumulating the same pairs (losses and weights ≤ 1e-5).
+#[test]
+fn two_replicas_equal_one_device_accumulating_the_same_pairs() {
+    use burn::prelude::*;
+    use sgnet_model::geotr::GeoTransformer;
+    use sgnet_model::nn::to_vec;
+    use sgnet_train::trainer::{adam, average_gradients, pair_gradients, prepare};
+    let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let data = vec![
+        load_pair(&s.join("data/pairs/3dm_kitchen_6to5")).unwrap(),
+        load_pair(&s.join("data/pairs/3dm_kitchen_6to0_geotr")).unwrap(),
+    ];
+    let mcfg = ModelConfig::load("small").unwrap();
+    let root = std::env::temp_dir().join(format!("sgnet-replicas-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).unwrap();
+    let device = Device::flex().autodiff();
+    device.seed(11);
+    let init = root.join("init.bpk");
+    GeoTransformer::new(&mcfg, &device).save(&mcfg, &init).unwrap();
+    let tcfg = TrainConfig { replicas: 2, augment: Augment::indoor(), ..cfg(4) };
+    let log = train(&mcfg, &data, &root.join("run"), &tcfg, false, Some(&init)).unwrap();
+    assert_eq!(log.len(), 4);
+    // the same two optimizer steps by hand, one pair after the other on one device
+    let mut model = GeoTransformer::load(&mcfg, &init, &device).unwrap();
+    let mut optim = adam(&tcfg);
+    let mut losses = Vec::new();
+    for step in 0..2 {
+        let mut grads = Vec::new();
+        for it in 2 * step..2 * step + 2 {
+            let p = prepare(data.as_slice(), &mcfg, &tcfg, it).unwrap();
+            let (g, c, f, _) =
+                pair_gradients(&model, &mcfg, &p.sample, &p.pyramid.unwrap(), p.seed, &tcfg.circle, &device);
+            grads.push(g);
+            losses.push(c + f);
+        }
+        let g = average_gradients(&model, grads);
+        // the schedule: epoch = first pair of the step / pairs per epoch
+        let lr = tcfg.lr * tcfg.lr_decay.powi(((2 * step) / data.len()) as i32);
+        model = optim.step(lr, model, g);
+    }
+    for (l, want) in log.iter().zip(&losses) {
+        assert!((l.loss - want).abs() <= 1e-5 * want.abs().max(1.0), "{} vs {want}", l.loss);
+    }
+    assert!(log[0].pair != log[1].pair && log[1].step_s == log[0].step_s, "two pairs per optimizer step");
+    // the weights: the threads' gradients are bit-identical to one device's, so is the update
+    let trained = GeoTransformer::load(&mcfg, &root.join("run/model.bpk"), &device).unwrap();
+    let start = GeoTransformer::load(&mcfg, &init, &device).unwrap();
+    let w = |m: &GeoTransformer| to_vec(m.backbone.encoder1_1.kpconv.weights.val());
+    let (a, b, w0) = (w(&trained), w(&model), w(&start));
+    let max = |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(p, q)| (p - q).abs()).fold(0f32, f32::max);
+    assert!(max(&b, &w0) > 1e-4, "the steps moved the weights");
+    assert!(max(&a, &b) <= 1e-6, "runs differ by {}", max(&a, &b));
+}
