@@ -146,6 +146,20 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Training curves of runs (their log.jsonl): loss and PIR, moving-averaged, as a PNG.
+    Curve {
+        /// log.jsonl files or run folders.
+        #[arg(required = true)]
+        logs: Vec<PathBuf>,
+        #[arg(long, default_value = "curve.png")]
+        out: PathBuf,
+        /// Moving-average window (steps).
+        #[arg(long, default_value_t = 50)]
+        window: usize,
+        /// x axis: `step`, or `minutes` of wall-clock time (from it_per_s).
+        #[arg(long, value_parser = ["step", "minutes"], default_value = "step")]
+        x: String,
+    },
     /// Register the bundled demo pair and show the result (RRE/RTE, time, before/after PNGs).
     Demo(demo::DemoArgs),
 }
@@ -303,6 +317,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Eval(args) => eval_cmd::run(args),
         Command::Train(args) => train_cmd::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Curve { logs, out, window, x } => curve(&logs, &out, window.max(1), x == "minutes"),
         Command::Export { weights, config, out } => {
             let device = burn::prelude::Device::flex();
             let sgnet::LoadedModel { model, config: cfg, .. } =
@@ -313,6 +328,49 @@ fn run(cli: Cli) -> Result<(), CliError> {
             Ok(())
         }
     }
+}
+
+/// `sgnet curve`: reads each log, moving-averages it, plots.
+fn curve(logs: &[PathBuf], out: &std::path::Path, window: usize, minutes: bool) -> Result<(), CliError> {
+    let mut curves = Vec::new();
+    for l in logs {
+        let file = if l.is_dir() { l.join("log.jsonl") } else { l.clone() };
+        let text =
+            std::fs::read_to_string(&file).map_err(|source| sgnet_io::Error::Read { path: file.clone(), source })?;
+        let rows: Vec<serde_json::Value> = text.lines().filter_map(|x| serde_json::from_str(x).ok()).collect();
+        if rows.is_empty() {
+            return Err(CliError::Usage(format!("{}: no training steps in it", file.display())));
+        }
+        let f = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+        let mut t = 0.0;
+        let raw: Vec<[f64; 5]> = rows
+            .iter()
+            .map(|r| {
+                t += 1.0 / f(r, "it_per_s").max(1e-9);
+                let x = if minutes { t / 60.0 } else { f(r, "iter") };
+                [x, f(r, "loss"), f(r, "c_loss"), f(r, "f_loss"), f(r, "pir")]
+            })
+            .collect();
+        let points = (0..raw.len())
+            .map(|i| {
+                let lo = i.saturating_sub(window - 1);
+                let mut p = raw[i];
+                for k in 1..5 {
+                    p[k] = raw[lo..=i].iter().map(|r| r[k]).sum::<f64>() / (i + 1 - lo) as f64;
+                }
+                p
+            })
+            .collect();
+        let label = file
+            .parent()
+            .and_then(|d| d.file_name())
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| file.display().to_string());
+        curves.push(pictures::Curve { label, points });
+    }
+    pictures::plot_curves(out, &curves, if minutes { "wall-clock minutes" } else { "step" })?;
+    println!("{}: {} run(s)", out.display(), curves.len());
+    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -136,3 +136,58 @@ pub fn plot_recall(
     draw().map_err(|e| CliError::Usage(format!("plot: {e}")))?;
     write_png(path, &buf, w, h)
 }
+
+/// One run's curve: its label and (x, loss, coarse, fine, PIR) per logged step, moving-averaged.
+pub struct Curve {
+    pub label: String,
+    pub points: Vec<[f64; 5]>,
+}
+
+/// Training curves (log.jsonl of one or more runs): total/coarse/fine loss on top, PIR below,
+/// against the step or the wall-clock minutes.
+pub fn plot_curves(path: &std::path::Path, curves: &[Curve], x_desc: &str) -> Result<(), CliError> {
+    use plotters::prelude::*;
+    register_font();
+    let (w, h) = (1000u32, 760u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    let all = || curves.iter().flat_map(|c| c.points.iter());
+    let xmax = all().map(|p| p[0]).fold(0.0, f64::max).max(1.0);
+    let lmax = all().map(|p| p[1]).fold(0.0, f64::max).max(1e-3) * 1.05;
+    let pmax = all().map(|p| p[4]).fold(0.0, f64::max).max(0.05) * 1.1;
+    let colors = [BLUE, RED, RGBColor(20, 150, 60), RGBColor(150, 60, 170), RGBColor(200, 120, 0)];
+    let mut draw = || -> Result<(), Box<dyn std::error::Error>> {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (top, bottom) = root.split_vertically(h / 2);
+        let mut lc = ChartBuilder::on(&top)
+            .caption("loss (solid: total, dashed: coarse)", ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0f64..xmax, 0f64..lmax)?;
+        lc.configure_mesh().x_desc(x_desc).y_desc("loss").draw()?;
+        let mut pc = ChartBuilder::on(&bottom)
+            .caption("patch inlier ratio (PIR)", ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0f64..xmax, 0f64..pmax)?;
+        pc.configure_mesh().x_desc(x_desc).y_desc("PIR").draw()?;
+        for (c, col) in curves.iter().zip(colors.iter().cycle()) {
+            let col = *col;
+            lc.draw_series(LineSeries::new(c.points.iter().map(|p| (p[0], p[1])), col.stroke_width(2)))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
+            lc.draw_series(DashedLineSeries::new(c.points.iter().map(|p| (p[0], p[2])), 6, 4, col.stroke_width(1)))?;
+            pc.draw_series(LineSeries::new(c.points.iter().map(|p| (p[0], p[4])), col.stroke_width(2)))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2)));
+        }
+        lc.configure_series_labels().border_style(BLACK).background_style(WHITE).draw()?;
+        pc.configure_series_labels().border_style(BLACK).background_style(WHITE).draw()?;
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| CliError::Usage(format!("plot: {e}")))?;
+    write_png(path, &buf, w, h)
+}

@@ -316,6 +316,14 @@ fn synth_then_train() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("iter 2"), "{out}");
     assert_eq!(std::fs::read_to_string(run.join("log.jsonl")).unwrap().lines().count(), 2);
+    // the run's training curve as a PNG; a log without steps is an error
+    let png = dir.join("curve.png");
+    let (code, _, err) = sgnet(&["curve", run.to_str().unwrap(), "--x", "minutes", "--out", png.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    std::fs::write(dir.join("empty.jsonl"), "").unwrap();
+    let (code, _, err) = sgnet(&["curve", dir.join("empty.jsonl").to_str().unwrap(), "--out", png.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
     // LiDAR-scale data into an indoor config
     let lidar = dir.join("lidar");
     let (code, _, err) =
