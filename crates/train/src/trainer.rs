@@ -677,7 +677,9 @@ pub fn train_with<D: PairSource + ?Sized>(
                     let handles: Vec<_> = ready[1..]
                         .iter()
                         .map(|(_, sample, seed, pyr)| {
-                            let (m, dev) = (model.clone(), device.clone());
+                            // its own leaves (same ParamIds): burn's autodiff merges graphs that
+                            // share tensors, and two threads on one merged graph deadlock
+                            let (m, dev) = (model.clone().fork(&device), device.clone());
                             s.spawn(move || pair_gradients(&m, mcfg, sample, pyr, *seed, &cfg.circle, &dev))
                         })
                         .collect();
