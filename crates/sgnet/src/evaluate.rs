@@ -242,12 +242,17 @@ pub fn summarize(results: &[PairResult]) -> Summary {
             rte_m: r.rte_m,
         })
         .collect();
-    let s = sgnet_eval::pair_averaged(&outcomes);
+    summary_from(&outcomes)
+}
+
+/// Pair-averaged RR and RRE/RTE over successes.
+fn summary_from(outcomes: &[sgnet_eval::PairOutcome]) -> Summary {
+    let s = sgnet_eval::pair_averaged(outcomes);
     Summary {
-        pairs: results.len(),
-        successes: results.iter().filter(|r| r.success).count(),
+        pairs: outcomes.len(),
+        successes: outcomes.iter().filter(|r| r.success).count(),
         // no pairs: 0 rather than the metric's NaN, so JSON stays a number
-        registration_recall: if results.is_empty() { 0.0 } else { s.registration_recall },
+        registration_recall: if outcomes.is_empty() { 0.0 } else { s.registration_recall },
         rre_deg: s.rre_deg,
         rte_m: s.rte_m,
     }
@@ -538,14 +543,7 @@ fn outcome(r: &BenchPair) -> sgnet_eval::PairOutcome {
 
 /// Pair-averaged RR and RRE/RTE over successes of benchmark rows.
 fn summary_of(rows: &[BenchPair]) -> Summary {
-    let s = sgnet_eval::pair_averaged(&rows.iter().map(outcome).collect::<Vec<_>>());
-    Summary {
-        pairs: rows.len(),
-        successes: rows.iter().filter(|r| r.success).count(),
-        registration_recall: if rows.is_empty() { 0.0 } else { s.registration_recall },
-        rre_deg: s.rre_deg,
-        rte_m: s.rte_m,
-    }
+    summary_from(&rows.iter().map(outcome).collect::<Vec<_>>())
 }
 
 fn mean(v: &[f64]) -> f64 {
