@@ -351,7 +351,7 @@ fn curve(logs: &[PathBuf], out: &std::path::Path, window: usize, minutes: bool) 
                 [x, f(r, "loss"), f(r, "c_loss"), f(r, "f_loss"), f(r, "pir")]
             })
             .collect();
-        let points = (0..raw.len())
+        let points: Vec<[f64; 5]> = (0..raw.len())
             .map(|i| {
                 let lo = i.saturating_sub(window - 1);
                 let mut p = raw[i];
@@ -361,6 +361,9 @@ fn curve(logs: &[PathBuf], out: &std::path::Path, window: usize, minutes: bool) 
                 p
             })
             .collect();
+        // a few hundred points per curve draw the same picture in a much smaller PNG
+        let stride = (points.len() / 400).max(1);
+        let points: Vec<[f64; 5]> = points.into_iter().step_by(stride).collect();
         let label = file
             .parent()
             .and_then(|d| d.file_name())

@@ -21,6 +21,9 @@ pub fn write_png(path: &std::path::Path, rgb: &[u8], w: u32, h: u32) -> Result<(
         let mut enc = png::Encoder::new(&mut out, w, h);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
+        // plots are mostly flat colour: the best deflate level and adaptive filtering cut them ~10×
+        enc.set_compression(png::Compression::Best);
+        enc.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
         let mut wr = enc.write_header().map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
         wr.write_image_data(rgb).map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
     }
