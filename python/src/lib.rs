@@ -25,12 +25,12 @@ fn bundled_path() -> PyResult<PathBuf> {
     let path = dir.join("sgnet-small.safetensors");
     if std::fs::metadata(&path).map(|m| m.len() as usize).ok() != Some(BUNDLED.len()) {
         std::fs::create_dir_all(&dir).map_err(|e| PyOSError::new_err(format!("{}: {e}", dir.display())))?;
-        sgnet_io_write(&path)?;
+        write_bundled(&path)?;
     }
     Ok(path)
 }
 
-fn sgnet_io_write(path: &std::path::Path) -> PyResult<()> {
+fn write_bundled(path: &std::path::Path) -> PyResult<()> {
     let tmp = path.with_extension(format!("tmp{}", std::process::id()));
     std::fs::write(&tmp, BUNDLED)
         .and_then(|_| std::fs::rename(&tmp, path))

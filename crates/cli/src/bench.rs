@@ -11,8 +11,7 @@ const DEMO_REF: &[u8] = include_bytes!("../../../assets/demo/ref.npy");
 /// shared/ref/README.md: preprocessing of the PyTorch/C++ reference per pair.
 const REFERENCE_PREP_S: f64 = 0.23;
 
-/// (ref, src) points.
-pub type Pair = (Vec<[f32; 3]>, Vec<[f32; 3]>);
+use sgnet::evaluate::{load_pair, Pair};
 
 pub fn demo_pair() -> Pair {
     let parse = |b: &[u8]| {
@@ -21,10 +20,6 @@ pub fn demo_pair() -> Pair {
             .points
     };
     (parse(DEMO_REF), parse(DEMO_SRC))
-}
-
-pub fn load_pair(dir: &Path) -> Result<Pair, CliError> {
-    Ok(sgnet::evaluate::load_pair(dir)?)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

@@ -33,11 +33,6 @@ pub fn demo_dir() -> PathBuf {
 }
 
 pub fn run(a: DemoArgs) -> Result<(), CliError> {
-    if a.weights.is_none() && sgnet::bundled_weights().is_none() {
-        return Err(CliError::NotAvailable(
-            "bundled weights (assets/weights) are not in this checkout; pass --weights FILE",
-        ));
-    }
     let dir = demo_dir();
     let tgt = sgnet_io::read_point_cloud(dir.join("ref.npy"))?.points;
     let src = sgnet_io::read_point_cloud(dir.join("src.npy"))?.points;

@@ -190,50 +190,40 @@ enum BenchWhat {
     },
 }
 
-/// Everything that can make the CLI fail, with the exit code it maps to.
+/// Everything that can make the CLI fail, with the exit code it maps to: the library's errors,
+/// usage errors (2), and what this checkout lacks (3: `sgnet::Error::NotAvailable`).
 #[derive(Debug, thiserror::Error)]
 pub enum CliError {
     #[error(transparent)]
-    Io(#[from] sgnet_io::Error),
-    #[error(transparent)]
-    Pyramid(#[from] sgnet_geom::PyramidError),
-    #[error(transparent)]
-    Pipeline(#[from] sgnet::PipelineError),
-    #[error(transparent)]
-    Lib(sgnet::Error),
-    #[error(transparent)]
-    Config(#[from] sgnet_model::config::ConfigError),
-    #[error(transparent)]
-    Weights(#[from] sgnet_model::weights::WeightsError),
-    #[error(transparent)]
-    Train(#[from] sgnet_train::trainer::TrainError),
+    Lib(#[from] sgnet::Error),
     #[error("{0}")]
     Usage(String),
-    /// Something this checkout does not contain (exit code 3).
-    #[error("{0}")]
-    NotAvailable(&'static str),
 }
 
-impl From<sgnet::Error> for CliError {
-    /// The library's errors keep their own variants, so each prints once.
-    fn from(e: sgnet::Error) -> Self {
-        match e {
-            sgnet::Error::Io(e) => CliError::Io(e),
-            sgnet::Error::Pyramid(e) => CliError::Pyramid(e),
-            sgnet::Error::Pipeline(e) => CliError::Pipeline(e),
-            sgnet::Error::Config(e) => CliError::Config(e),
-            sgnet::Error::Weights(e) => CliError::Weights(e),
-            sgnet::Error::Train(e) => CliError::Train(e),
-            e => CliError::Lib(e),
+/// The stage crates' errors reach the CLI through the library's one error type.
+macro_rules! via_library {
+    ($($t:ty),*) => {$(
+        impl From<$t> for CliError {
+            fn from(e: $t) -> Self {
+                CliError::Lib(e.into())
+            }
         }
-    }
+    )*};
 }
+via_library!(
+    sgnet_io::Error,
+    sgnet_geom::PyramidError,
+    sgnet::PipelineError,
+    sgnet_model::config::ConfigError,
+    sgnet_model::weights::WeightsError,
+    sgnet_train::trainer::TrainError
+);
 
 impl CliError {
     fn exit_code(&self) -> u8 {
         match self {
             CliError::Usage(_) => 2,
-            CliError::NotAvailable(_) | CliError::Lib(sgnet::Error::NotAvailable(_)) => 3,
+            CliError::Lib(sgnet::Error::NotAvailable(_)) => 3,
             _ => 1,
         }
     }

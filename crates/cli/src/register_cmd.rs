@@ -77,10 +77,10 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     let reg = b.build()?;
     let cfg = reg.config();
     let (lo, hi) = sgnet::pipeline::SUPERPOINT_RANGE;
-    let low = lo.min((src.len().min(tgt.len()) / 40).max(8));
+    let (low, high) = sgnet_geom::stats::trained_superpoint_range(src.len().min(tgt.len()));
     let r = reg.register(&src, &tgt)?;
     let (s_nodes, t_nodes) = r.superpoints;
-    if [s_nodes, t_nodes].iter().any(|&n| n < low || n > hi) {
+    if [s_nodes, t_nodes].iter().any(|&n| n < low || n > high) {
         eprintln!(
             "warning: {t_nodes} / {s_nodes} superpoints (target / source) lie outside the range the model was \
              trained with ({lo}–{hi}); pass --scale to change the input scale"

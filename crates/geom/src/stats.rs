@@ -38,6 +38,18 @@ pub const SUPERPOINT_RANGE: (usize, usize) = (100, 1500);
 /// The count [`scale_for_superpoints`] aims at when a cloud is outside that range.
 pub const SUPERPOINT_TARGET: usize = 400;
 
+/// The superpoint count aimed at for clouds of at least `n_points` points: a sparse cloud cannot
+/// have more superpoints than ~1/40 of its points (3DMatch: ~1/47).
+fn superpoint_target(n_points: usize) -> usize {
+    SUPERPOINT_TARGET.min((n_points / 40).max(8))
+}
+
+/// The superpoint counts a model trained at its scale sees, for clouds of at least `n_points`
+/// points: [`SUPERPOINT_RANGE`], its lower end lowered for sparse clouds.
+pub fn trained_superpoint_range(n_points: usize) -> (usize, usize) {
+    (SUPERPOINT_RANGE.0.min(superpoint_target(n_points)), SUPERPOINT_RANGE.1)
+}
+
 fn superpoints_at(points: &[[f32; 3]], sp_voxel: f64, scale: f64) -> usize {
     crate::grid_subsample(points, (sp_voxel / scale) as f32, crate::VoxelOrder::Sorted).len()
 }
@@ -48,12 +60,11 @@ fn superpoints_at(points: &[[f32; 3]], sp_voxel: f64, scale: f64) -> usize {
 /// bringing training scans to the model's scale.
 pub fn scale_for_superpoints(a: &[[f32; 3]], b: &[[f32; 3]], sp_voxel: f64) -> f64 {
     let count = |s: f64| superpoints_at(a, sp_voxel, s).max(superpoints_at(b, sp_voxel, s));
-    // a sparse cloud cannot have more superpoints than ~1/40 of its points (3DMatch: ~1/47)
     let n_min = a.len().min(b.len());
-    let target = SUPERPOINT_TARGET.min((n_min / 40).max(8));
-    let low = SUPERPOINT_RANGE.0.min(target);
+    let target = superpoint_target(n_min);
+    let (low, high) = trained_superpoint_range(n_min);
     let n1 = count(1.0);
-    if (low..=SUPERPOINT_RANGE.1).contains(&n1) {
+    if (low..=high).contains(&n1) {
         return 1.0;
     }
     let (mut lo, mut hi) = if n1 < low { (0.0f64, 12.0f64) } else { (-12.0f64, 0.0f64) };

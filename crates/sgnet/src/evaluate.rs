@@ -154,10 +154,7 @@ pub fn register_pair(
     noise: f64,
     rng: &mut Rng,
 ) -> Result<RegistrationResult> {
-    crate::registrar::check_cloud(src, "source")?;
-    crate::registrar::check_cloud(tgt, "target")?;
-    let scale = reg.scale_for(src, tgt);
-    reg.register_scaled(src, tgt, scale, |c| add_noise(c, noise, rng))
+    reg.register_perturbed(src, tgt, |c| add_noise(c, noise, rng))
 }
 
 /// Registers and scores each pairs folder; `reg` None = the ground truth as the prediction
@@ -527,8 +524,32 @@ pub struct BenchmarkReport {
     pub rows: Vec<BenchPair>,
 }
 
-fn cached(path: &Path) -> Option<BenchPair> {
-    std::fs::read(path).ok().and_then(|b| serde_json::from_slice::<BenchPair>(&b).ok())
+/// Every pair of a benchmark: the cached row when `cache` holds one, else `score(i)`, written to
+/// the cache at once so that an interrupted run continues where it stopped.
+fn cached_rows(
+    ds: &sgnet_train::datasets::Dataset,
+    cache: &Path,
+    what: &str,
+    progress: &mut dyn Progress,
+    mut score: impl FnMut(usize) -> Result<BenchPair>,
+) -> Result<Vec<BenchPair>> {
+    let mut rows = Vec::with_capacity(ds.pairs.len());
+    progress.start(ds.pairs.len(), what);
+    for (i, entry) in ds.pairs.iter().enumerate() {
+        let path = cache.join(format!("{}.json", entry.name));
+        let row = match std::fs::read(&path).ok().and_then(|b| serde_json::from_slice::<BenchPair>(&b).ok()) {
+            Some(r) => r,
+            None => {
+                let r = score(i)?;
+                sgnet_io::write_atomic(&path, serde_json::to_string(&r).unwrap_or_default().as_bytes())?;
+                r
+            }
+        };
+        progress.advance(i + 1, &format!("{} {}", row.name, if row.success { "ok" } else { "failed" }));
+        rows.push(row);
+    }
+    progress.finish();
+    Ok(rows)
 }
 
 fn cache_dir(cache: &Path, bench: &str, reg: Option<&Registrar>) -> Result<PathBuf> {
@@ -584,15 +605,8 @@ pub fn benchmark_3dmatch(
     let cache = cache_dir(cache, bench, reg)?;
     let bench_dir = root.join("metadata/benchmarks").join(bench);
     let mut gt_cache: std::collections::HashMap<String, (Vec<LogEntry>, Vec<InfoEntry>)> = Default::default();
-    let mut rows = Vec::new();
-    progress.start(ds.pairs.len(), bench);
-    for (i, entry) in ds.pairs.iter().enumerate() {
-        let cached_path = cache.join(format!("{}.json", entry.name));
-        if let Some(r) = cached(&cached_path) {
-            rows.push(r);
-            progress.advance(i + 1, &entry.name);
-            continue;
-        }
+    let rows = cached_rows(&ds, &cache, bench, progress, |i| {
+        let entry = &ds.pairs[i];
         let scene = entry.scene.clone();
         if !gt_cache.contains_key(&scene) {
             let d = bench_dir.join(&scene);
@@ -631,7 +645,7 @@ pub fn benchmark_3dmatch(
             rre = rre_deg(&est, &gt.orthonormalized());
             rte = rte_m(&est, &gt);
         }
-        let row = BenchPair {
+        Ok(BenchPair {
             name: entry.name.clone(),
             scene,
             frag0: f0,
@@ -643,12 +657,8 @@ pub fn benchmark_3dmatch(
             rre_deg: rre,
             rte_m: rte,
             time_s,
-        };
-        sgnet_io::write_atomic(&cached_path, serde_json::to_string(&row).unwrap_or_default().as_bytes())?;
-        progress.advance(i + 1, &format!("{} {}", row.name, if row.success { "ok" } else { "failed" }));
-        rows.push(row);
-    }
-    progress.finish();
+        })
+    })?;
     let reg_rows: Vec<BenchPair> = rows.iter().filter(|r| r.evaluated).cloned().collect();
     let scene_avg = sgnet_eval::scene_averaged(&reg_rows.iter().map(outcome).collect::<Vec<_>>());
     let (ir, fmr) = ir_fmr(&rows);
@@ -679,15 +689,8 @@ pub fn benchmark_kitti(
 ) -> Result<BenchmarkReport> {
     let ds = sgnet_train::datasets::kitti(root, "test")?;
     let cache = cache_dir(cache, "KITTI", reg)?;
-    let mut rows = Vec::new();
-    progress.start(ds.pairs.len(), "KITTI");
-    for (i, entry) in ds.pairs.iter().enumerate() {
-        let cached_path = cache.join(format!("{}.json", entry.name));
-        if let Some(r) = cached(&cached_path) {
-            rows.push(r);
-            progress.advance(i + 1, &entry.name);
-            continue;
-        }
+    let rows = cached_rows(&ds, &cache, "KITTI", progress, |i| {
+        let entry = &ds.pairs[i];
         let sample = ds.load(i)?;
         let t = Instant::now();
         let (est, ir) = match reg {
@@ -698,7 +701,7 @@ pub fn benchmark_kitti(
             }
         };
         let (rre, rte) = (rre_deg(&est, &sample.transform), rte_m(&est, &sample.transform));
-        let row = BenchPair {
+        Ok(BenchPair {
             name: entry.name.clone(),
             scene: entry.scene.clone(),
             frag0: 0,
@@ -710,12 +713,8 @@ pub fn benchmark_kitti(
             rre_deg: rre,
             rte_m: rte,
             time_s: t.elapsed().as_secs_f64(),
-        };
-        sgnet_io::write_atomic(&cached_path, serde_json::to_string(&row).unwrap_or_default().as_bytes())?;
-        progress.advance(i + 1, &row.name);
-        rows.push(row);
-    }
-    progress.finish();
+        })
+    })?;
     let s = summary_of(&rows);
     // FMR's 5% rule is 3DMatch's; KITTI reports IR only
     let (ir, _) = ir_fmr(&rows);

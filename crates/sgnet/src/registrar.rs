@@ -290,21 +290,20 @@ impl Registrar {
     /// Registers `src` onto `tgt`: the transform mapping `src` into `tgt`'s frame. A pose the
     /// correspondences do not support comes back with [`Status::Failed`]; invalid input is an error.
     pub fn register(&self, src: &[[f32; 3]], tgt: &[[f32; 3]]) -> Result<RegistrationResult> {
-        check_cloud(src, "source")?;
-        check_cloud(tgt, "target")?;
-        let scale = self.scale_for(src, tgt);
-        self.register_scaled(src, tgt, scale, |_| {})
+        self.register_perturbed(src, tgt, |_| {})
     }
 
-    /// [`register`](Self::register) at a given scale; `perturb` sees both scaled clouds before
-    /// subsampling (evaluation adds noise there).
-    pub(crate) fn register_scaled(
+    /// [`register`](Self::register) where `perturb` sees both scaled clouds (source first) before
+    /// subsampling: evaluation adds its noise there.
+    pub(crate) fn register_perturbed(
         &self,
         src: &[[f32; 3]],
         tgt: &[[f32; 3]],
-        scale: f64,
         mut perturb: impl FnMut(&mut [[f32; 3]]),
     ) -> Result<RegistrationResult> {
+        check_cloud(src, "source")?;
+        check_cloud(tgt, "target")?;
+        let scale = self.scale_for(src, tgt);
         let cfg = &self.loaded.config;
         let v0 = cfg.backbone.init_voxel_size;
         let (mut s_sc, mut t_sc) = (scale_points(src, scale), scale_points(tgt, scale));
