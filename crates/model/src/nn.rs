@@ -32,9 +32,10 @@ impl PointGroupNorm {
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let [n, c] = x.dims();
         let g = self.groups;
-        // statistics in f64 where the device has it: an f32 running sum over ~10⁵ points drifts by
-        // ~1e-5 relative (GPU backends without f64 keep f32)
-        let wide = x.device().supports_dtype(burn::tensor::DType::F64);
+        // statistics in f64 on the CPU: an f32 running sum over ~10⁵ points drifts by ~1e-5
+        // relative. GPUs keep f32: many lack f64, and wgpu's f64 backward of this block is wrong
+        // in burn 0.22.1 (gradients off by ~10% on lavapipe, tests/wgpu.rs), while f32 agrees.
+        let wide = x.device() == Device::flex();
         let xg = x.reshape([n, g, c / g]);
         let xg = if wide { xg.cast(burn::tensor::FloatDType::F64) } else { xg };
         let mean = xg.clone().mean_dim(2).mean_dim(0); // (1, G, 1)

@@ -47,6 +47,8 @@ pub struct Registration {
     pub src_corr_points: Vec<[f32; 3]>,
     pub corr_scores: Vec<f32>,
     pub num_superpoint_correspondences: usize,
+    /// The superpoint correspondences behind the patch pairs: (ref, src) superpoint indices.
+    pub superpoint_pairs: Vec<[u32; 2]>,
     /// Superpoints per cloud: [ref, src].
     pub superpoints: [usize; 2],
     /// Fraction of the dense correspondences that the final transform explains (0..1).
@@ -166,6 +168,13 @@ pub fn register(
         src_corr_points: lgr.src_corr_points,
         corr_scores: lgr.corr_scores,
         num_superpoint_correspondences: b,
+        superpoint_pairs: out
+            .node_corr
+            .ref_indices
+            .iter()
+            .zip(&out.node_corr.src_indices)
+            .map(|(r, s)| [*r, *s])
+            .collect(),
         superpoints: pyramid.lengths[s - 1],
         timings: Timings { preprocess, network: out.times.clone(), lgr: lgr_s, total: t_all.elapsed().as_secs_f64() },
     })
