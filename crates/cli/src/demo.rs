@@ -29,7 +29,7 @@ pub struct DemoArgs {
 
 /// assets/demo of this checkout.
 pub fn demo_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../assets/demo")
+    sgnet::weights::assets_dir().unwrap_or_else(|| PathBuf::from("assets")).join("demo")
 }
 
 pub fn run(a: DemoArgs) -> Result<(), CliError> {

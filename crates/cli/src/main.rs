@@ -83,6 +83,9 @@ enum Command {
         /// SGN mode: per-component times (AUG, HOTR, HSE, attention, decoder) against GEO mode.
         #[arg(long)]
         components: bool,
+        /// flex (CPU, default), wgpu or cuda when compiled in.
+        #[arg(long, default_value = "flex")]
+        backend: String,
     },
     /// Register SRC onto TGT: prints the 4×4 transform mapping SRC into TGT's frame.
     Register(register_cmd::RegisterArgs),
@@ -172,8 +175,16 @@ enum BenchWhat {
         config: String,
         #[arg(long, default_value_t = 2)]
         runs: usize,
+        /// Print a JSON object with `pairs_per_s`, `total_s`, stage times and peak memory.
         #[arg(long)]
         json: bool,
+        /// flex (CPU, default), wgpu or cuda when compiled in.
+        #[arg(long, default_value = "flex")]
+        backend: String,
+        /// Data-parallel replicas: each timed step is one optimizer step over one pair per
+        /// replica (flex: threads; wgpu/cuda: GPUs 0..N−1), as `sgnet train --replicas`.
+        #[arg(long, default_value_t = 1)]
+        replicas: usize,
     },
     /// Pyramid construction (voxel grids + radius neighbours, SPEC §2) on the demo pair.
     Prep {
@@ -238,9 +249,13 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Bench { what: Some(BenchWhat::Prep { pair, runs, json }), .. } => {
             bench::prep(pair.as_deref(), runs, json)
         }
-        Command::Bench { what: Some(BenchWhat::Train { config, runs, json }), .. } => bench::train(&config, runs, json),
-        Command::Bench { what: None, config, runs, json, components: false } => bench::network(&config, runs, json),
-        Command::Bench { what: None, config, runs, json, components: true } => {
+        Command::Bench { what: Some(BenchWhat::Train { config, runs, json, backend, replicas }), .. } => {
+            bench::train(&config, runs, json, &backend, replicas)
+        }
+        Command::Bench { what: None, config, runs, json, components: false, backend } => {
+            bench::network(&config, runs, json, &backend)
+        }
+        Command::Bench { what: None, config, runs, json, components: true, .. } => {
             let config = if config == "3dmatch" { "sgnet-3dmatch".to_string() } else { config };
             bench::components(&config, runs, json)
         }

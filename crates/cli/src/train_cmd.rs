@@ -67,8 +67,9 @@ pub struct TrainArgs {
     /// Data threads preparing pairs ahead of the model.
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
-    /// Model replicas, one thread each: every optimizer step averages the gradients of this many
-    /// pairs (both cores of a 2-core CPU busy; the pairs per step grow with it).
+    /// Data-parallel replicas: every optimizer step takes one pair per replica and averages their
+    /// gradients. flex: threads on the CPU; wgpu/cuda: GPUs 0..N−1 (cuda with burn's collective
+    /// all-reduce). The pairs per step grow with it.
     #[arg(long, default_value_t = 1)]
     pub replicas: usize,
     #[arg(long, default_value = "flex")]
@@ -82,7 +83,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
     if a.overlap.len() != 2 || !(0.0..=1.0).contains(&a.overlap[0]) || !(a.overlap[0]..=1.0).contains(&a.overlap[1]) {
         return Err(CliError::Usage(format!("--overlap {:?}: need MIN,MAX with 0 ≤ MIN ≤ MAX ≤ 1", a.overlap)));
     }
-    let base = sgnet::device::device(&a.backend)?;
+    let replicas = sgnet::device::replicas(&a.backend, a.replicas)?;
     let synth = a.synth.as_ref().map(|kind| {
         let kind = if kind == "outdoor" { SceneKind::Outdoor } else { SceneKind::Indoor };
         Box::new(SynthSource {
@@ -147,14 +148,16 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         max_iters: a.max_iters.unwrap_or(source.len()),
         grad_clip: a.grad_clip,
         workers: a.workers,
-        replicas: a.replicas.max(1),
         ..Default::default()
     };
     eprintln!(
-        "training {} on {} pairs per epoch for {} iterations ({augment:?}) → {}",
+        "training {} on {} pairs per epoch for {} iterations ({augment:?}), {} replica(s) on {} ({:?}) → {}",
         cfg.name,
         source.len(),
         tcfg.max_iters,
+        replicas.len(),
+        a.backend,
+        replicas.reduction(),
         a.out.display()
     );
     let bar = crate::eval_cmd::progress(tcfg.max_iters, "train");
@@ -207,7 +210,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         &tcfg,
         a.resume,
         a.init.as_deref(),
-        &base,
+        &replicas,
         &mut hooks,
     )?;
     bar.finish_and_clear();

@@ -8,14 +8,26 @@ use sgnet_model::geotr::GeoTransformer;
 use sgnet_model::weights::{checkpoint_config, identify};
 use std::path::{Path, PathBuf};
 
+/// The project's `assets` folder (bundled weights, demo pair): `$SGNET_ASSETS`, else that of the
+/// source tree this was built from, else `./assets` (a binary copied to another machine and run
+/// from a checkout's root). None when none exists.
+pub fn assets_dir() -> Option<PathBuf> {
+    let env = std::env::var_os("SGNET_ASSETS").map(PathBuf::from);
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets");
+    [env, Some(repo), Some(PathBuf::from("assets"))]
+        .into_iter()
+        .flatten()
+        .find(|p| p.is_dir())
+        .map(|p| p.canonicalize().unwrap_or(p))
+}
+
 /// The weights used when none are given: `$SGNET_WEIGHTS` when it names a file, else the bundled
-/// `assets/weights/sgnet-small.safetensors` of this source tree. None when neither exists.
+/// `weights/sgnet-small.safetensors` of [`assets_dir`]. None when neither exists.
 pub fn bundled_weights() -> Option<PathBuf> {
     if let Some(p) = std::env::var_os("SGNET_WEIGHTS").map(PathBuf::from).filter(|p| p.is_file()) {
         return Some(p);
     }
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
-    repo.is_file().then(|| repo.canonicalize().unwrap_or(repo))
+    assets_dir().map(|a| a.join("weights/sgnet-small.safetensors")).filter(|p| p.is_file())
 }
 
 /// A model ready to run: the network, its configuration and where its weights came from.

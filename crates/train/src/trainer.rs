@@ -4,6 +4,7 @@
 //! burnpack checkpoints of model and optimizer each epoch, validation RR and the best checkpoint.
 
 use crate::losses::{coarse_matching_loss, fine_matching_loss, CircleLossConfig};
+use crate::replicas::Replicas;
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -239,9 +240,6 @@ pub struct TrainConfig {
     pub grad_clip: Option<f32>,
     /// Threads that load, augment and collate pairs ahead of the model.
     pub workers: usize,
-    /// Model replicas, one thread each: every optimizer step takes this many pairs, one per
-    /// replica, and averages their gradients (1: one pair per step, as GeoTransformer).
-    pub replicas: usize,
 }
 
 impl Default for TrainConfig {
@@ -257,7 +255,6 @@ impl Default for TrainConfig {
             circle: CircleLossConfig::default(),
             grad_clip: None,
             workers: 2,
-            replicas: 1,
         }
     }
 }
@@ -562,12 +559,13 @@ pub fn train<D: PairSource + ?Sized>(
     resume: bool,
     init: Option<&Path>,
 ) -> Result<Vec<StepLog>, TrainError> {
-    train_with(mcfg, data, out, cfg, resume, init, &Device::flex(), &mut TrainHooks::default())
+    train_with(mcfg, data, out, cfg, resume, init, &Replicas::threads(&Device::flex(), 1), &mut TrainHooks::default())
 }
 
 /// The loop. Checkpoints (model, optimizer, state) are written atomically at every epoch end and
-/// at the last step; `best.bpk` keeps the weights of the best validation RR. `base` is the backend
-/// (the loop runs on its autodiff form).
+/// at the last step; `best.bpk` keeps the weights of the best validation RR. Each optimizer step
+/// takes one pair per replica (one: GeoTransformer's batch of one); the model and optimizer live
+/// on the replicas' main device.
 #[allow(clippy::too_many_arguments)]
 pub fn train_with<D: PairSource + ?Sized>(
     mcfg: &ModelConfig,
@@ -576,7 +574,7 @@ pub fn train_with<D: PairSource + ?Sized>(
     cfg: &TrainConfig,
     resume: bool,
     init: Option<&Path>,
-    base: &Device,
+    replicas: &Replicas,
     hooks: &mut TrainHooks,
 ) -> Result<Vec<StepLog>, TrainError> {
     let run = RunDir(out.to_path_buf());
@@ -584,7 +582,7 @@ pub fn train_with<D: PairSource + ?Sized>(
     if data.is_empty() {
         return Err(TrainError::NoData(out.to_path_buf()));
     }
-    let device = base.clone().autodiff();
+    let device = replicas.main().clone();
     device.seed(cfg.seed);
     let ck = |msg: String| TrainError::Checkpoint { path: out.to_path_buf(), msg };
     let mut best: Option<f64> = None;
@@ -641,11 +639,10 @@ pub fn train_with<D: PairSource + ?Sized>(
             queues.push(rx);
         }
         let mut last = Instant::now();
-        let replicas = cfg.replicas.max(1);
         let mut iter0 = start;
         while iter0 < target {
             // the pairs of this optimizer step: one per replica, in step order
-            let batch = replicas.min(target - iter0);
+            let batch = replicas.len().min(target - iter0);
             let mut prepared = Vec::with_capacity(batch);
             for it in iter0..iter0 + batch {
                 let p = queues[(it - start) % workers].recv().map_err(|_| ck("a data worker stopped".into()))??;
@@ -672,24 +669,8 @@ pub fn train_with<D: PairSource + ?Sized>(
             }
             if !ready.is_empty() {
                 skipped = 0;
-                // replica 0 on this thread, the others on their own
-                let results: Vec<(GradientsParams, f64, f64, f64)> = std::thread::scope(|s| {
-                    let handles: Vec<_> = ready[1..]
-                        .iter()
-                        .map(|(_, sample, seed, pyr)| {
-                            // its own leaves (same ParamIds): burn's autodiff merges graphs that
-                            // share tensors, and two threads on one merged graph deadlock
-                            let (m, dev) = (model.clone().fork(&device), device.clone());
-                            s.spawn(move || pair_gradients(&m, mcfg, sample, pyr, *seed, &cfg.circle, &dev))
-                        })
-                        .collect();
-                    let (_, sample, seed, pyr) = &ready[0];
-                    let mut out = vec![pair_gradients(&model, mcfg, sample, pyr, *seed, &cfg.circle, &device)];
-                    out.extend(handles.into_iter().map(|h| h.join().expect("a replica thread panicked")));
-                    out
-                });
-                let losses: Vec<(f64, f64, f64)> = results.iter().map(|r| (r.1, r.2, r.3)).collect();
-                let grads = average_gradients(&model, results.into_iter().map(|r| r.0).collect());
+                let pairs: Vec<_> = ready.iter().map(|(_, sample, seed, pyr)| (sample, pyr, *seed)).collect();
+                let (grads, losses) = replicas.gradients(&model, mcfg, &pairs, &cfg.circle);
                 model = optim.step(lr, model, grads);
                 let (step_s, wall) = (t.elapsed().as_secs_f64(), last.elapsed().as_secs_f64());
                 last = Instant::now();

@@ -85,7 +85,8 @@ fn two_replicas_equal_one_device_accumulating_the_same_pairs() {
     use burn::prelude::*;
     use sgnet_model::geotr::GeoTransformer;
     use sgnet_model::nn::to_vec;
-    use sgnet_train::trainer::{adam, average_gradients, pair_gradients, prepare};
+    use sgnet_train::replicas::{Reduction, Replicas};
+    use sgnet_train::trainer::{adam, average_gradients, pair_gradients, prepare, train_with};
     let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
     let data = vec![
@@ -100,8 +101,11 @@ fn two_replicas_equal_one_device_accumulating_the_same_pairs() {
     device.seed(11);
     let init = root.join("init.bpk");
     GeoTransformer::new(&mcfg, &device).save(&mcfg, &init).unwrap();
-    let tcfg = TrainConfig { replicas: 2, augment: Augment::indoor(), ..cfg(4) };
-    let log = train(&mcfg, &data, &root.join("run"), &tcfg, false, Some(&init)).unwrap();
+    let tcfg = TrainConfig { augment: Augment::indoor(), ..cfg(4) };
+    let replicas = Replicas::threads(&Device::flex(), 2);
+    assert_eq!(replicas.reduction(), Reduction::Mean, "flex has no collective in burn 0.22.1");
+    let mut hooks = Default::default();
+    let log = train_with(&mcfg, &data, &root.join("run"), &tcfg, false, Some(&init), &replicas, &mut hooks).unwrap();
     assert_eq!(log.len(), 4);
     // the same two optimizer steps by hand, one pair after the other on one device
     let mut model = GeoTransformer::load(&mcfg, &init, &device).unwrap();
