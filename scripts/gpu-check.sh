@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The prepared GPU run (issue 14), in two halves:
 #
-#   scripts/gpu-check.sh prepare     here: a stripped `--features wgpu` binary and the Vulkan
+#   scripts/gpu-check.sh prepare     here: a stripped, xz-compressed `--features wgpu` binary and the Vulkan
 #                                    loader debs, in .gpu/ (git-ignored; carry it)
 #   scripts/gpu-check.sh device [MINUTES]
 #                                    on the GPU machine, from the checkout's root: inference
@@ -23,7 +23,9 @@ prepare() {
   # no debug info: a stripped binary that fits the device's 64 MiB transfer
   CARGO_PROFILE_RELEASE_DEBUG=false cargo build --release -p sgnet-cli --features wgpu
   local target=${CARGO_TARGET_DIR:-target}
+  # stripped it is ~96 MB, over the transfer limit; xz brings it to ~18 MB
   strip -o "$G/sgnet" "$target/release/sgnet"
+  xz -T0 -f "$G/sgnet"
   # the Vulkan loader and EGL/GL vendor libraries (the device's driver is NVIDIA's; the loader is not there)
   local o='-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=/tmp/amd64'
   mkdir -p /tmp/amd64/partial
@@ -41,10 +43,16 @@ device() {
   mkdir -p "$out"
   for f in "$G"/debs/*.deb; do dpkg -x "$f" /; done
   ldconfig
-  if ! ls /usr/share/vulkan/icd.d/*nvidia* /etc/vulkan/icd.d/*nvidia* >/dev/null 2>&1; then
-    export VK_DRIVER_FILES=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
+  local icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
+  if ! ls /usr/share/vulkan/icd.d/*nvidia* /etc/vulkan/icd.d/*nvidia* >/dev/null 2>&1 && [ -f $icd ]; then
+    export VK_DRIVER_FILES=$icd
   fi
-  export SGNET_ASSETS=$PWD/assets XDG_RUNTIME_DIR=/tmp PATH=$PWD/$G:$PATH
+  mkdir -p /tmp/sgnet-bin
+  xz -dc "$G/sgnet.xz" >/tmp/sgnet-bin/sgnet 2>/dev/null ||
+    python3 -c 'import lzma, shutil, sys; shutil.copyfileobj(lzma.open(sys.argv[1]), open(sys.argv[2], "wb"))' \
+      "$G/sgnet.xz" /tmp/sgnet-bin/sgnet
+  chmod +x /tmp/sgnet-bin/sgnet
+  export SGNET_ASSETS=$PWD/assets XDG_RUNTIME_DIR=/tmp PATH=/tmp/sgnet-bin:$PATH
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee -a "$out/log.txt" || true
   local gpus
   gpus=$(nvidia-smi -L 2>/dev/null | wc -l)
