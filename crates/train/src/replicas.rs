@@ -8,8 +8,8 @@
 //!   only: flex has no collective and wgpu's returns "no device transport".
 //! - [`Reduction::Mean`]: on flex (one thread per replica on the CPU) and wgpu, the mean of the
 //!   replicas' gradients on the first device, parameter by parameter. CPU replicas each run in
-//!   their own rayon pool of cores/N threads: on the shared pool their parallel kernels queue
-//!   behind each other's.
+//!   their own rayon pool as wide as the machine: on the shared pool their parallel kernels
+//!   queue behind each other's.
 //!
 //! Either way every replica is forked from the one model at the start of a step, so all of them
 //! hold the same parameters, and the step equals one device accumulating the same N pairs.
@@ -80,15 +80,16 @@ impl Replicas {
         }
     }
 
-    /// `n` replicas as threads on one CPU device, each with its own rayon pool of cores/n threads.
+    /// `n` replicas as threads on one CPU device, each with its own rayon pool as wide as the
+    /// machine: the replicas' kernels do not queue behind each other, and when one replica's pair
+    /// is done early the other's parallel kernels take the freed cores (pairs differ up to 10×).
     pub fn threads(device: &Device, n: usize) -> Self {
         let n = n.max(1);
         let mut r = Replicas::new(vec![device.clone(); n], false);
         if n > 1 {
             let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
-            let per = (cores / n).max(1);
             let pools: Result<Vec<_>, _> =
-                (0..n).map(|_| rayon::ThreadPoolBuilder::new().num_threads(per).build()).collect();
+                (0..n).map(|_| rayon::ThreadPoolBuilder::new().num_threads(cores).build()).collect();
             // without pools the replicas share rayon's global one: slower, not wrong
             r.pools = pools.ok();
         }
