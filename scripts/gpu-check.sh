@@ -11,7 +11,7 @@
 #                                    model's training recipe. JSON, logs and the checkpoint go to
 #                                    $OUT (default gpu-out/).
 #
-# With the device tool: run(command="bash scripts/gpu-check.sh device 3", carry=[".gpu"],
+# With the device tool: run(command="bash scripts/gpu-check.sh device 2", carry=[".gpu"],
 # timeout_s=600). Everything the device half needs travels in .gpu/ and the tracked tree.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,7 +34,7 @@ prepare() {
   # shellcheck disable=SC2086
   (cd "$G/debs" && apt-get $o download libvulkan1 libegl1 libglvnd0 libopengl0 libgl1 libglx0 libgles2 >/dev/null)
   du -sh "$G"
-  echo "ready: run 'bash scripts/gpu-check.sh device 3' on the device with carry [\".gpu\"]"
+  echo "ready: run 'bash scripts/gpu-check.sh device 2' on the device with carry [\".gpu\"]"
 }
 
 device() {
