@@ -49,7 +49,13 @@ class Registrar:
     refine: "none" or "icp" (point-to-plane ICP after the network's pose).
     backend: "flex" (CPU) or a GPU backend compiled in ("wgpu").
     scale: None (automatic) or the factor both clouds are multiplied by.
-    min_confidence: below it, the result's status is "failed".
+    min_confidence: below it, the result's status is "failed" (the shared verification: the
+        overlap of the two clouds after the pose, the same measure for every method).
+    method: "auto" (the network, and FPFH + SC²-PCR too unless the network's pose verifies; the
+        better verified pose is kept), "sgnet" (the paper's pipeline) or "fpfh" (FPFH + SC² only).
+    estimator: "lgr" (the paper's) or "sc2" on the network's correspondences.
+    normals: "centroid" (the same at any pose), "origin" (sensor at each cloud's origin) or "none":
+        the sign of the classical path's normals.
     """
 
     def __init__(
@@ -59,13 +65,18 @@ class Registrar:
         refine: str = "none",
         backend: str = "flex",
         scale: Optional[float] = None,
-        min_confidence: float = 0.1,
+        min_confidence: float = 0.2,
+        method: str = "auto",
+        estimator: str = "lgr",
+        normals: str = "centroid",
     ) -> None:
         if weights is not None:
             weights = os.fspath(weights)
             if not os.path.exists(weights):
                 raise FileNotFoundError(f"{weights}: no such checkpoint file")
-        self._inner = _sgnet.Registrar(weights, config, refine, backend, scale, min_confidence)
+        self._inner = _sgnet.Registrar(
+            weights, config, refine, backend, scale, min_confidence, method, estimator, normals
+        )
 
     @property
     def config(self) -> str:

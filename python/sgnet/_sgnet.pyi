@@ -1,5 +1,5 @@
 import os
-from typing import Any, Dict, Optional, Tuple, Union
+from typing import Any, Dict, List, Optional, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -13,6 +13,10 @@ class RegistrationResult:
     def transform(self) -> npt.NDArray[np.float64]: ...
     @property
     def confidence(self) -> float: ...
+    @property
+    def method(self) -> str: ...
+    @property
+    def candidates(self) -> List[Dict[str, Any]]: ...
     @property
     def status(self) -> str: ...
     @property
@@ -38,6 +42,9 @@ class Registrar:
         backend: str = ...,
         scale: Optional[float] = ...,
         min_confidence: float = ...,
+        method: str = ...,
+        estimator: str = ...,
+        normals: str = ...,
     ) -> None: ...
     @property
     def config(self) -> str: ...

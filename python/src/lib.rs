@@ -92,10 +92,35 @@ impl RegistrationResult {
         let arr = Array2::from_shape_fn((4, 4), |(i, j)| m[i][j]);
         PyArray2::from_owned_array(py, arr)
     }
-    /// Share of the dense correspondences the final pose explains (0..1).
+    /// The shared verification of the final pose on the two clouds (0..1), the same measure for
+    /// every method.
     #[getter]
     fn confidence(&self) -> f64 {
         self.inner.confidence
+    }
+    /// The method whose pose was kept: "sgnet" or "fpfh".
+    #[getter]
+    fn method(&self) -> &'static str {
+        self.inner.method.as_str()
+    }
+    /// Every method that ran: a list of dicts with "method", "confidence", "fitness",
+    /// "inlier_rmse", "transform" (4×4 nested lists) and "time_s".
+    #[getter]
+    fn candidates<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        self.inner
+            .candidates
+            .iter()
+            .map(|c| {
+                let d = PyDict::new(py);
+                d.set_item("method", c.method.as_str())?;
+                d.set_item("confidence", c.verification.confidence)?;
+                d.set_item("fitness", c.verification.fitness)?;
+                d.set_item("inlier_rmse", c.verification.overlap.inlier_rmse)?;
+                d.set_item("transform", c.transform.to_rows().iter().map(|r| r.to_vec()).collect::<Vec<_>>())?;
+                d.set_item("time_s", c.time_s)?;
+                Ok(d)
+            })
+            .collect()
     }
     /// "ok" or "failed".
     #[getter]
@@ -140,8 +165,9 @@ impl RegistrationResult {
     }
     fn __repr__(&self) -> String {
         format!(
-            "RegistrationResult(status={:?}, confidence={:.3}, correspondences={})",
+            "RegistrationResult(status={:?}, method={:?}, confidence={:.3}, correspondences={})",
             self.inner.status.as_str(),
+            self.inner.method.as_str(),
             self.inner.confidence,
             self.inner.src_corr_points.len()
         )
@@ -157,7 +183,8 @@ struct Registrar {
 #[pymethods]
 impl Registrar {
     #[new]
-    #[pyo3(signature = (weights=None, config=None, refine="none", backend="flex", scale=None, min_confidence=0.1))]
+    #[pyo3(signature = (weights=None, config=None, refine="none", backend="flex", scale=None, min_confidence=sgnet::MIN_CONFIDENCE, method="auto", estimator="lgr", normals="centroid"))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         weights: Option<PathBuf>,
@@ -166,12 +193,18 @@ impl Registrar {
         backend: &str,
         scale: Option<f64>,
         min_confidence: f64,
+        method: &str,
+        estimator: &str,
+        normals: &str,
     ) -> PyResult<Self> {
         let weights = match weights {
             Some(w) => w,
             None => bundled_path()?,
         };
         let refine: sgnet::Refine = refine.parse().map_err(to_py)?;
+        let method: sgnet::Method = method.parse().map_err(to_py)?;
+        let estimator: sgnet::Estimator = estimator.parse().map_err(to_py)?;
+        let normals: sgnet::Normals = normals.parse().map_err(to_py)?;
         let scale = match scale {
             None => sgnet::Scale::Auto,
             Some(f) => sgnet::Scale::Factor(f),
@@ -179,6 +212,9 @@ impl Registrar {
         let mut b = sgnet::Registrar::builder()
             .weights(weights)
             .refine(refine)
+            .method(method)
+            .estimator(estimator)
+            .normals(normals)
             .backend(backend)
             .scale(scale)
             .min_confidence(min_confidence);

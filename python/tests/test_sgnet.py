@@ -34,7 +34,7 @@ def test_small_reference_checkpoint_reproduces_the_reference_pose():
     pair = s / "data/pairs/3dm_kitchen_6to0_geotr"
     src = np.load(pair / "src.npy")
     tgt = np.load(pair / "ref.npy")
-    reg = sgnet.Registrar(weights=s / "ref/small/small_model.pth.tar")
+    reg = sgnet.Registrar(weights=s / "ref/small/small_model.pth.tar", method="sgnet")
     assert reg.config == "small", "the configuration comes from the checkpoint's parameters"
     res = reg.register(src, tgt)
     want = np.load(s / "ref/small/estimated_transform.npy")
@@ -67,6 +67,31 @@ def test_bundled_weights_register_a_real_pair():
     gt = np.loadtxt(pair / "gt.txt")
     assert rotation_angle_deg(res.transform, gt) < 5.0, res
     assert res.status == "ok" and 0.0 < res.confidence <= 1.0
+
+
+def test_methods_at_a_half_turn_report_which_won():
+    s = shared()
+    pair = s / "data/pairs/bunny_045to000"
+    src, tgt = sgnet.read_cloud(pair / "src_xyz.ply"), sgnet.read_cloud(pair / "tgt_xyz.ply")
+    gt = np.loadtxt(pair / "gt.txt")
+    # the source turned 180° about its centroid; the ground truth follows
+    c = src.mean(axis=0)
+    r = np.diag([1.0, -1.0, -1.0])
+    moved = (src - c) @ r.T + c
+    a = np.eye(4)
+    a[:3, :3], a[:3, 3] = r, c - r @ c
+    gt2 = gt @ np.linalg.inv(a)
+    fp = sgnet.Registrar(method="fpfh").register(moved, tgt)
+    assert fp.method == "fpfh" and fp.status == "ok", fp
+    assert rotation_angle_deg(fp.transform, gt2) < 5.0, fp
+    auto = sgnet.Registrar().register(moved, tgt)
+    assert rotation_angle_deg(auto.transform, gt2) < 5.0, auto
+    methods = [c["method"] for c in auto.candidates]
+    assert auto.method in methods and "fpfh" in methods, auto.candidates
+    best = max(c["confidence"] for c in auto.candidates)
+    assert abs(auto.confidence - best) < 1e-9
+    with pytest.raises(ValueError):
+        sgnet.Registrar(method="ransac")
 
 
 def test_bad_arrays_raise_value_error():

@@ -6,20 +6,31 @@ use sgnet_geom::{build_pyramid, PyramidConfig, StepTimes};
 use std::path::Path;
 use std::time::Instant;
 
-const DEMO_SRC: &[u8] = include_bytes!("../../../assets/demo/src.npy");
-const DEMO_REF: &[u8] = include_bytes!("../../../assets/demo/ref.npy");
 /// shared/ref/README.md: preprocessing of the PyTorch/C++ reference per pair.
 const REFERENCE_PREP_S: f64 = 0.23;
 
 use sgnet::evaluate::{load_pair, Pair};
 
-pub fn demo_pair() -> Pair {
-    let parse = |b: &[u8]| {
-        sgnet_io::parse_point_cloud(b, sgnet_io::Format::Npy, Default::default())
-            .expect("the bundled demo pair is valid")
-            .points
-    };
-    (parse(DEMO_REF), parse(DEMO_SRC))
+/// The pair the reference was timed on (shared/ref/README.md): a 3DMatch test pair.
+const REFERENCE_PAIR: &str = "data/pairs/3dm_kitchen_6to0_geotr";
+
+/// The benchmark pair with its ground truth: the 3DMatch pair of the reference's timings when
+/// ../shared (or $SGNET_SHARED) holds it, else a synthetic indoor pair of the same kind (fixed
+/// seed), whose ratio to the reference is then only indicative. Also says which.
+pub fn bench_pair() -> (Pair, sgnet_geom::Rigid, String) {
+    if let Some(dir) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")).map(|s| s.join(REFERENCE_PAIR)) {
+        if let (Ok(pair), Ok(gt)) = (load_pair(&dir), sgnet_io::read_transform(dir.join("gt.txt"))) {
+            return (pair, sgnet_geom::Rigid::from_rows(&gt), "3dm_kitchen_6to0 (the reference's pair)".into());
+        }
+    }
+    let mut rng = sgnet_train::trainer::Rng(7351);
+    loop {
+        if let Some(s) = sgnet_train::synth::synth_pair(sgnet_train::synth::SceneKind::Indoor, &mut rng, 0.4, 0.6) {
+            let label =
+                format!("synthetic indoor ({} + {} points; no shared data)", s.ref_points.len(), s.src_points.len());
+            return ((s.ref_points, s.src_points), s.transform, label);
+        }
+    }
 }
 
 /// The median (0 for no values: a stage that was not timed).
@@ -31,7 +42,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 pub fn prep(pair: Option<&Path>, runs: usize, json: bool) -> Result<(), CliError> {
     let (ref_, src) = match pair {
         Some(d) => load_pair(d)?,
-        None => demo_pair(),
+        None => bench_pair().0,
     };
     let cfg = PyramidConfig::threedmatch();
     let runs = runs.max(1);
@@ -96,13 +107,13 @@ pub fn peak_rss_mb() -> Option<f64> {
 /// shared/ref/README.md: the PyTorch reference, full-size 3DMatch config, 2 threads.
 const REFERENCE_INFER_S: f64 = 7.43;
 
-/// `sgnet bench [--config C]`: the full network with random weights (fixed seed) on the demo pair.
+/// `sgnet bench [--config C]`: the full network with random weights (fixed seed) on the benchmark pair (`bench_pair`).
 pub fn network(config: &str, runs: usize, json: bool, backend: &str) -> Result<(), CliError> {
     let cfg = sgnet_model::config::ModelConfig::load(config)?;
     let device = sgnet::device::device(backend)?;
     device.seed(7351);
     let model = sgnet_model::geotr::GeoTransformer::new(&cfg, &device);
-    let (ref_, src) = demo_pair();
+    let (ref_, src) = bench_pair().0;
     let v0 = cfg.backbone.init_voxel_size;
     let (ref_, src) = (sgnet::pipeline::prepare_cloud(&ref_, v0), sgnet::pipeline::prepare_cloud(&src, v0));
     sgnet::pipeline::register(&model, &cfg, &ref_, &src, &device)?; // warm-up
@@ -141,7 +152,7 @@ pub fn network(config: &str, runs: usize, json: bool, backend: &str) -> Result<(
         println!("{v}");
     } else {
         println!(
-            "network benchmark: config {}, backend {backend}, random weights, demo pair ({} + {} points), median of {}:",
+            "network benchmark: config {}, backend {backend}, random weights, benchmark pair ({} + {} points), median of {}:",
             cfg.name,
             ref_.len(),
             src.len(),
@@ -189,7 +200,7 @@ pub fn calibrate(pairs: &[std::path::PathBuf], config: &str) -> Result<(), CliEr
 }
 
 /// `sgnet bench --components`: per-component times like the paper's runtime table (AUG, HOTR,
-/// HSE, attention, decoder), SGN mode against GEO mode on the demo pair, random weights.
+/// HSE, attention, decoder), SGN mode against GEO mode on the benchmark pair (`bench_pair`), random weights.
 pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError> {
     use burn::prelude::*;
     let cfg = sgnet_model::config::ModelConfig::load(config)?;
@@ -199,7 +210,7 @@ pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError>
     geo.sgn.use_hotr = false;
     geo.geotransformer.input_dim = geo.backbone.coarse_dim();
     let device = Device::flex();
-    let (ref_, src) = demo_pair();
+    let (ref_, src) = bench_pair().0;
     let v0 = cfg.backbone.init_voxel_size;
     let (ref_, src) = (sgnet::pipeline::prepare_cloud(&ref_, v0), sgnet::pipeline::prepare_cloud(&src, v0));
     let time = |c: &sgnet_model::config::ModelConfig| -> Result<sgnet::Timings, CliError> {
@@ -237,7 +248,11 @@ pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError>
             })
         );
     } else {
-        println!("components of {} on the demo pair (random weights, median of {}):", cfg.name, runs.max(1));
+        println!(
+            "components of {} on the benchmark pair (`bench_pair`) (random weights, median of {}):",
+            cfg.name,
+            runs.max(1)
+        );
         for (k, v) in rows {
             println!("  {k:<14} {:8.1} ms", v * 1e3);
         }
@@ -258,7 +273,7 @@ pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError>
 const REFERENCE_TRAIN_S: f64 = 10.26;
 
 /// `sgnet bench train`: one training iteration (training forward with GT targets and both losses,
-/// backward, Adam step) on the demo pair with its ground truth; median of `runs` after a warm-up.
+/// backward, Adam step) on the benchmark pair (`bench_pair`) with its ground truth; median of `runs` after a warm-up.
 /// With `replicas` > 1 each timed step is one data-parallel optimizer step over one pair per
 /// replica (see `sgnet_train::replicas`); `pairs_per_s` is pairs over the step's time (collation
 /// excluded: the trainer's data threads collate ahead of the model).
@@ -270,9 +285,7 @@ pub fn train(config: &str, runs: usize, json: bool, backend: &str, replicas: usi
     let device = reps.main().clone();
     device.seed(7351);
     let mut model = sgnet_model::geotr::GeoTransformer::new(&cfg, &device);
-    let dir = crate::demo::demo_dir();
-    let (ref_points, src_points) = demo_pair();
-    let gt = sgnet_geom::Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?);
+    let ((ref_points, src_points), gt, _) = bench_pair();
     let sample = sgnet_train::trainer::Sample { name: "demo".into(), ref_points, src_points, transform: gt };
     let tcfg = sgnet_train::trainer::TrainConfig::default();
     let mut optim = sgnet_train::trainer::adam(&tcfg);
@@ -349,7 +362,7 @@ pub fn train(config: &str, runs: usize, json: bool, backend: &str, replicas: usi
         );
     } else {
         println!(
-            "training-step benchmark: config {}, backend {backend}, {} replica(s) ({:?}), demo pair with GT, median of {}:",
+            "training-step benchmark: config {}, backend {backend}, {} replica(s) ({:?}), benchmark pair with GT, median of {}:",
             cfg.name,
             reps.len(),
             reps.reduction(),

@@ -1,10 +1,11 @@
-//! `sgnet demo`: registers the bundled 3DMatch pair (assets/demo) with the bundled weights, prints
-//! RRE/RTE against its ground truth and the time, and writes before/after pictures.
+//! `sgnet demo`: registers the bundled pair (assets/demo: two scans of a figurine from CGAL's
+//! data, CC0) with the default method and the bundled weights, prints RRE/RTE against its ground
+//! truth, which method won, the time, and writes before/after pictures.
 
 use crate::pictures::{draw_scene, Scene};
 use crate::CliError;
 use sgnet::Registrar;
-use sgnet_eval::{rre_deg, rte_m, THREEDMATCH_RMSE_THRESHOLD};
+use sgnet_eval::{rre_deg, rte_m};
 use sgnet_geom::Rigid;
 use std::path::PathBuf;
 
@@ -22,9 +23,12 @@ pub struct DemoArgs {
     /// Correspondence lines drawn (a random subset when there are more).
     #[arg(long, default_value_t = 150)]
     pub lines: usize,
-    /// `icp`: point-to-plane ICP after LGR.
+    /// `icp`: point-to-plane ICP after the global step.
     #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
     pub refine: String,
+    /// auto (default), sgnet or fpfh, as `sgnet register --method`.
+    #[arg(long, value_parser = ["auto", "sgnet", "fpfh"], default_value = "auto")]
+    pub method: String,
 }
 
 /// assets/demo of this checkout.
@@ -34,11 +38,16 @@ pub fn demo_dir() -> PathBuf {
 
 pub fn run(a: DemoArgs) -> Result<(), CliError> {
     let dir = demo_dir();
-    let tgt = sgnet_io::read_point_cloud(dir.join("ref.npy"))?.points;
-    let src = sgnet_io::read_point_cloud(dir.join("src.npy"))?.points;
+    let (tgt, src) = sgnet::evaluate::load_pair(&dir)?;
     let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?).orthonormalized();
+    let kind = sgnet::evaluate::Kind::of(&dir);
     let t = std::time::Instant::now();
-    let mut b = Registrar::builder().refine(if a.refine == "icp" { sgnet::Refine::Icp } else { sgnet::Refine::None });
+    let method: sgnet::Method = a.method.parse().map_err(|e: sgnet::Error| CliError::Usage(format!("--{e}")))?;
+    let mut b = Registrar::builder().method(method).refine(if a.refine == "icp" {
+        sgnet::Refine::Icp
+    } else {
+        sgnet::Refine::None
+    });
     if let Some(w) = &a.weights {
         b = b.weights(w);
     }
@@ -50,8 +59,9 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     let time = t.elapsed().as_secs_f64();
     let (rre, rte) = (rre_deg(&r.transform, &gt), rte_m(&r.transform, &gt));
     let rmse = sgnet_eval::point_rmse(&src, &r.transform, &gt);
-    let ok = rmse < THREEDMATCH_RMSE_THRESHOLD;
-    // correspondences: inlier when the GT maps the source point within 10 cm of its target point
+    let ok = kind.success(rre, rte, rmse);
+    // correspondences: inlier when the GT maps the source point within τ of its target point
+    let radius = 2.0 * r.verification.overlap.tau as f32;
     let step = (r.tgt_corr_points.len() / a.lines.max(1)).max(1);
     let corr: Vec<([f32; 3], [f32; 3], bool)> = r
         .tgt_corr_points
@@ -61,7 +71,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         .map(|(t, s)| {
             let g = gt.apply(s);
             let d = ((g[0] - t[0]).powi(2) + (g[1] - t[1]).powi(2) + (g[2] - t[2]).powi(2)).sqrt();
-            (*t, *s, d < sgnet_eval::THREEDMATCH_INLIER_RADIUS)
+            (*t, *s, d < radius)
         })
         .collect();
     let inliers = corr.iter().filter(|c| c.2).count();
@@ -87,12 +97,20 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
             lines: &moved_lines,
         },
     )?;
-    println!("demo pair   {} (assets/demo, 3DMatch 7-scenes-redkitchen 6 → 0)", dir.join("SOURCE.md").display());
+    println!("demo pair   {} ({} points → {} points; {})", dir.display(), src.len(), tgt.len(), kind.name());
     println!("weights     {} ({})", reg.weights_path().display(), reg.config().name);
+    for c in &r.candidates {
+        println!("  {:<6} confidence {:.3} in {:.2} s", c.method.as_str(), c.verification.confidence, c.time_s);
+    }
+    println!("method      {} kept, confidence {:.3} ({})", r.method, r.confidence, r.status.as_str());
+    let rule = match kind {
+        sgnet::evaluate::Kind::Indoor => "RMSE < 0.2",
+        sgnet::evaluate::Kind::Outdoor => "RRE < 5° and RTE < 2",
+        sgnet::evaluate::Kind::Object => "RRE < 5°",
+    };
     println!(
-        "RRE {rre:.3}°  RTE {:.3} m  RMSE {rmse:.3} m → {}",
-        rte,
-        if ok { "success (RMSE < 0.2 m)" } else { "registration FAILED (RMSE ≥ 0.2 m)" }
+        "RRE {rre:.3}°  RTE {rte:.4}  RMSE {rmse:.4} (the clouds' units) → {}",
+        if ok { format!("success ({rule})") } else { format!("registration FAILED (needs {rule})") }
     );
     println!(
         "correspondences {} ({inliers}/{} drawn are inliers under the ground truth)",

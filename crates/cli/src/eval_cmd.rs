@@ -5,9 +5,8 @@ use crate::CliError;
 use sgnet::evaluate::{
     ablation, benchmark_3dmatch, benchmark_kitti, confidence_report, evaluate_pairs, noise_sweep,
     non_overlapping_pairs, rotation_sweep, summarize, BenchPair, BenchmarkReport, EvalOptions, PairResult, Progress,
-    Summary,
 };
-use sgnet::{ModelConfig, Refine, Registrar};
+use sgnet::{Method, ModelConfig, Refine, Registrar};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -65,9 +64,19 @@ pub struct EvalArgs {
     /// Seed of the noise.
     #[arg(long, default_value_t = 7351)]
     pub seed: u64,
-    /// `icp`: point-to-plane ICP after LGR, as `register --refine icp`.
+    /// `icp`: point-to-plane ICP after the global step, as `register --refine icp`.
     #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
     pub refine: String,
+    /// Comma-separated methods, one row (table) each: auto (the network, and FPFH + SC² unless
+    /// the network's pose verifies), sgnet (the paper's pipeline), fpfh (FPFH + SC²).
+    #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "auto", value_parser = ["auto", "sgnet", "fpfh"])]
+    pub method: Vec<String>,
+    /// The estimator on the network's correspondences: lgr (the paper's) or sc2.
+    #[arg(long, value_parser = ["lgr", "sc2"], default_value = "lgr")]
+    pub estimator: String,
+    /// Sign of the classical path's normals: centroid (any pose), origin (sensor at the origin), none.
+    #[arg(long, value_parser = ["centroid", "origin", "none"], default_value = "centroid")]
+    pub normals: String,
 }
 
 /// A progress bar on stderr (hidden when stderr is not a terminal, e.g. under CI or --json pipes).
@@ -112,9 +121,13 @@ pub fn registrar(a: &EvalArgs) -> Result<Option<Registrar>, CliError> {
     if a.oracle {
         return Ok(None);
     }
+    let usage = |e: sgnet::Error| CliError::Usage(format!("--{e}"));
     let mut b = Registrar::builder()
-        .scale(a.scale.parse().map_err(|e: sgnet::Error| CliError::Usage(format!("--{e}")))?)
-        .refine(if a.refine == "icp" { Refine::Icp } else { Refine::None });
+        .scale(a.scale.parse().map_err(usage)?)
+        .refine(if a.refine == "icp" { Refine::Icp } else { Refine::None })
+        .method(a.method.first().map_or(Ok(Method::Auto), |m| m.parse()).map_err(usage)?)
+        .estimator(a.estimator.parse().map_err(usage)?)
+        .normals(a.normals.parse().map_err(usage)?);
     if let Some(w) = &a.weights {
         b = b.weights(w);
     }
@@ -122,6 +135,18 @@ pub fn registrar(a: &EvalArgs) -> Result<Option<Registrar>, CliError> {
         b = b.config(c);
     }
     Ok(Some(b.build()?))
+}
+
+/// One registrar per `--method` (the same loaded model, the method swapped).
+fn per_method(a: &EvalArgs, reg: &Registrar) -> Result<Vec<(Method, Registrar)>, CliError> {
+    let mut out = Vec::new();
+    for m in &a.method {
+        let method: Method = m.parse().map_err(|e: sgnet::Error| CliError::Usage(format!("--{e}")))?;
+        let mut r = reg.clone();
+        r.set_options(sgnet::Options { method, ..*reg.options() })?;
+        out.push((method, r));
+    }
+    Ok(out)
 }
 
 /// The configuration rows are built from: the registrar's, else --config, else 3dmatch.
@@ -153,107 +178,140 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         let Some(reg) = reg.as_ref() else {
             return Err(CliError::Usage("--rotate measures a model: drop --oracle".into()));
         };
-        return run_rotate(&a, reg, angles);
+        return run_rotate(&a, &per_method(&a, reg)?, angles);
     }
     if let Some(levels) = &a.noise {
         let label = config_of(&a, reg.as_ref())?.name;
         return run_noise(&a, reg.as_ref(), levels, &label);
     }
-    let mut bar = Bar::new();
-    bar.start(a.pairs.len(), "eval");
-    let (results, timings) = evaluate_pairs(reg.as_ref(), &a.pairs, &opts, &mut bar)?;
-    bar.finish();
-    let sm = summarize(&results);
-    let rr = sm.registration_recall;
-    // the paper's runtime table: mean seconds per component over the evaluated pairs
-    let mean_t = |f: fn(&sgnet::Timings) -> f64| timings.iter().map(f).sum::<f64>() / timings.len().max(1) as f64;
-    let runtime = [
-        ("preprocess", mean_t(|t| t.preprocess)),
-        ("backbone", mean_t(|t| t.network.backbone)),
-        ("AUG", mean_t(|t| t.network.aug)),
-        ("HSE", mean_t(|t| t.network.hse)),
-        ("attention", mean_t(|t| t.network.geometric_embedding + t.network.attention)),
-        ("HOTR", mean_t(|t| t.network.hotr)),
-        ("decoder", mean_t(|t| t.network.decoder)),
-        ("sinkhorn", mean_t(|t| t.network.sinkhorn)),
-        ("lgr", mean_t(|t| t.lgr)),
-        ("total", mean_t(|t| t.total)),
-    ];
-    let runtime_json: serde_json::Map<String, serde_json::Value> =
-        runtime.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect();
-    let summary = serde_json::json!({
-        "runtime_s": runtime_json,
-        "pairs": results.len(),
-        "registration_recall": rr,
-        "rre_deg": sm.rre_deg,
-        "rte_m": sm.rte_m,
-        "mean_time_s": results.iter().map(|r| r.time_s).sum::<f64>() / results.len().max(1) as f64,
-        "oracle": a.oracle,
-    });
-    let header = "| pair | kind | success | RRE (°) | RTE (m) | RMSE (m) | time (s) |\n|---|---|---|---|---|---|---|\n";
-    let md_rows: String = results
-        .iter()
-        .map(|r| {
-            format!(
-                "| {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.2} |\n",
-                r.name,
-                r.kind,
-                if r.success { "yes" } else { "no" },
-                r.rre_deg,
-                r.rte_m,
-                r.rmse_m,
-                r.time_s
-            )
-        })
-        .collect();
-    let md = format!(
-        "{header}{md_rows}\nRR {:.1}% over {} pairs; mean RRE {:.3}°, RTE {:.3} m over successes\n",
-        100.0 * rr,
-        results.len(),
-        sm.rre_deg,
-        sm.rte_m
-    );
-    if let Some(p) = &a.markdown {
-        sgnet_io::write_atomic(p, md.as_bytes())?;
+    let Some(base) = reg.as_ref() else {
+        let mut bar = Bar::new();
+        bar.start(a.pairs.len(), "oracle");
+        let (results, timings) = evaluate_pairs(None, &a.pairs, &opts, &mut bar)?;
+        bar.finish();
+        return print_pairs(&a, &[("oracle".into(), results, timings)]);
+    };
+    let mut rows = Vec::new();
+    for (method, r) in per_method(&a, base)? {
+        let mut bar = Bar::new();
+        bar.start(a.pairs.len(), method.as_str());
+        let (results, timings) = evaluate_pairs(Some(&r), &a.pairs, &opts, &mut bar)?;
+        bar.finish();
+        rows.push((method.as_str().to_string(), results, timings));
     }
-    if let Some(p) = &a.csv {
-        let mut csv = String::from("name,kind,success,rre_deg,rte_m,rmse_m,time_s\n");
-        for r in &results {
-            csv +=
-                &format!("{},{},{},{},{},{},{}\n", r.name, r.kind, r.success, r.rre_deg, r.rte_m, r.rmse_m, r.time_s);
-        }
-        sgnet_io::write_atomic(p, csv.as_bytes())?;
-    }
-    if a.json {
-        println!("{}", serde_json::json!({ "summary": summary, "pairs": results }));
-    } else {
-        println!(
-            "{:<32} {:<8} {:<8} {:>9} {:>9} {:>9} {:>8}",
-            "pair", "kind", "success", "RRE(°)", "RTE(m)", "RMSE(m)", "time(s)"
+    print_pairs(&a, &rows)
+}
+
+/// The pairs table of each method (terminal, Markdown, CSV, JSON).
+fn print_pairs(a: &EvalArgs, methods: &[(String, Vec<PairResult>, Vec<sgnet::Timings>)]) -> Result<(), CliError> {
+    let mut md = String::new();
+    let mut csv = String::from("method,name,kind,success,rre_deg,rte_m,rmse_m,time_s,confidence,winner\n");
+    let mut json_methods = Vec::new();
+    let mut text = String::new();
+    let mut overview = String::from("method    RR(%)  successes  mean time(s)\n");
+    for (method, results, timings) in methods {
+        let sm = summarize(results);
+        let rr = sm.registration_recall;
+        // the paper's runtime table: mean seconds per component over the evaluated pairs
+        let mean_t = |f: fn(&sgnet::Timings) -> f64| timings.iter().map(f).sum::<f64>() / timings.len().max(1) as f64;
+        let runtime = [
+            ("preprocess", mean_t(|t| t.preprocess)),
+            ("backbone", mean_t(|t| t.network.backbone)),
+            ("AUG", mean_t(|t| t.network.aug)),
+            ("HSE", mean_t(|t| t.network.hse)),
+            ("attention", mean_t(|t| t.network.geometric_embedding + t.network.attention)),
+            ("HOTR", mean_t(|t| t.network.hotr)),
+            ("decoder", mean_t(|t| t.network.decoder)),
+            ("sinkhorn", mean_t(|t| t.network.sinkhorn)),
+            ("lgr", mean_t(|t| t.lgr)),
+            ("fpfh", mean_t(|t| t.fpfh)),
+            ("verify", mean_t(|t| t.verify)),
+            ("total", mean_t(|t| t.total)),
+        ];
+        let runtime_json: serde_json::Map<String, serde_json::Value> =
+            runtime.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect();
+        let mean_time = results.iter().map(|r| r.time_s).sum::<f64>() / results.len().max(1) as f64;
+        let summary = serde_json::json!({
+            "runtime_s": runtime_json,
+            "pairs": results.len(),
+            "successes": sm.successes,
+            "registration_recall": rr,
+            "rre_deg": sm.rre_deg,
+            "rte_m": sm.rte_m,
+            "mean_time_s": mean_time,
+            "oracle": a.oracle,
+        });
+        json_methods.push(serde_json::json!({ "method": method, "summary": summary, "pairs": results }));
+        md += &format!(
+            "**{method}**\n\n| pair | kind | success | RRE (°) | RTE (m) | RMSE (m) | time (s) | confidence | won |\n\
+             |---|---|---|---|---|---|---|---|---|\n"
         );
-        for r in &results {
-            println!(
-                "{:<32} {:<8} {:<8} {:>9.3} {:>9.3} {:>9.3} {:>8.2}",
+        text += &format!(
+            "method {method}\n{:<32} {:<8} {:<8} {:>9} {:>9} {:>9} {:>8} {:>6} {:<6}\n",
+            "pair", "kind", "success", "RRE(°)", "RTE(m)", "RMSE(m)", "time(s)", "conf", "won"
+        );
+        for r in results {
+            let yes = if r.success { "yes" } else { "no" };
+            let conf = r.confidence.map(|c| format!("{c:.3}")).unwrap_or("-".into());
+            let won = r.winner.unwrap_or("-");
+            md += &format!(
+                "| {} | {} | {yes} | {:.3} | {:.3} | {:.3} | {:.2} | {conf} | {won} |\n",
+                r.name, r.kind, r.rre_deg, r.rte_m, r.rmse_m, r.time_s
+            );
+            text += &format!(
+                "{:<32} {:<8} {:<8} {:>9.3} {:>9.3} {:>9.3} {:>8.2} {:>6} {:<6}\n",
+                r.name, r.kind, yes, r.rre_deg, r.rte_m, r.rmse_m, r.time_s, conf, won
+            );
+            csv += &format!(
+                "{method},{},{},{},{},{},{},{},{},{}\n",
                 r.name,
                 r.kind,
-                if r.success { "yes" } else { "no" },
+                r.success,
                 r.rre_deg,
                 r.rte_m,
                 r.rmse_m,
-                r.time_s
+                r.time_s,
+                r.confidence.map(|c| c.to_string()).unwrap_or_default(),
+                r.winner.unwrap_or("")
             );
         }
-        println!(
-            "registration recall {:.1}% ({}/{}), mean RRE {:.3}°, RTE {:.3} m over successes",
+        let line = format!(
+            "registration recall {:.1}% ({}/{}), mean RRE {:.3}°, RTE {:.3} m over successes, {mean_time:.2} s per pair",
             100.0 * rr,
             sm.successes,
             results.len(),
             sm.rre_deg,
             sm.rte_m
         );
+        md += &format!("\n{line}\n\n");
+        text += &format!("{line}\n");
         if !timings.is_empty() {
-            let parts: Vec<String> = runtime.iter().map(|(k, v)| format!("{k} {:.0} ms", v * 1e3)).collect();
-            println!("runtime (mean over {} pairs): {}", timings.len(), parts.join(", "));
+            let parts: Vec<String> =
+                runtime.iter().filter(|(_, v)| *v > 0.0).map(|(k, v)| format!("{k} {:.0} ms", v * 1e3)).collect();
+            text += &format!("runtime (mean over {} pairs): {}\n", timings.len(), parts.join(", "));
+        }
+        text += "\n";
+        overview +=
+            &format!("{method:<8} {:>6.1}  {:>4}/{:<4}  {mean_time:>12.2}\n", 100.0 * rr, sm.successes, results.len());
+    }
+    if let Some(p) = &a.markdown {
+        sgnet_io::write_atomic(p, md.as_bytes())?;
+    }
+    if let Some(p) = &a.csv {
+        sgnet_io::write_atomic(p, csv.as_bytes())?;
+    }
+    if a.json {
+        let mut j = serde_json::json!({ "methods": json_methods });
+        // one method: also its summary and pairs at the top level, as before --method existed
+        if let [one] = json_methods.as_slice() {
+            j["summary"] = one["summary"].clone();
+            j["pairs"] = one["pairs"].clone();
+        }
+        println!("{j}");
+    } else {
+        print!("{text}");
+        if methods.len() > 1 {
+            print!("{overview}");
         }
     }
     Ok(())
@@ -314,60 +372,82 @@ fn run_noise(a: &EvalArgs, reg: Option<&Registrar>, levels: &[f64], label: &str)
     Ok(())
 }
 
-/// `--rotate`: RR per angle, the non-overlapping pairs, and the confidence's AUROC over all.
-fn run_rotate(a: &EvalArgs, reg: &Registrar, angles: &[f64]) -> Result<(), CliError> {
+/// `--rotate`: RR per angle, the non-overlapping pairs, and the confidence's AUROC over all, per method.
+fn run_rotate(a: &EvalArgs, regs: &[(Method, Registrar)], angles: &[f64]) -> Result<(), CliError> {
     let usage = |e: sgnet::Error| match e {
         sgnet::Error::InvalidInput(m) => CliError::Usage(format!("--rotate: {m}")),
         e => e.into(),
     };
-    let rows = rotation_sweep(Some(reg), &a.pairs, angles, a.seed, &mut Bar::new()).map_err(usage)?;
-    let negatives = non_overlapping_pairs(reg, &a.pairs, a.seed)?;
-    let all: Vec<&PairResult> = rows.iter().flat_map(|r| &r.pairs).chain(&negatives).collect();
-    let conf = confidence_report(&all, reg.options().min_confidence);
+    let mut json = Vec::new();
+    let mut curves = Vec::new();
+    for (method, reg) in regs {
+        let rows = rotation_sweep(Some(reg), &a.pairs, angles, a.seed, &mut Bar::new()).map_err(usage)?;
+        let negatives = non_overlapping_pairs(reg, &a.pairs, a.seed)?;
+        let all: Vec<&PairResult> = rows.iter().flat_map(|r| &r.pairs).chain(&negatives).collect();
+        let conf = confidence_report(&all, reg.options().min_confidence);
+        curves.push((method.as_str().to_string(), rows.iter().map(|r| (r.angle_deg, r.summary)).collect::<Vec<_>>()));
+        if a.json {
+            json.push(serde_json::json!({ "method": method, "rotation": rows, "non_overlapping": negatives, "confidence": conf }));
+            continue;
+        }
+        println!("method {method}");
+        println!("{:>9} {:>8} {:>9} {:>9} {:>8}  per pair", "angle(°)", "RR(%)", "RRE(°)", "RTE(m)", "time(s)");
+        for r in &rows {
+            let marks: String = r.pairs.iter().map(|p| if p.success { '✓' } else { '·' }).collect();
+            let time = r.pairs.iter().map(|p| p.time_s).sum::<f64>() / r.pairs.len().max(1) as f64;
+            println!(
+                "{:>9.1} {:>8.1} {:>9.3} {:>9.3} {time:>8.2}  {marks}",
+                r.angle_deg,
+                100.0 * r.summary.registration_recall,
+                r.summary.rre_deg,
+                r.summary.rte_m
+            );
+        }
+        println!("non-overlapping pairs (must fail):");
+        for n in &negatives {
+            println!("  {:<60} confidence {:.3} → {}", n.name, n.confidence.unwrap_or(0.0), n.status.unwrap_or("-"));
+        }
+        println!(
+            "confidence vs success over {} registrations ({} successes): AUROC {:.3}; best threshold {} (J {}); \
+             at the threshold in use ({:.3}) TPR {:.2}, FPR {:.2}\n",
+            conf.registrations,
+            conf.successes,
+            conf.auroc,
+            conf.best_threshold.map(|t| format!("{t:.3}")).unwrap_or("-".into()),
+            conf.best_j.map(|j| format!("{j:.2}")).unwrap_or("-".into()),
+            conf.threshold_in_use,
+            conf.true_positive_rate,
+            conf.false_positive_rate
+        );
+    }
     let plot = a.plot.clone().unwrap_or_else(|| PathBuf::from("rotation.png"));
-    let pts: Vec<(f64, Summary)> = rows.iter().map(|r| (r.angle_deg, r.summary)).collect();
-    crate::pictures::plot_recall(
-        &plot,
-        &pts,
-        &reg.config().name,
-        "Registration recall against the source's rotation",
-        "rotation of the source (degrees)",
-    )?;
+    let label = regs.first().map(|(_, r)| r.config().name.clone()).unwrap_or_default();
+    for (i, (method, pts)) in curves.iter().enumerate() {
+        // one PNG per method: rotation.png, rotation-fpfh.png, ...
+        let path = if i == 0 {
+            plot.clone()
+        } else {
+            plot.with_file_name(format!("{}-{method}.png", plot.file_stem().unwrap_or_default().to_string_lossy()))
+        };
+        crate::pictures::plot_recall(
+            &path,
+            pts,
+            &format!("{label} ({method})"),
+            "Registration recall against the source's rotation",
+            "rotation of the source (degrees)",
+        )?;
+    }
     if a.json {
-        println!(
-            "{}",
-            serde_json::json!({ "rotation": rows, "non_overlapping": negatives, "confidence": conf, "plot": plot })
-        );
-        return Ok(());
+        let mut j = serde_json::json!({ "methods": json, "plot": plot });
+        if let [one] = json.as_slice() {
+            for k in ["rotation", "non_overlapping", "confidence"] {
+                j[k] = one[k].clone();
+            }
+        }
+        println!("{j}");
+    } else {
+        println!("plot: {}", plot.display());
     }
-    println!("{:>9} {:>8} {:>9} {:>9}  per pair", "angle(°)", "RR(%)", "RRE(°)", "RTE(m)");
-    for r in &rows {
-        let marks: String = r.pairs.iter().map(|p| if p.success { '✓' } else { '·' }).collect();
-        println!(
-            "{:>9.1} {:>8.1} {:>9.3} {:>9.3}  {marks}",
-            r.angle_deg,
-            100.0 * r.summary.registration_recall,
-            r.summary.rre_deg,
-            r.summary.rte_m
-        );
-    }
-    println!("non-overlapping pairs (must fail):");
-    for n in &negatives {
-        println!("  {:<60} confidence {:.3} → {}", n.name, n.confidence.unwrap_or(0.0), n.status.unwrap_or("-"));
-    }
-    println!(
-        "confidence vs success over {} registrations ({} successes): AUROC {:.3}; best threshold {} (J {}); \
-         at the threshold in use ({:.3}) TPR {:.2}, FPR {:.2}",
-        conf.registrations,
-        conf.successes,
-        conf.auroc,
-        conf.best_threshold.map(|t| format!("{t:.3}")).unwrap_or("-".into()),
-        conf.best_j.map(|j| format!("{j:.2}")).unwrap_or("-".into()),
-        conf.threshold_in_use,
-        conf.true_positive_rate,
-        conf.false_positive_rate
-    );
-    println!("plot: {}", plot.display());
     Ok(())
 }
 

@@ -40,12 +40,23 @@ pub struct RegisterArgs {
     /// that this voxel becomes the model's input voxel.
     #[arg(long)]
     pub voxel: Option<f64>,
-    /// Refine the result: `icp` runs point-to-plane ICP from the network's pose.
+    /// Refine the result: `icp` runs point-to-plane ICP from the kept pose.
     #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
     pub refine: String,
-    /// Below this confidence (share of correspondences the pose explains) the registration is
-    /// reported as failed.
-    #[arg(long, default_value_t = 0.1)]
+    /// auto (default): the network, and FPFH + SC² too unless the network's pose verifies; the
+    /// better verified pose is kept. sgnet: the paper's pipeline. fpfh: FPFH + SC²-PCR only.
+    #[arg(long, value_parser = ["auto", "sgnet", "fpfh"], default_value = "auto")]
+    pub method: String,
+    /// The estimator on the network's correspondences: lgr (the paper's) or sc2 (SC²-PCR).
+    #[arg(long, value_parser = ["lgr", "sc2"], default_value = "lgr")]
+    pub estimator: String,
+    /// Sign of the classical path's normals: centroid (the same at any pose), origin (each
+    /// cloud's sensor at its origin: raw scans, 3DMatch fragments), none.
+    #[arg(long, value_parser = ["centroid", "origin", "none"], default_value = "centroid")]
+    pub normals: String,
+    /// Below this confidence (the shared verification: overlap of the two clouds after the pose)
+    /// the registration is reported as failed.
+    #[arg(long, default_value_t = sgnet::MIN_CONFIDENCE)]
     pub min_confidence: f64,
     /// Compute backend: flex (CPU), or wgpu / cuda / tch when compiled in.
     #[arg(long, default_value = "flex")]
@@ -63,8 +74,12 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     let opts = ReadOptions { drop_non_finite: a.drop_invalid, ..Default::default() };
     let src = read_point_cloud_with(&a.src, opts)?.points;
     let tgt = read_point_cloud_with(&a.tgt, opts)?.points;
+    let usage = |e: sgnet::Error| CliError::Usage(format!("--{e}"));
     let mut b = Registrar::builder()
         .backend(&a.backend)
+        .method(a.method.parse().map_err(usage)?)
+        .estimator(a.estimator.parse().map_err(usage)?)
+        .normals(a.normals.parse().map_err(usage)?)
         .scale(scale)
         .refine(if a.refine == "icp" { Refine::Icp } else { Refine::None })
         .min_confidence(a.min_confidence);
@@ -80,11 +95,15 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     let (low, high) = sgnet_geom::stats::trained_superpoint_range(src.len().min(tgt.len()));
     let r = reg.register(&src, &tgt)?;
     let (s_nodes, t_nodes) = r.superpoints;
-    if [s_nodes, t_nodes].iter().any(|&n| n < low || n > high) {
+    let network_ran = r.candidates.iter().any(|c| c.method == sgnet::Method::Sgnet);
+    if network_ran && [s_nodes, t_nodes].iter().any(|&n| n < low || n > high) {
         eprintln!(
             "warning: {t_nodes} / {s_nodes} superpoints (target / source) lie outside the range the model was \
              trained with ({lo}–{hi}); pass --scale to change the input scale"
         );
+    }
+    for (m, why) in &r.skipped {
+        eprintln!("note: {m} did not run: {why}");
     }
     if let Some(why) = &r.refinement_skipped {
         eprintln!("warning: ICP refinement skipped: {why}");
@@ -105,6 +124,11 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
             "num_correspondences": r.src_corr_points.len(),
             "num_superpoint_correspondences": r.num_superpoint_correspondences,
             "confidence": r.confidence,
+            "method": r.method,
+            "verification": r.verification,
+            "candidates": r.candidates,
+            "skipped": r.skipped.iter().map(|(m, why)| serde_json::json!({ "method": m, "reason": why })).collect::<Vec<_>>(),
+            "inlier_ratio": r.inlier_ratio,
             "time_s": r.timings.total,
             "status": r.status.as_str(),
             "failure_reason": r.status.reason(),
@@ -121,16 +145,31 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
         for row in &m {
             println!("  {:>12.8} {:>12.8} {:>12.8} {:>12.8}", row[0], row[1], row[2], row[3]);
         }
-        println!(
-            "correspondences  {} (from {} superpoint pairs)",
-            r.src_corr_points.len(),
-            r.num_superpoint_correspondences
-        );
+        println!("method           {} (kept)", r.method);
+        for c in &r.candidates {
+            println!(
+                "  {:<6} confidence {:.3} (overlap {:.1}%, inlier RMSE {:.4}) in {:.2} s",
+                c.method.as_str(),
+                c.verification.confidence,
+                100.0 * c.verification.fitness,
+                c.verification.overlap.inlier_rmse,
+                c.time_s
+            );
+        }
+        if r.method == sgnet::Method::Sgnet {
+            println!(
+                "correspondences  {} (from {} superpoint pairs)",
+                r.src_corr_points.len(),
+                r.num_superpoint_correspondences
+            );
+        } else {
+            println!("correspondences  {} FPFH inliers", r.src_corr_points.len());
+        }
         println!("confidence       {:.3}", r.confidence);
         if let Some(why) = r.status.reason() {
             println!("registration failed: {why}");
         }
-        if r.scale != 1.0 {
+        if network_ran && r.scale != 1.0 {
             println!(
                 "scale            {:.4} (clouds multiplied before registration, i.e. input voxel {:.4} in your units; --scale/--voxel override)",
                 r.scale,

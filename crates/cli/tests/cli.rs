@@ -141,6 +141,8 @@ fn register_demo_pair_reproduces_the_reference_transform() {
         w.to_str().unwrap(),
         "--config",
         "small",
+        "--method",
+        "sgnet",
         "--json",
         "--out",
         out.to_str().unwrap(),

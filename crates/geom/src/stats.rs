@@ -79,6 +79,31 @@ pub fn scale_for_superpoints(a: &[[f32; 3]], b: &[[f32; 3]], sp_voxel: f64) -> f
     hi.exp2()
 }
 
+/// A voxel at which the larger of two clouds keeps about `target` points (a surface's count goes
+/// as 1/v²; three secant steps from the point spacing), never below the spacing: the classical
+/// path's resolution in the clouds' own units, whatever those are. `None` for clouds of < 2 points.
+pub fn voxel_for_points(a: &[[f32; 3]], b: &[[f32; 3]], target: usize) -> Option<f64> {
+    let spacing = estimate_spacing(a, 2000).into_iter().chain(estimate_spacing(b, 2000)).fold(0f32, f32::max) as f64;
+    if !(spacing > 0.0 && spacing.is_finite()) {
+        return None;
+    }
+    let count = |v: f64| {
+        let n = |p: &[[f32; 3]]| crate::grid_subsample(p, v as f32, crate::VoxelOrder::Sorted).len();
+        n(a).max(n(b)).max(1)
+    };
+    let target = target.max(1);
+    let mut v = spacing;
+    for _ in 0..3 {
+        let n = count(v);
+        if n <= target {
+            break;
+        }
+        // a surface: n ∝ v⁻²; slightly past the estimate so the loop ends below the target
+        v *= (n as f64 / target as f64).sqrt().max(1.01);
+    }
+    Some(v)
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -86,5 +111,10 @@ mod tests {
         let pts: Vec<[f32; 3]> = (0..400).map(|i| [(i % 20) as f32 * 0.025, (i / 20) as f32 * 0.025, 0.0]).collect();
         let s = super::estimate_spacing(&pts, 1000).unwrap();
         assert!((s - 0.025).abs() < 1e-6, "{s}");
+        // 400 grid points asked for 100: about twice the spacing
+        let v = super::voxel_for_points(&pts, &pts, 100).unwrap();
+        assert!((0.045..0.06).contains(&v), "{v}");
+        assert_eq!(super::voxel_for_points(&pts, &pts, 1000).unwrap(), s as f64);
+        assert!(super::voxel_for_points(&pts[..1], &pts[..1], 10).is_none());
     }
 }

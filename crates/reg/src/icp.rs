@@ -1,10 +1,10 @@
 //! Point-to-plane ICP (Chen & Medioni; the linearised Gauss–Newton step of Low 2004) as a final
 //! refinement: correspondences are nearest target points within `max_correspondence_distance`,
-//! target normals come from the PCA of their k nearest neighbours.
+//! target normals come from the PCA of their k nearest neighbours (sgnet-geom).
 
-use nalgebra::{Matrix3, Matrix6, SymmetricEigen, Vector3, Vector6};
+use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use rayon::prelude::*;
-use sgnet_geom::{CloudIndex, Rigid};
+use sgnet_geom::{estimate_normals, CloudIndex, HybridSearch, Orientation, Rigid};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct IcpConfig {
@@ -45,31 +45,6 @@ pub enum IcpError {
     TooFewCorrespondences { found: usize, radius: f32 },
 }
 
-/// Unit normals of `points` from the smallest-eigenvalue eigenvector of their k-NN covariance.
-pub fn estimate_normals(points: &[[f32; 3]], k: usize) -> Vec<[f32; 3]> {
-    let index = CloudIndex::new(points);
-    points
-        .par_iter()
-        .map(|p| {
-            let nb = index.nearest_k(p, k.max(3));
-            let v = |j: u32| {
-                let q = points[j as usize];
-                Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64)
-            };
-            let mean = nb.iter().map(|&(_, j)| v(j)).sum::<Vector3<f64>>() / nb.len().max(1) as f64;
-            let mut c = Matrix3::zeros();
-            for &(_, j) in &nb {
-                let d = v(j) - mean;
-                c += d * d.transpose();
-            }
-            let e = SymmetricEigen::new(c);
-            let i = e.eigenvalues.imin();
-            let n = e.eigenvectors.column(i);
-            [n[0] as f32, n[1] as f32, n[2] as f32]
-        })
-        .collect()
-}
-
 /// Refines `init` (src → tgt) by point-to-plane ICP.
 pub fn icp_point_to_plane(
     src: &[[f32; 3]],
@@ -81,7 +56,7 @@ pub fn icp_point_to_plane(
         return Err(IcpError::TooFewPoints { src: src.len(), tgt: tgt.len() });
     }
     let index = CloudIndex::new(tgt);
-    let normals = estimate_normals(tgt, cfg.normal_neighbors);
+    let normals = estimate_normals(tgt, &HybridSearch::new(f64::INFINITY, cfg.normal_neighbors), Orientation::None);
     let r2 = cfg.max_correspondence_distance * cfg.max_correspondence_distance;
     let mut t = *init;
     let mut converged = false;

@@ -1,11 +1,59 @@
 //! Registration back end without learned parameters.
 //!
 //! - [`lgr`] — local-to-global registration from patch-pair assignments (SPEC §7).
-//! - [`icp`] — point-to-plane ICP, the optional refinement after LGR (`--refine icp`).
+//! - [`global`] — FPFH + SC²-PCR: a pose from two clouds at any rotation, no learned weights.
+//! - [`matching`] — mutual nearest neighbours in descriptor space (FPFH correspondences).
+//! - [`sc2`] — SC²-PCR, a robust estimator for any correspondence set (Chen et al., CVPR 2022).
+//! - [`icp`] — point-to-plane ICP, the optional refinement after either (`--refine icp`).
+//! - [`verify`] — how well a pose aligns the two clouds, whatever method found it.
+//!
+//! Correspondence-based estimators share one interface, [`Estimator`]: paired points (and
+//! optional weights) in, an [`Estimate`] out.
 
+pub mod global;
 pub mod icp;
 pub mod lgr;
+pub mod matching;
+pub mod sc2;
+pub mod verify;
 
+pub use global::{register_fpfh_sc2, GlobalConfig, GlobalError, GlobalResult, GlobalTimings};
+pub use icp::{icp_point_to_plane, IcpConfig, IcpError, IcpResult};
 pub use lgr::{local_to_global_registration, LgrConfig, LgrOutput, PatchPairs};
+pub use matching::{match_features, FeatureMatch, MatchConfig};
+pub use sc2::{Sc2Config, Sc2Pcr};
+pub use verify::{evaluate_overlap, Overlap};
 
-pub use icp::{estimate_normals, icp_point_to_plane, IcpConfig, IcpError, IcpResult};
+use sgnet_geom::Rigid;
+
+/// A pose estimated from a correspondence set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    /// Maps source points onto their target points.
+    pub transform: Rigid,
+    /// Indices of the correspondences the pose explains.
+    pub inliers: Vec<u32>,
+    pub num_correspondences: usize,
+}
+
+impl Estimate {
+    /// Share of the correspondences the pose explains.
+    pub fn inlier_ratio(&self) -> f64 {
+        self.inliers.len() as f64 / self.num_correspondences.max(1) as f64
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EstimateError {
+    #[error("{found} correspondences; at least {needed} are needed for a pose")]
+    TooFewCorrespondences { found: usize, needed: usize },
+    #[error("{src} source points but {tgt} target points (or weights): correspondences come in pairs")]
+    Mismatch { src: usize, tgt: usize },
+    #[error("{0}")]
+    Config(String),
+}
+
+/// A pose from paired points `src[i] ↔ tgt[i]`, optionally weighted (higher = more trusted).
+pub trait Estimator {
+    fn estimate(&self, src: &[[f32; 3]], tgt: &[[f32; 3]], weights: Option<&[f32]>) -> Result<Estimate, EstimateError>;
+}

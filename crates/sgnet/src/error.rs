@@ -12,6 +12,10 @@ pub enum Error {
     /// The clouds do not fit the model's scale (too few or too many superpoints).
     #[error(transparent)]
     Pipeline(#[from] crate::pipeline::PipelineError),
+    /// The classical path (FPFH + SC²) cannot describe these clouds (too sparse, a line, too few
+    /// correspondences).
+    #[error(transparent)]
+    Classical(#[from] sgnet_reg::GlobalError),
     /// A configuration name or TOML file is unknown or invalid.
     #[error(transparent)]
     Config(#[from] sgnet_model::config::ConfigError),

@@ -33,21 +33,24 @@
 //! [`evaluate`] scores pairs folders and the official benchmarks; [`pipeline`] holds the stages
 //! for callers that bring their own preprocessing.
 
+mod classical;
 pub mod device;
 mod error;
 pub mod evaluate;
 pub mod pipeline;
 mod registrar;
+pub mod verify;
 pub mod weights;
 
 pub use error::{Error, Result};
 pub use pipeline::{PipelineError, Timings};
 pub use registrar::{
-    check_cloud, Options, Refine, Refinement, Registrar, RegistrarBuilder, RegistrationResult, Scale, Status,
-    MIN_POINTS,
+    check_cloud, Candidate, Estimator, Method, Normals, Options, Refine, Refinement, Registrar, RegistrarBuilder,
+    RegistrationResult, Scale, Status, MIN_CONFIDENCE, MIN_POINTS,
 };
 pub use sgnet_geom::Rigid;
 pub use sgnet_model::config::ModelConfig;
+pub use verify::Verification;
 pub use weights::{bundled_weights, load_model, resolve_config, LoadedModel};
 
 /// Reads a point cloud file in any supported format (PLY, PCD, NPY, torch `.pth`, KITTI `.bin`,

@@ -35,6 +35,10 @@ pub struct Timings {
     #[serde(flatten)]
     pub network: sgnet_model::geotr::StageTimes,
     pub lgr: f64,
+    /// The classical path (FPFH + SC²), when it ran.
+    pub fpfh: f64,
+    /// The shared verification of every candidate pose.
+    pub verify: f64,
     pub total: f64,
 }
 
@@ -176,7 +180,13 @@ pub fn register(
             .map(|(r, s)| [*r, *s])
             .collect(),
         superpoints: pyramid.lengths[s - 1],
-        timings: Timings { preprocess, network: out.times.clone(), lgr: lgr_s, total: t_all.elapsed().as_secs_f64() },
+        timings: Timings {
+            preprocess,
+            network: out.times.clone(),
+            lgr: lgr_s,
+            total: t_all.elapsed().as_secs_f64(),
+            ..Default::default()
+        },
     })
 }
 

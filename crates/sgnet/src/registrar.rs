@@ -2,13 +2,16 @@
 //! input resolution, network, local-to-global registration, optional ICP, a status with reason.
 
 use crate::pipeline::{choose_scale, prepare_cloud, refine_icp, scale_points, Timings};
+use crate::verify::{Verification, Verifier};
 use crate::weights::{load_model, LoadedModel};
 use crate::{Error, Result};
 use burn::prelude::Device;
 use sgnet_geom::Rigid;
 use sgnet_model::config::ModelConfig;
 use sgnet_model::geotr::GeoTransformer;
+use sgnet_reg::{Estimator as _, Sc2Config, Sc2Pcr};
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// The fewest points a cloud may have: the coarsest level needs a patch of neighbours.
 pub const MIN_POINTS: usize = 16;
@@ -44,6 +47,108 @@ impl std::str::FromStr for Refine {
     }
 }
 
+/// Which registration runs (issue 18 §3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// FPFH + SC², and unless its pose is confidently verified the network too; the pose the
+    /// shared verification scores higher is kept.
+    #[default]
+    Auto,
+    /// The paper's pipeline: SGNet / GeoTransformer, then LGR (or SC² on its correspondences).
+    Sgnet,
+    /// FPFH + SC²-PCR: no learned weights, the same at any rotation.
+    Fpfh,
+}
+
+impl Method {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Auto => "auto",
+            Method::Sgnet => "sgnet",
+            Method::Fpfh => "fpfh",
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "auto" => Ok(Method::Auto),
+            "sgnet" => Ok(Method::Sgnet),
+            "fpfh" => Ok(Method::Fpfh),
+            other => Err(Error::InvalidInput(format!("method {other:?}: expected \"auto\", \"sgnet\" or \"fpfh\""))),
+        }
+    }
+}
+
+/// The estimator on the network's dense correspondences.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Estimator {
+    /// Local-to-global registration (SPEC §7): the paper's.
+    #[default]
+    Lgr,
+    /// SC²-PCR on LGR's dense correspondences.
+    Sc2,
+}
+
+impl std::str::FromStr for Estimator {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "lgr" => Ok(Estimator::Lgr),
+            "sc2" => Ok(Estimator::Sc2),
+            other => Err(Error::InvalidInput(format!("estimator {other:?}: expected \"lgr\" or \"sc2\""))),
+        }
+    }
+}
+
+/// How the classical path signs its normals (FPFH depends on the sign).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Normals {
+    /// Towards each cloud's centroid: moves with the cloud, so any pose gives the same features.
+    #[default]
+    Centroid,
+    /// Towards the origin: the sensor of raw scans and 3DMatch fragments; better there, but only
+    /// while each cloud's sensor really is at its origin.
+    Origin,
+    /// The eigen-solver's sign.
+    None,
+}
+
+impl std::str::FromStr for Normals {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "centroid" => Ok(Normals::Centroid),
+            "origin" => Ok(Normals::Origin),
+            "none" => Ok(Normals::None),
+            other => {
+                Err(Error::InvalidInput(format!("normals {other:?}: expected \"centroid\", \"origin\" or \"none\"")))
+            }
+        }
+    }
+}
+
+impl Normals {
+    pub fn orientation(self) -> sgnet_geom::Orientation {
+        match self {
+            Normals::Centroid => sgnet_geom::Orientation::TowardsCentroid,
+            Normals::Origin => sgnet_geom::Orientation::TowardsPoint([0.0; 3]),
+            Normals::None => sgnet_geom::Orientation::None,
+        }
+    }
+}
+
 impl std::str::FromStr for Scale {
     type Err = Error;
     /// `auto` or a positive factor.
@@ -62,15 +167,34 @@ impl std::str::FromStr for Scale {
 /// Options of [`Registrar::register`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Options {
+    pub method: Method,
+    pub estimator: Estimator,
+    pub normals: Normals,
     pub scale: Scale,
     pub refine: Refine,
     /// Below this confidence the result's status is [`Status::Failed`].
     pub min_confidence: f64,
+    /// `auto` skips the network when the classical pose verifies at this confidence.
+    pub accept_confidence: f64,
 }
+
+/// The default of [`Options::min_confidence`]: chosen on held-in self-pairs of the training scans
+/// at any rotation (README "Methods"): correct registrations score 0.26–1, non-overlapping and
+/// unrelated poses below 0.12; poses of symmetric scenes flipped onto themselves score high too,
+/// and no measure on the clouds can tell those apart.
+pub const MIN_CONFIDENCE: f64 = 0.2;
 
 impl Default for Options {
     fn default() -> Self {
-        Options { scale: Scale::Auto, refine: Refine::None, min_confidence: 0.1 }
+        Options {
+            method: Method::Auto,
+            estimator: Estimator::Lgr,
+            normals: Normals::Centroid,
+            scale: Scale::Auto,
+            refine: Refine::None,
+            min_confidence: MIN_CONFIDENCE,
+            accept_confidence: 0.5,
+        }
     }
 }
 
@@ -110,13 +234,37 @@ pub struct Refinement {
     pub converged: bool,
 }
 
+/// One method's pose and how it verified.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Candidate {
+    pub method: Method,
+    #[serde(serialize_with = "rows")]
+    pub transform: Rigid,
+    pub verification: Verification,
+    pub time_s: f64,
+}
+
+fn rows<S: serde::Serializer>(t: &Rigid, s: S) -> std::result::Result<S::Ok, S::Error> {
+    serde::Serialize::serialize(&t.to_rows(), s)
+}
+
 /// The result of [`Registrar::register`]. Points are in the caller's units.
 #[derive(Debug, Clone)]
 pub struct RegistrationResult {
     /// Maps the source into the target's frame.
     pub transform: Rigid,
-    /// Share of the dense correspondences the final pose explains (0..1).
+    /// The shared verification of the final pose on the two clouds (0..1), the same for every
+    /// method (see [`crate::verify`]).
     pub confidence: f64,
+    pub verification: Verification,
+    /// The method whose pose was kept.
+    pub method: Method,
+    /// Every method that ran, in order, with its pose and score (before ICP).
+    pub candidates: Vec<Candidate>,
+    /// Why a method of `auto` did not give a pose (e.g. the network refused the clouds' scale).
+    pub skipped: Vec<(Method, String)>,
+    /// Share of the winner's own correspondences its pose explains (method-specific).
+    pub inlier_ratio: f64,
     pub status: Status,
     /// Dense correspondences: source points and the target points they match.
     pub src_corr_points: Vec<[f32; 3]>,
@@ -193,6 +341,18 @@ impl RegistrarBuilder {
         self.options.refine = refine;
         self
     }
+    pub fn method(mut self, method: Method) -> Self {
+        self.options.method = method;
+        self
+    }
+    pub fn estimator(mut self, estimator: Estimator) -> Self {
+        self.options.estimator = estimator;
+        self
+    }
+    pub fn normals(mut self, normals: Normals) -> Self {
+        self.options.normals = normals;
+        self
+    }
     pub fn min_confidence(mut self, c: f64) -> Self {
         self.options.min_confidence = c;
         self
@@ -217,8 +377,10 @@ fn validate_options(o: &Options) -> Result<()> {
         }
         _ => {}
     }
-    if !(0.0..=1.0).contains(&o.min_confidence) {
-        return Err(Error::InvalidInput(format!("min_confidence {}: expected a value in [0, 1]", o.min_confidence)));
+    for (name, c) in [("min_confidence", o.min_confidence), ("accept_confidence", o.accept_confidence)] {
+        if !(0.0..=1.0).contains(&c) {
+            return Err(Error::InvalidInput(format!("{name} {c}: expected a value in [0, 1]")));
+        }
     }
     Ok(())
 }
@@ -303,18 +465,184 @@ impl Registrar {
     ) -> Result<RegistrationResult> {
         check_cloud(src, "source")?;
         check_cloud(tgt, "target")?;
+        let t_all = Instant::now();
         let scale = self.scale_for(src, tgt);
-        let cfg = &self.loaded.config;
-        let v0 = cfg.backbone.init_voxel_size;
         let (mut s_sc, mut t_sc) = (scale_points(src, scale), scale_points(tgt, scale));
         perturb(&mut s_sc);
         perturb(&mut t_sc);
-        let s_in = prepare_cloud(&s_sc, v0);
-        let t_in = prepare_cloud(&t_sc, v0);
+        // the (perturbed) clouds in the caller's units: the classical path, verification and ICP
+        let (s_u, t_u) = (scale_points(&s_sc, 1.0 / scale), scale_points(&t_sc, 1.0 / scale));
+        let t = Instant::now();
+        let verifier = Verifier::new(&s_u, &t_u).ok_or_else(|| {
+            Error::InvalidInput("the clouds have no measurable point spacing (all points at one spot?)".into())
+        })?;
+        let mut verify_s = t.elapsed().as_secs_f64();
+        let method = self.options.method;
+        let mut candidates: Vec<(Candidate, RegistrationResult)> = Vec::new();
+        let mut skipped = Vec::new();
+        // auto: the classical path first (rotation invariant, and on 2 cores several times
+        // cheaper than the network), the network only when that pose does not verify
+        if method != Method::Sgnet {
+            let clock = Instant::now();
+            match crate::classical::register_fpfh(&s_u, &t_u, verifier.voxel, self.options.normals) {
+                Ok(mut r) => {
+                    let t = Instant::now();
+                    let verification = self.score(&verifier, &mut r.transform);
+                    verify_s += t.elapsed().as_secs_f64();
+                    let c = Candidate {
+                        method: Method::Fpfh,
+                        transform: r.transform,
+                        verification,
+                        time_s: clock.elapsed().as_secs_f64(),
+                    };
+                    candidates.push((c, r));
+                }
+                Err(e @ Error::Classical(_)) if method == Method::Auto => skipped.push((Method::Fpfh, e.to_string())),
+                Err(e) => return Err(e),
+            }
+        }
+        let accepted =
+            candidates.first().is_some_and(|(c, _)| c.verification.confidence >= self.options.accept_confidence);
+        if method == Method::Sgnet || (method == Method::Auto && !accepted) {
+            let clock = Instant::now();
+            match self.register_network(&s_sc, &t_sc, scale) {
+                Ok(mut r) => {
+                    let t = Instant::now();
+                    let verification = self.score(&verifier, &mut r.transform);
+                    verify_s += t.elapsed().as_secs_f64();
+                    let c = Candidate {
+                        method: Method::Sgnet,
+                        transform: r.transform,
+                        verification,
+                        time_s: clock.elapsed().as_secs_f64(),
+                    };
+                    candidates.push((c, r));
+                }
+                // auto keeps the classical pose when the network refuses the clouds
+                Err(e @ (Error::Pipeline(_) | Error::Pyramid(_))) if !candidates.is_empty() => {
+                    skipped.push((Method::Sgnet, e.to_string()))
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        // the pose the shared verification scores higher (the classical one on a tie: it ran first)
+        let best = (0..candidates.len())
+            .reduce(|a, b| {
+                if candidates[b].0.verification.confidence > candidates[a].0.verification.confidence {
+                    b
+                } else {
+                    a
+                }
+            })
+            .ok_or_else(|| Error::InvalidInput("no registration method ran".into()))?;
+        let list: Vec<Candidate> = candidates.iter().map(|(c, _)| c.clone()).collect();
+        // stage times of every method that ran
+        let network_times = candidates.iter().find(|(c, _)| c.method == Method::Sgnet).map(|(_, r)| r.timings.clone());
+        let fpfh_time = candidates.iter().find(|(c, _)| c.method == Method::Fpfh).map_or(0.0, |(c, _)| c.time_s);
+        let (winner, mut out) = candidates.swap_remove(best);
+        if let Some(t) = network_times {
+            out.timings = t;
+        }
+        out.timings.fpfh = fpfh_time;
+        out.method = winner.method;
+        out.candidates = list;
+        out.skipped = skipped;
+        out.verification = winner.verification;
+        if self.options.refine == Refine::Icp {
+            let v0 = self.loaded.config.backbone.init_voxel_size;
+            // ICP at the network's input resolution, or at the classical voxel when the network did not run
+            let (v, sc) = if out.method == Method::Sgnet { (v0, scale) } else { (verifier.voxel, 1.0) };
+            match refine_icp(&mut out.transform, &s_u, &t_u, v, sc) {
+                Ok(res) => {
+                    out.refinement = Some(Refinement {
+                        fitness: res.fitness,
+                        inlier_rmse: res.inlier_rmse,
+                        iterations: res.iterations,
+                        converged: res.converged,
+                    });
+                    let t = Instant::now();
+                    let after = verifier.verify(&out.transform);
+                    verify_s += t.elapsed().as_secs_f64();
+                    // ICP that slid off the overlap is undone
+                    if after.confidence + 1e-9 >= out.verification.confidence {
+                        out.verification = after;
+                    } else {
+                        out.transform = winner.transform;
+                        out.refinement_skipped = Some(format!(
+                            "ICP lowered the verified confidence ({:.3} → {:.3}); kept the pose before ICP",
+                            out.verification.confidence, after.confidence
+                        ));
+                    }
+                }
+                Err(e) => out.refinement_skipped = Some(e.to_string()),
+            }
+        }
+        out.confidence = out.verification.confidence;
+        out.timings.verify = verify_s;
+        out.timings.total = t_all.elapsed().as_secs_f64();
+        let constraint = verifier.constraint();
+        out.status = if !out.transform.rotation.iter().chain(out.transform.translation.iter()).all(|v| v.is_finite()) {
+            Status::Failed("the pose is not finite".into())
+        } else if let Some(sv) =
+            Some(verifier.surface_variation()).filter(|&sv| sv > crate::verify::MAX_SURFACE_VARIATION)
+        {
+            out.confidence = 0.0;
+            Status::Failed(format!(
+                "the clouds do not look like scanned surfaces (median surface variation {sv:.2} > {:.2}: \
+                 points scattered through a volume); nothing to align",
+                crate::verify::MAX_SURFACE_VARIATION
+            ))
+        } else if constraint < crate::verify::MIN_CONSTRAINT {
+            out.confidence = 0.0;
+            Status::Failed(format!(
+                "the target's geometry does not determine a pose (constraint {constraint:.1e} < {:.0e}): \
+                 a plane, a line or a surface of revolution can slide or turn onto itself",
+                crate::verify::MIN_CONSTRAINT
+            ))
+        } else if out.confidence < self.options.min_confidence {
+            Status::Failed(format!(
+                "confidence {:.3} below {:.3}: after the pose only {:.1}% of the clouds overlap within {:.3} \
+                 (units of the input); the clouds may not overlap",
+                out.confidence,
+                self.options.min_confidence,
+                100.0 * out.verification.fitness,
+                out.verification.overlap.tau
+            ))
+        } else {
+            Status::Ok
+        };
+        Ok(out)
+    }
+
+    /// The shared verification of a method's pose; `auto` first polishes it (see
+    /// [`Verifier::polish`]), so that both methods are compared at their basins' optima and the
+    /// kept pose is the polished one. The other methods keep their own pose.
+    fn score(&self, verifier: &Verifier, transform: &mut Rigid) -> Verification {
+        if self.options.method == Method::Auto {
+            let (t, v) = verifier.polish(transform);
+            *transform = t;
+            v
+        } else {
+            verifier.verify(transform)
+        }
+    }
+
+    /// The network and LGR (or SC² on its correspondences) on clouds already scaled by `scale`;
+    /// the result in the caller's units.
+    fn register_network(&self, s_sc: &[[f32; 3]], t_sc: &[[f32; 3]], scale: f64) -> Result<RegistrationResult> {
+        let cfg = &self.loaded.config;
+        let v0 = cfg.backbone.init_voxel_size;
+        let s_in = prepare_cloud(s_sc, v0);
+        let t_in = prepare_cloud(t_sc, v0);
         let r = crate::pipeline::register(&self.loaded.model, cfg, &t_in, &s_in, &self.device)?;
         let mut out = RegistrationResult {
             transform: r.transform,
-            confidence: r.confidence,
+            confidence: 0.0,
+            verification: Verification::default(),
+            method: Method::Sgnet,
+            candidates: Vec::new(),
+            skipped: Vec::new(),
+            inlier_ratio: r.confidence,
             status: Status::Ok,
             src_corr_points: r.src_corr_points,
             tgt_corr_points: r.ref_corr_points,
@@ -327,6 +655,18 @@ impl Registrar {
             refinement_skipped: None,
             timings: r.timings,
         };
+        if self.options.estimator == Estimator::Sc2 && out.src_corr_points.len() >= 3 {
+            let t = Instant::now();
+            let sc2 =
+                Sc2Pcr::new(Sc2Config { inlier_threshold: cfg.fine_matching.acceptance_radius, ..Default::default() });
+            let weights: Vec<f32> = out.corr_scores.clone();
+            let est = sc2
+                .estimate(&out.src_corr_points, &out.tgt_corr_points, Some(&weights))
+                .map_err(|e| Error::InvalidInput(format!("SC² on the network's correspondences: {e}")))?;
+            out.transform = est.transform;
+            out.inlier_ratio = est.inlier_ratio();
+            out.timings.lgr += t.elapsed().as_secs_f64();
+        }
         out.transform.translation /= scale;
         let inv = 1.0 / scale as f32;
         for p in out.tgt_corr_points.iter_mut().chain(out.src_corr_points.iter_mut()) {
@@ -334,31 +674,6 @@ impl Registrar {
                 *v *= inv;
             }
         }
-        if self.options.refine == Refine::Icp {
-            // on the (perturbed) clouds in the caller's units
-            let (s_u, t_u) = (scale_points(&s_sc, 1.0 / scale), scale_points(&t_sc, 1.0 / scale));
-            match refine_icp(&mut out.transform, &s_u, &t_u, v0, scale) {
-                Ok(res) => {
-                    out.refinement = Some(Refinement {
-                        fitness: res.fitness,
-                        inlier_rmse: res.inlier_rmse,
-                        iterations: res.iterations,
-                        converged: res.converged,
-                    })
-                }
-                Err(e) => out.refinement_skipped = Some(e.to_string()),
-            }
-        }
-        out.status = if out.src_corr_points.len() < 3 {
-            Status::Failed("fewer than 3 dense correspondences".into())
-        } else if out.confidence < self.options.min_confidence {
-            Status::Failed(format!(
-                "confidence {:.3} below {:.3}: the pose explains too few correspondences",
-                out.confidence, self.options.min_confidence
-            ))
-        } else {
-            Status::Ok
-        };
         Ok(out)
     }
 }

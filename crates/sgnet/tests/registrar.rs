@@ -17,7 +17,11 @@ fn rotation_angle_deg(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> f64 {
 fn the_small_reference_checkpoint_gives_the_reference_pose() {
     let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
     let pair = s.join("data/pairs/3dm_kitchen_6to0_geotr");
-    let reg = Registrar::builder().weights(s.join("ref/small/small_model.pth.tar")).build().unwrap();
+    let reg = Registrar::builder()
+        .weights(s.join("ref/small/small_model.pth.tar"))
+        .method(sgnet::Method::Sgnet)
+        .build()
+        .unwrap();
     assert_eq!(reg.config().name, "small", "an official-layout file without metadata is identified by its keys");
     let src = sgnet::read_cloud(pair.join("src.npy")).unwrap();
     let tgt = sgnet::read_cloud(pair.join("ref.npy")).unwrap();

@@ -1,0 +1,158 @@
+//! The methods behind `--method` (issue 18): FPFH + SC² at any rotation, the shared confidence,
+//! the hybrid default, and the bad inputs of the classical path (planar, linear, sparse, tiny
+//! clouds, a cloud against itself, non-overlapping clouds).
+
+use nalgebra::Vector3;
+use sgnet::{Error, Method, Registrar, Rigid, Status};
+
+fn rre(a: &Rigid, b: &Rigid) -> f64 {
+    (((a.rotation.transpose() * b.rotation).trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+fn fpfh() -> Registrar {
+    Registrar::builder().method(Method::Fpfh).build().expect("the bundled weights load")
+}
+
+/// A deterministic generator.
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f32 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
+    }
+}
+
+/// Random points on a room corner with a box and a cylinder: every pose direction constrained.
+fn scene(n: usize, seed: u64) -> Vec<[f32; 3]> {
+    let mut r = Lcg(seed);
+    (0..n)
+        .map(|i| {
+            let (a, b) = (r.next(), r.next());
+            match i % 5 {
+                0 => [3.0 * a, 2.5 * b, 0.0],
+                1 => [3.0 * a, 0.0, 2.0 * b],
+                2 => [0.0, 2.5 * a, 2.0 * b],
+                3 => {
+                    let t = std::f32::consts::TAU * a;
+                    [1.8 + 0.3 * t.cos(), 1.4 + 0.3 * t.sin(), 1.2 * b]
+                }
+                _ => [0.8 + 0.5 * a, 0.6 + 0.4 * b, 0.7],
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn a_cloud_against_itself_is_the_identity_at_full_confidence() {
+    let reg = fpfh();
+    let pts = scene(6000, 1);
+    let r = reg.register(&pts, &pts).unwrap();
+    assert!(r.status.is_ok(), "{:?}", r.status);
+    assert!(rre(&r.transform, &Rigid::identity()) < 0.5, "{:?}", r.transform);
+    assert!(r.transform.translation.norm() < 0.02);
+    assert!(r.confidence > 0.99, "{}", r.confidence);
+    assert_eq!(r.method, Method::Fpfh);
+}
+
+#[test]
+fn fpfh_finds_a_half_turn_and_the_confidence_rejects_a_wrong_pose() {
+    let reg = fpfh();
+    let tgt = scene(8000, 2);
+    let gt = Rigid::from_axis_angle(Vector3::new(0.3, -1.0, 0.4), 3.0, Vector3::new(0.5, -2.0, 1.0));
+    // another sampling of the same surfaces, moved by the inverse
+    let src = gt.inverse().apply_all(&scene(8000, 3));
+    let r = reg.register(&src, &tgt).unwrap();
+    assert!(r.status.is_ok(), "{:?}", r.status);
+    assert!(rre(&r.transform, &gt) < 2.0, "{:?}", r.transform);
+    assert!((r.transform.translation - gt.translation).norm() < 0.05);
+    let verifier = sgnet::verify::Verifier::new(&src, &tgt).unwrap();
+    let wrong = gt.compose(&Rigid::from_axis_angle(Vector3::z(), 0.6, Vector3::new(0.3, 0.0, 0.0)));
+    let v = verifier.verify(&wrong);
+    assert!(v.confidence < r.confidence - 0.3, "wrong {} vs right {}", v.confidence, r.confidence);
+}
+
+#[test]
+fn degenerate_and_tiny_clouds_fail_with_a_reason_or_a_typed_error() {
+    let reg = fpfh();
+    let mut g = Lcg(5);
+    // a plane: any in-plane shift fits, so no pose is determined
+    let plane: Vec<[f32; 3]> = (0..4000).map(|_| [2.0 * g.next(), 2.0 * g.next(), 0.0]).collect();
+    let r = reg.register(&plane, &plane).unwrap();
+    assert!(matches!(&r.status, Status::Failed(why) if why.contains("does not determine")), "{:?}", r.status);
+    assert!(r.transform.rotation.iter().all(|v| v.is_finite()));
+    // a line has no surface normals at all
+    let line: Vec<[f32; 3]> = (0..500).map(|i| [i as f32 * 0.01, 0.5 * i as f32 * 0.01, 0.0]).collect();
+    match reg.register(&line, &line) {
+        Err(Error::Classical(e)) => assert!(e.to_string().contains("normal"), "{e}"),
+        other => panic!("a line: {other:?}"),
+    }
+    // scattered points: no point has enough neighbours for a normal
+    let sparse: Vec<[f32; 3]> = (0..40).map(|_| [100.0 * g.next(), 100.0 * g.next(), 100.0 * g.next()]).collect();
+    assert!(matches!(reg.register(&sparse, &sparse), Err(Error::Classical(_))));
+    // a few dozen points of a real surface: an error or a verdict, never a panic or a NaN pose
+    let few = scene(48, 9);
+    for method in [Method::Fpfh, Method::Auto] {
+        let mut r2 = reg.clone();
+        r2.set_options(sgnet::Options { method, ..*reg.options() }).unwrap();
+        match r2.register(&few, &few) {
+            Ok(r) => assert!(r.transform.translation.iter().all(|v| v.is_finite())),
+            Err(e) => assert!(matches!(e, Error::Classical(_) | Error::Pipeline(_) | Error::Pyramid(_)), "{e}"),
+        }
+    }
+}
+
+#[test]
+fn clouds_that_do_not_overlap_come_back_failed() {
+    let reg = fpfh();
+    let mut g = Lcg(8);
+    let cube = |o: f32, g: &mut Lcg| -> Vec<[f32; 3]> {
+        (0..4000).map(|_| [o + 2.0 * g.next(), 2.0 * g.next(), 2.0 * g.next()]).collect()
+    };
+    let (a, b) = (cube(0.0, &mut g), cube(10.0, &mut g));
+    let r = reg.register(&a, &b).unwrap();
+    assert!(!r.status.is_ok(), "two random cubes: {:?} at {}", r.status, r.confidence);
+    // a room corner against a different structure
+    let other: Vec<[f32; 3]> = (0..6000)
+        .map(|_| {
+            let (u, v) = (g.next() * std::f32::consts::TAU, g.next() * std::f32::consts::PI);
+            [3.0 * u.cos() * v.sin(), 3.0 * u.sin() * v.sin() * 0.4, 3.0 * v.cos()]
+        })
+        .collect();
+    let r = reg.register(&scene(6000, 4), &other).unwrap();
+    assert!(!r.status.is_ok(), "a room corner against an ellipsoid: confidence {}", r.confidence);
+}
+
+#[test]
+fn auto_keeps_the_better_verified_pose_and_reports_both() {
+    let reg = Registrar::new().unwrap();
+    assert_eq!(reg.options().method, Method::Auto);
+    let tgt = scene(8000, 12);
+    let gt = Rigid::from_axis_angle(Vector3::new(1.0, 0.2, -0.3), 2.2, Vector3::new(1.0, 0.5, 0.0));
+    let src = gt.inverse().apply_all(&scene(8000, 13));
+    let r = reg.register(&src, &tgt).unwrap();
+    assert!(rre(&r.transform, &gt) < 2.0 && r.status.is_ok(), "{:?} {:?}", r.transform, r.status);
+    // at 126° the network is outside its trained range: the classical pose verifies better
+    assert!(!r.candidates.is_empty() && r.candidates.len() <= 2);
+    let best = r.candidates.iter().map(|c| c.verification.confidence).fold(0.0, f64::max);
+    assert!((r.candidates.iter().find(|c| c.method == r.method).unwrap().verification.confidence - best).abs() < 1e-12);
+    assert!(r.candidates.iter().any(|c| c.method == Method::Fpfh));
+}
+
+#[test]
+fn shared_pairs_register_with_fpfh_at_any_rotation() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let reg = fpfh();
+    for name in ["3dm_kitchen_6to5", "bunny_045to000", "smallgicp_source_to_target"] {
+        let dir = s.join("data/pairs").join(name);
+        let (tgt, src) = sgnet::evaluate::load_pair(&dir).unwrap();
+        let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt")).unwrap()).orthonormalized();
+        for (k, deg) in [0.0, 90.0, 180.0].into_iter().enumerate() {
+            let mut rng = sgnet_train::trainer::Rng(17 + k as u64);
+            let a = sgnet::evaluate::random_rotation_about_centroid(&src, deg, &mut rng);
+            let (moved, gt2) = sgnet::evaluate::move_source(&src, &gt, &a);
+            let r = reg.register(&moved, &tgt).unwrap();
+            assert!(rre(&r.transform, &gt2) < 5.0, "{name} at {deg}°: {:.2}°", rre(&r.transform, &gt2));
+            assert!(r.status.is_ok(), "{name} at {deg}°: {:?}", r.status);
+        }
+    }
+}
