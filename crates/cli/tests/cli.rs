@@ -613,7 +613,7 @@ fn eval_rotation_sweep_and_confidence() {
     assert!(neg.iter().all(|n| n["success"] == false && n["status"] != "ok"), "{neg:?}");
     let c = &v["confidence"];
     assert_eq!(c["registrations"].as_u64().unwrap() as usize, 4 + neg.len());
-    assert!(c["threshold_in_use"] == 0.1, "{c}");
+    assert!(c["threshold_in_use"] == sgnet::MIN_CONFIDENCE, "{c}");
     assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
     let (code, _, err) = sgnet(&["eval", "--weights", w.to_str().unwrap(), "--rotate", "200", "--pairs", &dirs[2]]);
     assert_eq!(code, 2, "{err}");

@@ -63,26 +63,35 @@ pub fn icp_point_to_plane(
     let mut iterations = 0;
     // (JᵀJ, Jᵀr, Σr², count) over the correspondences of `t`
     let accumulate = |t: &Rigid| {
-        src.par_iter()
-            .filter_map(|p| {
-                let q = t.apply(p);
-                let (j, d2) = index.nearest(&q)?;
-                if d2 >= r2 {
-                    return None;
-                }
-                let s = Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64);
-                let g = tgt[j as usize];
-                let n = normals[j as usize];
-                let n = Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
-                let r = (s - Vector3::new(g[0] as f64, g[1] as f64, g[2] as f64)).dot(&n);
-                let c = s.cross(&n);
-                let jrow = Vector6::new(c[0], c[1], c[2], n[0], n[1], n[2]);
-                Some((jrow * jrow.transpose(), jrow * r, r * r, 1usize))
+        // fixed chunks summed in order: the same input gives the same pose, bit for bit
+        let zero = || (Matrix6::zeros(), Vector6::zeros(), 0.0, 0usize);
+        let add = |a: (Matrix6<f64>, Vector6<f64>, f64, usize), b: (Matrix6<f64>, Vector6<f64>, f64, usize)| {
+            (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3)
+        };
+        let parts: Vec<_> = src
+            .par_chunks(1024)
+            .map(|chunk| {
+                chunk
+                    .iter()
+                    .filter_map(|p| {
+                        let q = t.apply(p);
+                        let (j, d2) = index.nearest(&q)?;
+                        if d2 >= r2 {
+                            return None;
+                        }
+                        let s = Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64);
+                        let g = tgt[j as usize];
+                        let n = normals[j as usize];
+                        let n = Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+                        let r = (s - Vector3::new(g[0] as f64, g[1] as f64, g[2] as f64)).dot(&n);
+                        let c = s.cross(&n);
+                        let jrow = Vector6::new(c[0], c[1], c[2], n[0], n[1], n[2]);
+                        Some((jrow * jrow.transpose(), jrow * r, r * r, 1usize))
+                    })
+                    .fold(zero(), add)
             })
-            .reduce(
-                || (Matrix6::zeros(), Vector6::zeros(), 0.0, 0),
-                |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3),
-            )
+            .collect();
+        parts.into_iter().fold(zero(), add)
     };
     for it in 0..cfg.max_iterations {
         iterations = it + 1;

@@ -19,10 +19,16 @@ pub struct Overlap {
 
 /// (count within τ, Σd²) of `queries` against `index`.
 fn within(queries: &[[f32; 3]], index: &CloudIndex, tau2: f32) -> (usize, f64) {
-    queries
-        .par_iter()
-        .filter_map(|q| index.nearest(q).filter(|&(_, d2)| d2 < tau2).map(|(_, d2)| (1usize, d2 as f64)))
-        .reduce(|| (0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+    // fixed chunks summed in order: reproducible to the bit
+    let parts: Vec<(usize, f64)> = queries
+        .par_chunks(1024)
+        .map(|c| {
+            c.iter()
+                .filter_map(|q| index.nearest(q).filter(|&(_, d2)| d2 < tau2).map(|(_, d2)| d2 as f64))
+                .fold((0, 0.0), |a, d| (a.0 + 1, a.1 + d))
+        })
+        .collect();
+    parts.into_iter().fold((0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
 }
 
 /// The overlap of `src` moved by `transform` with `tgt` at distance `tau` (in the clouds' units).

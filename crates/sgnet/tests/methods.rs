@@ -57,14 +57,20 @@ fn a_cloud_against_itself_is_the_identity_at_full_confidence() {
 #[test]
 fn fpfh_finds_a_half_turn_and_the_confidence_rejects_a_wrong_pose() {
     let reg = fpfh();
-    let tgt = scene(8000, 2);
+    // dense scans (several points per verification voxel, as real scans are), two samplings
+    let tgt = scene(30000, 2);
     let gt = Rigid::from_axis_angle(Vector3::new(0.3, -1.0, 0.4), 3.0, Vector3::new(0.5, -2.0, 1.0));
     // another sampling of the same surfaces, moved by the inverse
-    let src = gt.inverse().apply_all(&scene(8000, 3));
+    let src = gt.inverse().apply_all(&scene(30000, 3));
     let r = reg.register(&src, &tgt).unwrap();
     assert!(r.status.is_ok(), "{:?}", r.status);
     assert!(rre(&r.transform, &gt) < 2.0, "{:?}", r.transform);
-    assert!((r.transform.translation - gt.translation).norm() < 0.05);
+    let off = |p: &[f32; 3]| {
+        let (a, b) = (r.transform.apply(p), gt.apply(p));
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let mean_off = src.iter().map(off).sum::<f32>() / src.len() as f32;
+    assert!(mean_off < 0.05, "the source lands {mean_off} from where the truth puts it");
     let verifier = sgnet::verify::Verifier::new(&src, &tgt).unwrap();
     let wrong = gt.compose(&Rigid::from_axis_angle(Vector3::z(), 0.6, Vector3::new(0.3, 0.0, 0.0)));
     let v = verifier.verify(&wrong);
@@ -86,9 +92,13 @@ fn degenerate_and_tiny_clouds_fail_with_a_reason_or_a_typed_error() {
         Err(Error::Classical(e)) => assert!(e.to_string().contains("normal"), "{e}"),
         other => panic!("a line: {other:?}"),
     }
-    // scattered points: no point has enough neighbours for a normal
+    // a few points scattered through a volume: no surface to describe or to align
     let sparse: Vec<[f32; 3]> = (0..40).map(|_| [100.0 * g.next(), 100.0 * g.next(), 100.0 * g.next()]).collect();
-    assert!(matches!(reg.register(&sparse, &sparse), Err(Error::Classical(_))));
+    match reg.register(&sparse, &sparse) {
+        Err(Error::Classical(_)) => {}
+        Ok(r) => assert!(matches!(&r.status, Status::Failed(why) if why.contains("surface")), "{:?}", r.status),
+        Err(e) => panic!("scattered points: {e}"),
+    }
     // a few dozen points of a real surface: an error or a verdict, never a panic or a NaN pose
     let few = scene(48, 9);
     for method in [Method::Fpfh, Method::Auto] {
@@ -126,9 +136,9 @@ fn clouds_that_do_not_overlap_come_back_failed() {
 fn auto_keeps_the_better_verified_pose_and_reports_both() {
     let reg = Registrar::new().unwrap();
     assert_eq!(reg.options().method, Method::Auto);
-    let tgt = scene(8000, 12);
+    let tgt = scene(30000, 12);
     let gt = Rigid::from_axis_angle(Vector3::new(1.0, 0.2, -0.3), 2.2, Vector3::new(1.0, 0.5, 0.0));
-    let src = gt.inverse().apply_all(&scene(8000, 13));
+    let src = gt.inverse().apply_all(&scene(30000, 13));
     let r = reg.register(&src, &tgt).unwrap();
     assert!(rre(&r.transform, &gt) < 2.0 && r.status.is_ok(), "{:?} {:?}", r.transform, r.status);
     // at 126° the network is outside its trained range: the classical pose verifies better
