@@ -100,12 +100,12 @@ pub fn estimate_normals(points: &[[f32; 3]], search: &HybridSearch, orientation:
             order.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
             // a line or a single spot has no plane: the two smallest eigenvalues are both ~0
             let (l0, l1, l2) = (e.eigenvalues[order[0]], e.eigenvalues[order[1]], e.eigenvalues[order[2]]);
-            if !(l2 > 0.0) || l1 <= 1e-9 * l2 || !l0.is_finite() {
+            if l2.is_nan() || l2 <= 0.0 || l1 <= 1e-9 * l2 || !l0.is_finite() {
                 return [0.0; 3];
             }
             let mut n: Vector3<f64> = e.eigenvectors.column(order[0]).into_owned();
             let norm = n.norm();
-            if !(norm > 0.0) {
+            if norm.is_nan() || norm <= 0.0 {
                 return [0.0; 3];
             }
             n /= norm;

@@ -45,6 +45,9 @@ pub enum IcpError {
     TooFewCorrespondences { found: usize, radius: f32 },
 }
 
+/// Σ JᵀJ, Σ Jᵀr, Σ r², count: the normal equations of one ICP step.
+type Normal = (Matrix6<f64>, Vector6<f64>, f64, usize);
+
 /// Refines `init` (src → tgt) by point-to-plane ICP.
 pub fn icp_point_to_plane(
     src: &[[f32; 3]],
@@ -65,9 +68,7 @@ pub fn icp_point_to_plane(
     let accumulate = |t: &Rigid| {
         // fixed chunks summed in order: the same input gives the same pose, bit for bit
         let zero = || (Matrix6::zeros(), Vector6::zeros(), 0.0, 0usize);
-        let add = |a: (Matrix6<f64>, Vector6<f64>, f64, usize), b: (Matrix6<f64>, Vector6<f64>, f64, usize)| {
-            (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3)
-        };
+        let add = |a: Normal, b: Normal| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3);
         let parts: Vec<_> = src
             .par_chunks(1024)
             .map(|chunk| {

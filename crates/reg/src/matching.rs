@@ -22,10 +22,13 @@ impl Default for MatchConfig {
     }
 }
 
+/// Each query's nearest point: (index, squared distance).
+type Nearest = Vec<(u32, f32)>;
+
 /// For every row of `a`, the nearest row of `b` as (index, squared distance), and the same for
 /// every row of `b` against `a`: one exhaustive pass over all pairs (kd-trees lose to brute force
 /// in 33 dimensions), with `b` transposed so the inner loop runs over contiguous target values.
-fn nearest_both_ways<const K: usize>(a: &[[f32; K]], b: &[[f32; K]]) -> (Vec<(u32, f32)>, Vec<(u32, f32)>) {
+fn nearest_both_ways<const K: usize>(a: &[[f32; K]], b: &[[f32; K]]) -> (Nearest, Nearest) {
     let m = b.len();
     let mut bt = vec![0f32; K * m];
     for (j, row) in b.iter().enumerate() {
@@ -35,7 +38,7 @@ fn nearest_both_ways<const K: usize>(a: &[[f32; K]], b: &[[f32; K]]) -> (Vec<(u3
     }
     let bn: Vec<f32> = b.iter().map(|r| r.iter().map(|x| x * x).sum()).collect();
     const CHUNK: usize = 64;
-    let parts: Vec<(Vec<(u32, f32)>, Vec<(u32, f32)>)> = a
+    let parts: Vec<(Nearest, Nearest)> = a
         .par_chunks(CHUNK)
         .enumerate()
         .map(|(c, rows)| {

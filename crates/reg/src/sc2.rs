@@ -86,7 +86,7 @@ fn leading_eigenvector(rows: &[Vec<(u32, f32)>], iterations: usize) -> Vec<f64> 
         let y: Vec<f64> =
             rows.par_iter().map(|r| r.iter().map(|&(j, w)| w as f64 * x[j as usize]).sum::<f64>()).collect();
         let norm = y.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if !(norm > 0.0) {
+        if norm.is_nan() || norm <= 0.0 {
             break;
         }
         let delta: f64 = y.iter().zip(&x).map(|(a, b)| (a / norm - b).abs()).sum();

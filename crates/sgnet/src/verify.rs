@@ -154,7 +154,7 @@ fn constraint_of(cloud: &[[f32; 3]], voxel: f64) -> f64 {
     }
     let c = pts.iter().map(|&i| v(&cloud[i])).sum::<Vector3<f64>>() / pts.len() as f64;
     let r = (pts.iter().map(|&i| (v(&cloud[i]) - c).norm_squared()).sum::<f64>() / pts.len() as f64).sqrt();
-    if !(r > 0.0) {
+    if r.is_nan() || r <= 0.0 {
         return 0.0;
     }
     let mut m = Matrix6::zeros();
