@@ -1,6 +1,6 @@
 //! Evaluation (SPEC §9): pairs folders scored by their gt.txt under the rule of their kind, the
-//! 3DMatch/3DLoMatch and KITTI protocols ([`benchmark`]), the rotation and noise sweeps, the
-//! non-overlapping pairs and the ablation rows ([`sweeps`], SPEC §12.9). No printing here:
+//! 3DMatch/3DLoMatch and KITTI protocols (`benchmark.rs`), the rotation and noise sweeps, the
+//! non-overlapping pairs and the ablation rows (`sweeps.rs`, SPEC §12.9). No printing here:
 //! results come back as data, progress through [`Progress`].
 
 mod benchmark;
