@@ -89,13 +89,7 @@ pub fn estimate_normals(points: &[[f32; 3]], search: &HybridSearch, orientation:
             if nb.len() < MIN_NORMAL_NEIGHBORS {
                 return [0.0; 3];
             }
-            let mean = nb.iter().map(|&(_, j)| v(&points[j as usize])).sum::<Vector3<f64>>() / nb.len() as f64;
-            let mut c = Matrix3::zeros();
-            for &(_, j) in nb {
-                let d = v(&points[j as usize]) - mean;
-                c += d * d.transpose();
-            }
-            let e = SymmetricEigen::new(c);
+            let e = SymmetricEigen::new(scatter(points, nb));
             let mut order = [0usize, 1, 2];
             order.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
             // a line or a single spot has no plane: the two smallest eigenvalues are both ~0
@@ -117,6 +111,44 @@ pub fn estimate_normals(points: &[[f32; 3]], search: &HybridSearch, orientation:
             [n[0] as f32, n[1] as f32, n[2] as f32]
         })
         .collect()
+}
+
+/// The scatter matrix Σ (p − p̄)(p − p̄)ᵀ of the neighbours `nb` (d², index) of a point.
+pub fn scatter(points: &[[f32; 3]], nb: &[(f32, u32)]) -> Matrix3<f64> {
+    let v = |j: u32| {
+        let p = points[j as usize];
+        Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+    };
+    let mean = nb.iter().map(|&(_, j)| v(j)).sum::<Vector3<f64>>() / nb.len().max(1) as f64;
+    nb.iter().fold(Matrix3::zeros(), |c, &(_, j)| {
+        let d = v(j) - mean;
+        c + d * d.transpose()
+    })
+}
+
+/// The median surface variation λ₃/(λ₁+λ₂+λ₃) over each point's `k` nearest neighbours: ~0 on
+/// scanned surfaces, ~0.21 for k = 30 points scattered uniformly through a volume (⅓ in the
+/// limit of many). ⅓ for a cloud where no point has 3 neighbours.
+pub fn median_surface_variation(points: &[[f32; 3]], k: usize) -> f64 {
+    let mut var: Vec<f64> = HybridSearch::new(f64::INFINITY, k)
+        .all_neighbors(points)
+        .par_iter()
+        .filter(|nb| nb.len() >= MIN_NORMAL_NEIGHBORS)
+        .map(|nb| {
+            let e = scatter(points, nb).symmetric_eigen().eigenvalues;
+            let sum = e.sum();
+            if sum > 0.0 {
+                e.min().max(0.0) / sum
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    if var.is_empty() {
+        return 1.0 / 3.0;
+    }
+    var.sort_by(f64::total_cmp);
+    var[var.len() / 2]
 }
 
 /// Whether a normal from [`estimate_normals`] exists.

@@ -69,9 +69,6 @@ impl BitMatrix {
     fn row(&self, i: usize) -> &[u64] {
         &self.bits[i * self.words..(i + 1) * self.words]
     }
-    fn get(&self, i: usize, j: usize) -> bool {
-        self.bits[i * self.words + j / 64] >> (j % 64) & 1 == 1
-    }
 }
 
 fn v3(p: &[f32; 3]) -> Vector3<f64> {
@@ -220,10 +217,9 @@ impl Estimator for Sc2Pcr {
                 // stage 1: the seed and the k₁ − 1 correspondences with the highest SC² to it
                 let mut row: Vec<(u32, f32)> = sc2[seed].clone();
                 row.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-                let mut set: Vec<usize> = std::iter::once(seed)
-                    .chain(row.iter().map(|&(j, _)| j as usize).filter(|&j| c.get(seed, j)))
-                    .take(cfg.k1.max(3))
-                    .collect();
+                // (the row holds only correspondences compatible with the seed)
+                let mut set: Vec<usize> =
+                    std::iter::once(seed).chain(row.iter().map(|&(j, _)| j as usize)).take(cfg.k1.max(3)).collect();
                 if set.len() < 3 {
                     return (Rigid::identity(), 0, 0.0);
                 }

@@ -485,18 +485,7 @@ impl Registrar {
         if method != Method::Sgnet {
             let clock = Instant::now();
             match crate::classical::register_fpfh(&s_u, &t_u, verifier.voxel, self.options.normals) {
-                Ok(mut r) => {
-                    let t = Instant::now();
-                    let verification = self.score(&verifier, &mut r.transform);
-                    verify_s += t.elapsed().as_secs_f64();
-                    let c = Candidate {
-                        method: Method::Fpfh,
-                        transform: r.transform,
-                        verification,
-                        time_s: clock.elapsed().as_secs_f64(),
-                    };
-                    candidates.push((c, r));
-                }
+                Ok(r) => candidates.push(self.candidate(&verifier, Method::Fpfh, clock, r, &mut verify_s)),
                 Err(e @ Error::Classical(_)) if method == Method::Auto => skipped.push((Method::Fpfh, e.to_string())),
                 Err(e) => return Err(e),
             }
@@ -506,18 +495,7 @@ impl Registrar {
         if method == Method::Sgnet || (method == Method::Auto && !accepted) {
             let clock = Instant::now();
             match self.register_network(&s_sc, &t_sc, scale) {
-                Ok(mut r) => {
-                    let t = Instant::now();
-                    let verification = self.score(&verifier, &mut r.transform);
-                    verify_s += t.elapsed().as_secs_f64();
-                    let c = Candidate {
-                        method: Method::Sgnet,
-                        transform: r.transform,
-                        verification,
-                        time_s: clock.elapsed().as_secs_f64(),
-                    };
-                    candidates.push((c, r));
-                }
+                Ok(r) => candidates.push(self.candidate(&verifier, Method::Sgnet, clock, r, &mut verify_s)),
                 // auto keeps the classical pose when the network refuses the clouds
                 Err(e @ (Error::Pipeline(_) | Error::Pyramid(_))) if !candidates.is_empty() => {
                     skipped.push((Method::Sgnet, e.to_string()))
@@ -612,6 +590,23 @@ impl Registrar {
             Status::Ok
         };
         Ok(out)
+    }
+
+    /// A method's result as a candidate: its pose verified (polished first under `auto`),
+    /// `clock` started with the method; the verification's time is added to `verify_s`.
+    fn candidate(
+        &self,
+        verifier: &Verifier,
+        method: Method,
+        clock: Instant,
+        mut r: RegistrationResult,
+        verify_s: &mut f64,
+    ) -> (Candidate, RegistrationResult) {
+        let t = Instant::now();
+        let verification = self.score(verifier, &mut r.transform);
+        *verify_s += t.elapsed().as_secs_f64();
+        let c = Candidate { method, transform: r.transform, verification, time_s: clock.elapsed().as_secs_f64() };
+        (c, r)
     }
 
     /// The shared verification of a method's pose; `auto` first polishes it (see

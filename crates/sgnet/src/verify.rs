@@ -7,6 +7,7 @@
 //! surfaces that only cross each other spread over the whole ball).
 
 use nalgebra::{Matrix6, Vector3, Vector6};
+use sgnet_geom::normals::median_surface_variation;
 use sgnet_geom::{estimate_normals, grid_subsample, has_normal, HybridSearch, Orientation, Rigid, VoxelOrder};
 use sgnet_reg::{evaluate_overlap, Overlap};
 
@@ -100,9 +101,10 @@ impl Verifier {
         }
     }
 
-    /// The larger [`median_surface_variation`] of the two clouds.
+    /// The larger [`median_surface_variation`] (30 neighbours) of the two clouds: on held-in real
+    /// scans at the verification voxel 0.003–0.13.
     pub fn surface_variation(&self) -> f64 {
-        median_surface_variation(&self.src, self.voxel).max(median_surface_variation(&self.tgt, self.voxel))
+        median_surface_variation(&self.src, 30).max(median_surface_variation(&self.tgt, 30))
     }
 
     /// Scores `transform` (source → target, the caller's units).
@@ -110,38 +112,6 @@ impl Verifier {
         let overlap = evaluate_overlap(&self.src, &self.tgt, transform, OVERLAP_TAU * self.voxel);
         Verification { confidence: confidence_of(&overlap), fitness: overlap_fitness(&overlap), overlap }
     }
-}
-
-/// The median surface variation λ₃/(λ₁+λ₂+λ₃) of the points' 30 nearest neighbours: ~0 on
-/// scanned surfaces (0.003–0.13 on held-in real scans at the verification voxel), ~0.21 for
-/// points scattered uniformly through a volume (noise, not a scan; ⅓ in the limit of many).
-pub fn median_surface_variation(cloud: &[[f32; 3]], _voxel: f64) -> f64 {
-    let nbs = HybridSearch::new(f64::INFINITY, 30).all_neighbors(cloud);
-    let v = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-    let mut var: Vec<f64> = nbs
-        .iter()
-        .filter(|nb| nb.len() >= 3)
-        .map(|nb| {
-            let mean = nb.iter().map(|&(_, j)| v(&cloud[j as usize])).sum::<Vector3<f64>>() / nb.len() as f64;
-            let mut c = nalgebra::Matrix3::zeros();
-            for &(_, j) in nb {
-                let d = v(&cloud[j as usize]) - mean;
-                c += d * d.transpose();
-            }
-            let e = c.symmetric_eigen().eigenvalues;
-            let sum = e.sum();
-            if sum > 0.0 {
-                e.min().max(0.0) / sum
-            } else {
-                0.0
-            }
-        })
-        .collect();
-    if var.is_empty() {
-        return 1.0 / 3.0;
-    }
-    var.sort_by(f64::total_cmp);
-    var[var.len() / 2]
 }
 
 /// [`Verifier::constraint`] of one cloud at `voxel`.
