@@ -188,15 +188,34 @@ fn full_pipeline(weights: &str) {
     eprintln!("GT overlaps differing (boundary points): {moved:?}");
     assert!(moved.len() * 100 <= ours.len() && moved.iter().all(|(a, b)| (a.2 - b.2).abs() <= 500), "{moved:?}");
 
-    // superpoint correspondences: exact indices
+    // superpoint correspondences: the same (ref, src) pairs with the same score sequence. Two pairs
+    // whose scores tie to within the feature tolerance may trade places (the top-k order of near-ties
+    // is unspecified, ref/README.md trap 3; seen with AVX-512 GEMMs): `slot[p]` is the reference's
+    // position of our p-th pair, and every trade must be between near-tied scores.
     let want_r = read_npy(&d.join("ref_node_corr_indices.npy")).unwrap().to_i64_vec();
     let want_s = read_npy(&d.join("src_node_corr_indices.npy")).unwrap().to_i64_vec();
-    assert_eq!(out.node_corr.ref_indices.iter().map(|&x| x as i64).collect::<Vec<_>>(), want_r);
-    assert_eq!(out.node_corr.src_indices.iter().map(|&x| x as i64).collect::<Vec<_>>(), want_s);
     let want_sc = read_npy(&d.join("node_corr_scores.npy")).unwrap().to_f32_vec();
-    for (a, b) in out.node_corr.scores.iter().zip(&want_sc) {
+    let nc = &out.node_corr;
+    assert_eq!(nc.ref_indices.len(), want_r.len(), "number of superpoint correspondences");
+    for (a, b) in nc.scores.iter().zip(&want_sc) {
         assert!((a - b).abs() <= FEATURE_TOL * (1.0 + b.abs()), "node score {a} vs {b}");
     }
+    let mut taken = vec![false; want_r.len()];
+    let slot: Vec<usize> = (0..nc.ref_indices.len())
+        .map(|p| {
+            let pair = (nc.ref_indices[p] as i64, nc.src_indices[p] as i64);
+            let q = (0..want_r.len())
+                .find(|&q| !taken[q] && (want_r[q], want_s[q]) == pair)
+                .unwrap_or_else(|| panic!("superpoint pair {pair:?} (position {p}) is not the reference's"));
+            taken[q] = true;
+            let (a, b) = (nc.scores[p], want_sc[q]);
+            assert!((a - b).abs() <= 2.0 * FEATURE_TOL * (1.0 + b.abs()), "pair {pair:?} moved {p} → {q}: {a} vs {b}");
+            q
+        })
+        .collect();
+    let moved = (0..slot.len()).filter(|&p| slot[p] != p).count();
+    eprintln!("superpoint correspondences trading places between near-tied scores: {moved}");
+    assert!(moved * 50 <= slot.len(), "{moved} of {} superpoint correspondences reordered", slot.len());
 
     // Sinkhorn output: per patch pair, map our slots to the reference's by point identity
     let ms = to_vec(out.matching_scores.clone());
@@ -209,21 +228,22 @@ fn full_pipeline(weights: &str) {
     let k1 = k + 1;
     let mut worst = 0f32;
     for p in 0..b {
+        let q = slot[p];
         assert_eq!(
             set_of(&out.ref_knn_points[p * k..(p + 1) * k]),
-            set_of(&want_rp[p * k..(p + 1) * k]),
+            set_of(&want_rp[q * k..(q + 1) * k]),
             "ref patch {p}"
         );
         assert_eq!(
             set_of(&out.src_knn_points[p * k..(p + 1) * k]),
-            set_of(&want_sp[p * k..(p + 1) * k]),
+            set_of(&want_sp[q * k..(q + 1) * k]),
             "src patch {p}"
         );
         let map = |ours: &[[f32; 3]], mo: &[bool], theirs: &[[f32; 3]], mt: &[bool]| -> Vec<Option<usize>> {
             (0..k)
                 .map(|i| {
                     if mo[p * k + i] {
-                        (0..k).find(|&j| mt[p * k + j] && theirs[p * k + j] == ours[p * k + i])
+                        (0..k).find(|&j| mt[q * k + j] && theirs[q * k + j] == ours[p * k + i])
                     } else {
                         None
                     }
@@ -238,7 +258,7 @@ fn full_pipeline(weights: &str) {
                 let tj = if j == k { Some(k) } else { smap[j] };
                 if let (Some(ti), Some(tj)) = (ti, tj) {
                     let a = ms[(p * k1 + i) * k1 + j];
-                    let w = want_ms[(p * k1 + ti) * k1 + tj];
+                    let w = want_ms[(q * k1 + ti) * k1 + tj];
                     worst = worst.max((a - w).abs() / (1.0 + w.abs()));
                 }
             }
