@@ -12,8 +12,12 @@ use std::path::PathBuf;
 #[derive(clap::Args)]
 pub struct EvalArgs {
     /// Pairs folders (src_xyz.ply/tgt_xyz.ply or src.npy/ref.npy, and gt.txt).
-    #[arg(long, num_args = 1.., required_unless_present = "benchmark")]
+    #[arg(long, num_args = 1.., required_unless_present_any = ["benchmark", "reconstruct"])]
     pub pairs: Vec<PathBuf>,
+    /// A folder of scans with their ground-truth poses (`poses.log`, 3DMatch .log format):
+    /// reconstructed as `sgnet reconstruct` does, then per-scan errors, ATE and edge verdicts.
+    #[arg(long, conflicts_with_all = ["pairs", "benchmark"])]
+    pub reconstruct: Option<PathBuf>,
     /// A benchmark in its official layout under --data: 3DMatch, 3DLoMatch (SPEC §9.1) or KITTI
     /// (odometry test split, SPEC §9.2).
     #[arg(long, value_parser = ["3DMatch", "3DLoMatch", "KITTI"], requires = "data")]
@@ -168,6 +172,13 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
             benchmark_3dmatch(reg.as_ref(), &root, bench, &a.cache, &mut bar)?
         };
         return print_benchmark(&a, &report);
+    }
+    if let Some(dir) = &a.reconstruct {
+        let Some(reg) = reg.as_ref() else {
+            return Err(CliError::Usage("--reconstruct measures a method: drop --oracle".into()));
+        };
+        let (_, reg) = per_method(&a, reg)?.swap_remove(0);
+        return crate::reconstruct_cmd::run_eval(&reg, dir, a.json);
     }
     let opts = EvalOptions { noise: 0.0, seed: a.seed, rotate_deg: 0.0 };
     if a.ablation {

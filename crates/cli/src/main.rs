@@ -24,6 +24,7 @@ mod demo;
 mod eval_cmd;
 mod info;
 mod pictures;
+mod reconstruct_cmd;
 mod register_cmd;
 mod train_cmd;
 
@@ -89,6 +90,9 @@ enum Command {
     },
     /// Register SRC onto TGT: prints the 4×4 transform mapping SRC into TGT's frame.
     Register(register_cmd::RegisterArgs),
+    /// Many scans to one map: every pair (or neighbours and loop candidates) registered, a robust
+    /// pose graph over the verified pairs, the merged cloud and every scan's pose.
+    Reconstruct(reconstruct_cmd::ReconstructArgs),
     /// Calibrate the per-level neighbour limits on pairs (SPEC §2.4) and print them.
     Calibrate {
         /// Pairs folders (src/tgt files as in shared/data/pairs: src.npy/ref.npy or src_xyz.ply/tgt_xyz.ply).
@@ -260,6 +264,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             bench::components(&config, runs, json)
         }
         Command::Register(args) => register_cmd::run(args),
+        Command::Reconstruct(args) => reconstruct_cmd::run(args),
         Command::Calibrate { pairs, config } => bench::calibrate(&pairs, &config),
         Command::Init { config, out, seed } => {
             let cfg = sgnet_model::config::ModelConfig::load(&config)?;

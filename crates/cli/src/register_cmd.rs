@@ -12,14 +12,6 @@ pub struct RegisterArgs {
     pub src: PathBuf,
     /// Target cloud (the reference frame).
     pub tgt: PathBuf,
-    /// Checkpoint: official GeoTransformer .pth.tar, safetensors with official keys, or .bpk
-    /// (default: the bundled weights, or $SGNET_WEIGHTS).
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
-    /// Model configuration: 3dmatch, kitti, small, sgnet-* or a TOML file (default: the one the
-    /// checkpoint carries, or the built-in one its parameters fit).
-    #[arg(long)]
-    pub config: Option<String>,
     /// Write the 4×4 transform here (text; `.json` for JSON).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -43,8 +35,23 @@ pub struct RegisterArgs {
     /// Refine the result: `icp` runs point-to-plane ICP from the kept pose.
     #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
     pub refine: String,
-    /// auto (default): the network, and FPFH + SC² too unless the network's pose verifies; the
-    /// better verified pose is kept. sgnet: the paper's pipeline. fpfh: FPFH + SC²-PCR only.
+    #[command(flatten)]
+    pub m: MethodArgs,
+}
+
+/// How pairs are registered: shared by `register` and `reconstruct`.
+#[derive(clap::Args)]
+pub struct MethodArgs {
+    /// Checkpoint: official GeoTransformer .pth.tar, safetensors with official keys, or .bpk
+    /// (default: the bundled weights, or $SGNET_WEIGHTS).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Model configuration: 3dmatch, kitti, small, sgnet-* or a TOML file (default: the one the
+    /// checkpoint carries, or the built-in one its parameters fit).
+    #[arg(long)]
+    pub config: Option<String>,
+    /// auto (default): FPFH + SC², and the network too unless that pose verifies; the better
+    /// verified pose is kept. sgnet: the paper's pipeline. fpfh: FPFH + SC²-PCR only.
     #[arg(long, value_parser = ["auto", "sgnet", "fpfh"], default_value = "auto")]
     pub method: String,
     /// The estimator on the network's correspondences: lgr (the paper's) or sc2 (SC²-PCR).
@@ -63,6 +70,26 @@ pub struct RegisterArgs {
     pub backend: String,
 }
 
+impl MethodArgs {
+    /// A registrar builder with these settings.
+    pub fn builder(&self) -> Result<sgnet::RegistrarBuilder, CliError> {
+        let usage = |e: sgnet::Error| CliError::Usage(format!("--{e}"));
+        let mut b = Registrar::builder()
+            .backend(&self.backend)
+            .method(self.method.parse().map_err(usage)?)
+            .estimator(self.estimator.parse().map_err(usage)?)
+            .normals(self.normals.parse().map_err(usage)?)
+            .min_confidence(self.min_confidence);
+        if let Some(w) = &self.weights {
+            b = b.weights(w);
+        }
+        if let Some(c) = &self.config {
+            b = b.config(c);
+        }
+        Ok(b)
+    }
+}
+
 pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     if let Some(v) = a.voxel.filter(|v| !(v.is_finite() && *v > 0.0)) {
         return Err(CliError::Usage(format!("--voxel {v}: expected a positive size in the clouds' units")));
@@ -74,21 +101,7 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     let opts = ReadOptions { drop_non_finite: a.drop_invalid, ..Default::default() };
     let src = read_point_cloud_with(&a.src, opts)?.points;
     let tgt = read_point_cloud_with(&a.tgt, opts)?.points;
-    let usage = |e: sgnet::Error| CliError::Usage(format!("--{e}"));
-    let mut b = Registrar::builder()
-        .backend(&a.backend)
-        .method(a.method.parse().map_err(usage)?)
-        .estimator(a.estimator.parse().map_err(usage)?)
-        .normals(a.normals.parse().map_err(usage)?)
-        .scale(scale)
-        .refine(if a.refine == "icp" { Refine::Icp } else { Refine::None })
-        .min_confidence(a.min_confidence);
-    if let Some(w) = &a.weights {
-        b = b.weights(w);
-    }
-    if let Some(c) = &a.config {
-        b = b.config(c);
-    }
+    let b = a.m.builder()?.scale(scale).refine(if a.refine == "icp" { Refine::Icp } else { Refine::None });
     let reg = b.build()?;
     let cfg = reg.config();
     let (lo, hi) = sgnet::pipeline::SUPERPOINT_RANGE;

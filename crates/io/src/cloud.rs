@@ -150,3 +150,9 @@ pub fn read_point_cloud_with(path: impl AsRef<Path>, opts: ReadOptions) -> Resul
 pub fn write_ply(path: impl AsRef<Path>, points: &[[f32; 3]]) -> Result<(), Error> {
     crate::write_atomic(path.as_ref(), &crate::ply::to_ply_bytes(points))
 }
+
+/// [`write_ply`] with one colour per point (`rgb` as long as `points`).
+pub fn write_ply_rgb(path: impl AsRef<Path>, points: &[[f32; 3]], rgb: &[[u8; 3]]) -> Result<(), Error> {
+    assert_eq!(points.len(), rgb.len(), "one colour per point");
+    crate::write_atomic(path.as_ref(), &crate::ply::to_ply_bytes_rgb(points, rgb))
+}

@@ -26,8 +26,8 @@ pub mod transform;
 pub mod xyz;
 
 pub use cloud::{
-    detect_format, parse_point_cloud, read_point_cloud, read_point_cloud_with, write_ply, Format, PointCloud,
-    ReadOptions,
+    detect_format, parse_point_cloud, read_point_cloud, read_point_cloud_with, write_ply, write_ply_rgb, Format,
+    PointCloud, ReadOptions,
 };
 pub use error::{Error, FormatError};
 pub use transform::{parse_transform_text, read_transform, write_transform, TransformFormat};

@@ -259,3 +259,16 @@ pub fn read_3dmatch_pkl(path: impl AsRef<Path>) -> Result<Vec<ThreeDMatchPair>, 
 pub fn read_kitti_pkl(path: impl AsRef<Path>) -> Result<Vec<KittiPair>, Error> {
     read_with(path.as_ref(), "KITTI metadata pickle", parse_kitti_pkl)
 }
+
+/// `entries` in the `gt.log` / trajectory format: a header `ref_id src_id num_fragments`, then
+/// the 4×4 transform, per entry (what [`parse_gt_log`] reads).
+pub fn format_log(entries: &[LogEntry]) -> String {
+    let mut out = String::new();
+    for e in entries {
+        out.push_str(&format!("{}\t{}\t{}\n", e.ref_id, e.src_id, e.num_fragments));
+        for row in &e.transform {
+            out.push_str(&format!("{:.10e} {:.10e} {:.10e} {:.10e}\n", row[0], row[1], row[2], row[3]));
+        }
+    }
+    out
+}

@@ -332,9 +332,33 @@ pub fn to_ply_bytes(points: &[[f32; 3]]) -> Vec<u8> {
     out
 }
 
+/// Binary little-endian PLY with one colour per point (uchar red, green, blue).
+pub fn to_ply_bytes_rgb(points: &[[f32; 3]], rgb: &[[u8; 3]]) -> Vec<u8> {
+    let header = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment written by sgnet\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        points.len()
+    );
+    let mut out = Vec::with_capacity(header.len() + points.len() * 15);
+    out.extend_from_slice(header.as_bytes());
+    for (p, c) in points.iter().zip(rgb) {
+        for v in p {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(c);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn coloured_points_read_back_as_points() {
+        let pts = [[1.0, 2.0, 3.0], [-4.5, 0.0, 7.25]];
+        let bytes = to_ply_bytes_rgb(&pts, &[[255, 0, 0], [0, 10, 200]]);
+        assert_eq!(parse_ply(&bytes).unwrap(), pts.to_vec());
+    }
 
     #[test]
     fn ascii_with_faces_and_extra_props() {

@@ -38,12 +38,14 @@ pub mod device;
 mod error;
 pub mod evaluate;
 pub mod pipeline;
+pub mod reconstruct;
 mod registrar;
 pub mod verify;
 pub mod weights;
 
 pub use error::{Error, Result};
 pub use pipeline::{PipelineError, Timings};
+pub use reconstruct::{reconstruct, ReconstructOptions, Reconstruction};
 pub use registrar::{
     check_cloud, Candidate, Estimator, Method, Normals, Options, Refine, Refinement, Registrar, RegistrarBuilder,
     RegistrationResult, Scale, Status, MIN_CONFIDENCE, MIN_POINTS,

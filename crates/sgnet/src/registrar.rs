@@ -244,7 +244,7 @@ pub struct Candidate {
     pub time_s: f64,
 }
 
-fn rows<S: serde::Serializer>(t: &Rigid, s: S) -> std::result::Result<S::Ok, S::Error> {
+pub(crate) fn rows<S: serde::Serializer>(t: &Rigid, s: S) -> std::result::Result<S::Ok, S::Error> {
     serde::Serialize::serialize(&t.to_rows(), s)
 }
 

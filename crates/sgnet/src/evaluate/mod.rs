@@ -1,12 +1,15 @@
 //! Evaluation (SPEC §9): pairs folders scored by their gt.txt under the rule of their kind, the
-//! 3DMatch/3DLoMatch and KITTI protocols (`benchmark.rs`), the rotation and noise sweeps, the
+//! 3DMatch/3DLoMatch and KITTI protocols (`benchmark.rs`), reconstructions against ground-truth
+//! poses (`reconstruction.rs`), the rotation and noise sweeps, the
 //! non-overlapping pairs and the ablation rows (`sweeps.rs`, SPEC §12.9). No printing here:
 //! results come back as data, progress through [`Progress`].
 
 mod benchmark;
+mod reconstruction;
 mod sweeps;
 
 pub use benchmark::{benchmark_3dmatch, benchmark_kitti, BenchPair, BenchmarkReport};
+pub use reconstruction::{score_reconstruction, EdgeTally, ReconstructionReport, ScanError};
 pub use sweeps::{
     ablation, confidence_report, noise_sweep, non_overlapping_pairs, rotation_sweep, AblationRow, ConfidenceReport,
     RotationRow, ABLATION_ROWS,

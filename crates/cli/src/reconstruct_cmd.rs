@@ -1,0 +1,340 @@
+//! `sgnet reconstruct SCANS...|DIR --out map.ply`: many scans to one map through
+//! `sgnet::reconstruct` (pairwise registration + robust pose graph); writes the merged cloud,
+//! the poses (.log and JSON) and a top-view picture of the map with its pose graph.
+
+use crate::register_cmd::MethodArgs;
+use crate::CliError;
+use sgnet::reconstruct::{EdgeStatus, Reconstruction};
+use sgnet::{ReconstructOptions, Rigid};
+use sgnet_io::metadata::{format_log, LogEntry};
+use sgnet_io::{read_point_cloud_with, write_atomic, write_ply, write_ply_rgb, ReadOptions};
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args)]
+pub struct ReconstructArgs {
+    /// Scan files, or folders whose cloud files (sorted by name) are the scans.
+    #[arg(required = true)]
+    pub scans: Vec<PathBuf>,
+    /// The merged cloud (binary PLY).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Every placed scan's pose (3DMatch .log: `k k n` then the 4×4 mapping scan k into the map).
+    #[arg(long)]
+    pub poses: Option<PathBuf>,
+    /// A top view of the map, scans coloured, with the pose graph (kept edges solid, rejected dashed).
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// Voxel of the merged cloud in the scans' units (default: the registration's resolution).
+    #[arg(long)]
+    pub voxel: Option<f64>,
+    /// Colour each scan's points in the merged cloud.
+    #[arg(long)]
+    pub colors: bool,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Skip points with NaN/inf coordinates instead of failing.
+    #[arg(long)]
+    pub drop_invalid: bool,
+    /// Above 30 scans: successors in the given order each scan is paired with.
+    #[arg(long, default_value_t = 2)]
+    pub window: usize,
+    /// Above 30 scans: loop candidates per scan (most alike by a global FPFH descriptor).
+    #[arg(long, default_value_t = 3)]
+    pub loop_candidates: usize,
+    #[command(flatten)]
+    pub m: MethodArgs,
+}
+
+/// The scan files of `inputs`: files as given, folders expanded to their cloud files by name.
+pub fn scan_files(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, CliError> {
+    let mut out = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            let mut files: Vec<PathBuf> = std::fs::read_dir(p)
+                .map_err(|e| CliError::Usage(format!("{}: {e}", p.display())))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| {
+                    f.is_file()
+                        && f.extension().and_then(|x| x.to_str()).is_some_and(|x| {
+                            ["ply", "pcd", "npy", "pth", "bin", "xyz", "txt", "csv"]
+                                .contains(&x.to_ascii_lowercase().as_str())
+                        })
+                        && !f.file_name().is_some_and(|n| n.to_string_lossy().starts_with("poses"))
+                })
+                .collect();
+            files.sort();
+            out.extend(files);
+        } else {
+            out.push(p.clone());
+        }
+    }
+    if out.len() < 2 {
+        return Err(CliError::Usage(format!("{} scan(s) found: a reconstruction needs at least two", out.len())));
+    }
+    Ok(out)
+}
+
+/// A distinct colour per scan (golden-ratio hues).
+pub fn scan_colour(k: usize) -> [u8; 3] {
+    let h = (k as f64 * 0.618_033_988_75).fract() * 6.0;
+    let x = 1.0 - (h % 2.0 - 1.0).abs();
+    let (r, g, b) = match h as usize {
+        0 => (1.0, x, 0.0),
+        1 => (x, 1.0, 0.0),
+        2 => (0.0, 1.0, x),
+        3 => (0.0, x, 1.0),
+        4 => (x, 0.0, 1.0),
+        _ => (1.0, 0.0, x),
+    };
+    [r, g, b].map(|v: f64| (40.0 + 180.0 * v) as u8)
+}
+
+pub fn run(a: ReconstructArgs) -> Result<(), CliError> {
+    if let Some(v) = a.voxel.filter(|v| !(v.is_finite() && *v > 0.0)) {
+        return Err(CliError::Usage(format!("--voxel {v}: expected a positive size in the scans' units")));
+    }
+    let files = scan_files(&a.scans)?;
+    let opts = ReadOptions { drop_non_finite: a.drop_invalid, ..Default::default() };
+    let clouds =
+        files.iter().map(|f| read_point_cloud_with(f, opts).map(|c| c.points)).collect::<Result<Vec<_>, _>>()?;
+    let reg = a.m.builder()?.build()?;
+    let options = ReconstructOptions { window: a.window, loop_candidates: a.loop_candidates, ..Default::default() };
+    let pairs = sgnet::reconstruct::candidate_pairs(&clouds, &options).len();
+    let name = |k: usize| files[k].file_name().map_or(k.to_string(), |n| n.to_string_lossy().into_owned());
+    if !a.json {
+        eprintln!("{} scans, {pairs} candidate pairs", files.len());
+    }
+    let bar = crate::eval_cmd::progress(pairs, "edges");
+    let rec = sgnet::reconstruct(&reg, &clouds, &options, |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    if rec.unlinked.len() + 1 == files.len() {
+        return Err(CliError::Usage(format!(
+            "no pair of scans registered with a verified pose ({} candidate pairs tried): nothing links; check that \
+             the scans overlap, or try --method",
+            rec.edges.len()
+        )));
+    }
+    let voxel = a.voxel.unwrap_or(rec.max_correspondence_distance / 1.5);
+    let (points, labels) = rec.merge(&clouds, voxel);
+    if a.colors {
+        let rgb: Vec<[u8; 3]> = labels.iter().map(|&l| scan_colour(l as usize)).collect();
+        write_ply_rgb(&a.out, &points, &rgb)?;
+    } else {
+        write_ply(&a.out, &points)?;
+    }
+    if let Some(p) = &a.poses {
+        write_atomic(p, format_log(&log_entries(&rec)).as_bytes())?;
+    }
+    if let Some(p) = &a.png {
+        draw_map(p, &rec, &clouds)?;
+    }
+    if a.json {
+        println!("{}", json(&rec, &files, points.len(), voxel));
+    } else {
+        print_text(&rec, &name, points.len(), voxel, &a.out);
+    }
+    Ok(())
+}
+
+/// The placed scans' poses as `.log` entries.
+pub fn log_entries(rec: &Reconstruction) -> Vec<LogEntry> {
+    let n = rec.poses.len();
+    rec.poses
+        .iter()
+        .enumerate()
+        .filter_map(|(k, p)| p.map(|p| LogEntry { ref_id: k, src_id: k, num_fragments: n, transform: p.to_rows() }))
+        .collect()
+}
+
+pub fn json(rec: &Reconstruction, files: &[PathBuf], points: usize, voxel: f64) -> serde_json::Value {
+    serde_json::json!({
+        "scans": files.iter().zip(&rec.poses).enumerate().map(|(k, (f, p))| serde_json::json!({
+            "index": k,
+            "path": f,
+            "pose": p.map(|p| p.to_rows()),
+        })).collect::<Vec<_>>(),
+        "edges": rec.edges,
+        "unlinked": rec.unlinked,
+        "max_correspondence_distance": rec.max_correspondence_distance,
+        "map_points": points,
+        "voxel": voxel,
+        "timings": rec.timings,
+    })
+}
+
+fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usize, voxel: f64, out: &Path) {
+    println!("{:<28} {:<28} {:<6} {:>6} {:>6}  status", "target", "source", "method", "conf", "l");
+    for e in &rec.edges {
+        let status = match &e.status {
+            EdgeStatus::Kept if e.bridge => "kept (a bridge: no loop checks it)".to_string(),
+            EdgeStatus::Kept => "kept".to_string(),
+            EdgeStatus::Rejected => "rejected by the pose graph".to_string(),
+            EdgeStatus::Failed(why) => format!("failed: {why}"),
+        };
+        let l = e.line_process.map_or("-".to_string(), |l| format!("{l:.2}"));
+        println!(
+            "{:<28} {:<28} {:<6} {:>6.3} {:>6}  {status}",
+            name(e.target),
+            name(e.source),
+            e.method.as_str(),
+            e.confidence,
+            l
+        );
+    }
+    let kept = rec.edges.iter().filter(|e| e.status == EdgeStatus::Kept).count();
+    println!(
+        "{} of {} scans placed; {kept} of {} edges kept; map {points} points at voxel {voxel:.4} → {}",
+        rec.poses.len() - rec.unlinked.len(),
+        rec.poses.len(),
+        rec.edges.len(),
+        out.display()
+    );
+    for &k in &rec.unlinked {
+        println!("not linked (no verified edge reaches it): {}", name(k));
+    }
+    let t = &rec.timings;
+    println!(
+        "time {:.2} s: registration {:.2} s, pose graph {:.3} s ({:.1}%)",
+        t.total,
+        t.registration,
+        t.optimisation,
+        100.0 * t.optimisation / t.total.max(1e-9)
+    );
+}
+
+/// The map from above (x–y): each placed scan's points in its colour, the pose graph between
+/// the scans' centres (kept edges solid, rejected dashed).
+fn draw_map(path: &Path, rec: &Reconstruction, clouds: &[Vec<[f32; 3]>]) -> Result<(), CliError> {
+    use plotters::prelude::*;
+    crate::pictures::register_font();
+    let (w, h) = (1000u32, 1000u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    // at most ~20k points drawn per scan
+    let placed: Vec<(usize, &Rigid, Vec<[f32; 3]>)> = rec
+        .poses
+        .iter()
+        .enumerate()
+        .filter_map(|(k, p)| p.as_ref().map(|p| (k, p)))
+        .map(|(k, p)| {
+            let step = (clouds[k].len() / 20_000).max(1);
+            (k, p, clouds[k].iter().step_by(step).map(|q| p.apply(q)).collect())
+        })
+        .collect();
+    let centre = |k: usize| -> Option<(f64, f64)> {
+        let pts = &placed.iter().find(|(i, _, _)| *i == k)?.2;
+        let n = pts.len().max(1) as f64;
+        Some((pts.iter().map(|p| p[0] as f64).sum::<f64>() / n, pts.iter().map(|p| p[1] as f64).sum::<f64>() / n))
+    };
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in placed.iter().flat_map(|(_, _, pts)| pts) {
+        for d in 0..2 {
+            lo[d] = lo[d].min(p[d] as f64);
+            hi[d] = hi[d].max(p[d] as f64);
+        }
+    }
+    if !lo[0].is_finite() {
+        return Err(CliError::Usage(format!("{}: nothing to draw", path.display())));
+    }
+    let mut draw = || -> Result<(), Box<dyn std::error::Error>> {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
+        let half = ((hi[0] - lo[0]).max(hi[1] - lo[1]) / 2.0).max(1e-6) * 1.05;
+        let mut chart = ChartBuilder::on(&root)
+            .caption("map, top view (x–y): kept edges solid, rejected dashed", ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(30)
+            .y_label_area_size(50)
+            .build_cartesian_2d(cx - half..cx + half, cy - half..cy + half)?;
+        chart.configure_mesh().disable_mesh().draw()?;
+        for (k, _, pts) in &placed {
+            let [r, g, b] = scan_colour(*k);
+            chart.draw_series(pts.iter().map(|p| Pixel::new((p[0] as f64, p[1] as f64), RGBColor(r, g, b))))?;
+        }
+        for e in &rec.edges {
+            let (Some(a), Some(b)) = (centre(e.target), centre(e.source)) else { continue };
+            match e.status {
+                EdgeStatus::Kept => {
+                    chart.draw_series(std::iter::once(PathElement::new(vec![a, b], BLACK.stroke_width(2))))?;
+                }
+                EdgeStatus::Rejected => {
+                    // dashes: 16 segments, every other drawn
+                    let at = |t: f64| (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
+                    chart.draw_series((0..16).step_by(2).map(|i| {
+                        PathElement::new(vec![at(i as f64 / 16.0), at((i + 1) as f64 / 16.0)], RED.stroke_width(2))
+                    }))?;
+                }
+                EdgeStatus::Failed(_) => {}
+            }
+        }
+        for (k, _, _) in &placed {
+            if let Some(c) = centre(*k) {
+                chart.draw_series(std::iter::once(Circle::new(c, 6, BLACK.filled())))?;
+                chart.draw_series(std::iter::once(Text::new(format!("{k}"), (c.0, c.1), ("sans-serif", 18))))?;
+            }
+        }
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| CliError::Usage(format!("{}: {e}", path.display())))?;
+    crate::pictures::write_png(path, &buf, w, h)
+}
+
+/// `sgnet eval --reconstruct DIR`: the scans of DIR reconstructed, scored against DIR/poses.log.
+pub fn run_eval(reg: &sgnet::Registrar, dir: &Path, json_out: bool) -> Result<(), CliError> {
+    let files = scan_files(&[dir.to_path_buf()])?;
+    let gt_path = dir.join("poses.log");
+    let entries = sgnet_io::metadata::read_gt_log(&gt_path)?;
+    let mut truth: Vec<Option<Rigid>> = vec![None; files.len()];
+    for e in &entries {
+        if let Some(t) = truth.get_mut(e.src_id) {
+            *t = Some(Rigid::from_rows(&e.transform));
+        }
+    }
+    let truth: Vec<Rigid> = truth
+        .into_iter()
+        .enumerate()
+        .map(|(k, t)| {
+            t.ok_or_else(|| {
+                CliError::Usage(format!("{}: no pose for scan {k} ({})", gt_path.display(), files[k].display()))
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let clouds =
+        files.iter().map(|f| sgnet_io::read_point_cloud(f).map(|c| c.points)).collect::<Result<Vec<_>, _>>()?;
+    let options = ReconstructOptions::default();
+    let bar = crate::eval_cmd::progress(sgnet::reconstruct::candidate_pairs(&clouds, &options).len(), "edges");
+    let rec = sgnet::reconstruct(reg, &clouds, &options, |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    let report = sgnet::evaluate::score_reconstruction(&rec, &truth);
+    if json_out {
+        let mut v = json(&rec, &files, 0, 0.0);
+        v["evaluation"] = serde_json::to_value(&report).unwrap_or_default();
+        println!("{v}");
+        return Ok(());
+    }
+    println!("{:<28} {:>9} {:>10}", "scan", "RRE(°)", "RTE");
+    for s in &report.scans {
+        let name = files[s.index].file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
+        match (s.rre_deg, s.rte) {
+            (Some(r), Some(t)) => println!("{name:<28} {r:>9.3} {t:>10.4}"),
+            _ => println!("{name:<28} {:>9} {:>10}", "unplaced", "-"),
+        }
+    }
+    let e = &report.edges;
+    println!(
+        "{} of {} scans placed; ATE (RMSE) {:.4}; worst RRE {:.3}°, RTE {:.4}",
+        report.placed,
+        files.len(),
+        report.ate_rmse,
+        report.max_rre_deg,
+        report.max_rte
+    );
+    println!(
+        "edges against the truth: kept {} right / {} wrong, rejected {} right / {} wrong, {} failed to verify",
+        e.kept_true, e.kept_false, e.rejected_true, e.rejected_false, e.failed
+    );
+    println!("time {:.2} s (pose graph {:.3} s)", rec.timings.total, rec.timings.optimisation);
+    Ok(())
+}

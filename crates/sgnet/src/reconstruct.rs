@@ -1,0 +1,291 @@
+//! Many scans, one map (issue 20): candidate pairs → pairwise registration through the
+//! [`Registrar`] (any `--method`, its shared confidence) → each verified pose with the 6×6
+//! information of its correspondences (Choi, Zhou & Koltun, CVPR 2015, §4; Open3D's
+//! `get_information_matrix_from_point_clouds`) → a robust pose graph ([`sgnet_posegraph`]) whose
+//! rejected edges are pruned → one cloud. Scans that no kept edge links to the first are named,
+//! never placed at random.
+
+use crate::registrar::{Method, Registrar, Status};
+use crate::{Error, Result};
+use sgnet_geom::fpfh::compute_fpfh;
+use sgnet_geom::stats::voxel_for_points;
+use sgnet_geom::{
+    estimate_normals, grid_subsample, has_normal, CloudIndex, HybridSearch, Orientation, Rigid, VoxelOrder,
+};
+use sgnet_posegraph::{information_matrix, optimize, Edge, GraphConfig};
+use std::time::Instant;
+
+/// Up to this many scans every pair is a candidate edge.
+pub const ALL_PAIRS_UP_TO: usize = 30;
+/// Points each cloud keeps for an edge's information matrix (the verification's resolution).
+const INFO_POINTS: usize = 5000;
+/// Correspondence distance of the information matrix and the graph, in voxels.
+const CORRESPONDENCE_VOXELS: f64 = 1.5;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReconstructOptions {
+    /// Above [`ALL_PAIRS_UP_TO`] scans: each scan is paired with this many next in the given order …
+    pub window: usize,
+    /// … and with this many others whose global descriptor (mean FPFH) is most alike.
+    pub loop_candidates: usize,
+    /// The scan whose frame is the map's.
+    pub anchor: usize,
+}
+
+impl Default for ReconstructOptions {
+    fn default() -> Self {
+        ReconstructOptions { window: 2, loop_candidates: 3, anchor: 0 }
+    }
+}
+
+/// What became of one candidate pair.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EdgeStatus {
+    /// Registered, verified and consistent with the other edges.
+    Kept,
+    /// Registered and verified, but the pose graph's optimum switched it off.
+    Rejected,
+    /// The registration did not verify (or failed); never in the graph.
+    Failed(String),
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ReconstructionEdge {
+    pub target: usize,
+    pub source: usize,
+    /// Source → target as registered.
+    #[serde(serialize_with = "crate::registrar::rows")]
+    pub transform: Rigid,
+    pub confidence: f64,
+    pub method: Method,
+    pub status: EdgeStatus,
+    /// The pose graph's line process (1 = fully trusted), for edges that entered the graph.
+    pub line_process: Option<f64>,
+    /// How far the final poses move this edge's correspondences from its own pose (RMS).
+    pub rms_displacement: Option<f64>,
+    /// A kept edge no cycle of kept edges checks: the scans beyond it hang on this one
+    /// registration alone, so a wrong pose there cannot be voted out.
+    pub bridge: bool,
+    pub time_s: f64,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct ReconstructionTimings {
+    pub candidates: f64,
+    pub registration: f64,
+    pub optimisation: f64,
+    pub total: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reconstruction {
+    /// Each scan's pose in the map (the anchor's frame); `None` where nothing links the scan.
+    pub poses: Vec<Option<Rigid>>,
+    pub edges: Vec<ReconstructionEdge>,
+    /// The scans without a pose.
+    pub unlinked: Vec<usize>,
+    /// The scan whose frame is the map's.
+    pub anchor: usize,
+    /// The graph's correspondence distance (the clouds' units).
+    pub max_correspondence_distance: f64,
+    pub timings: ReconstructionTimings,
+}
+
+impl Reconstruction {
+    /// Every placed scan in the map frame, voxelized at `voxel` (one point per occupied voxel),
+    /// with the index of the scan each point came from.
+    pub fn merge(&self, clouds: &[Vec<[f32; 3]>], voxel: f64) -> (Vec<[f32; 3]>, Vec<u32>) {
+        let mut points = Vec::new();
+        let mut labels = Vec::new();
+        for (k, (c, p)) in clouds.iter().zip(&self.poses).enumerate() {
+            if let Some(p) = p {
+                let moved = p.apply_all(c);
+                let kept = if voxel > 0.0 { grid_subsample(&moved, voxel as f32, VoxelOrder::Sorted) } else { moved };
+                labels.extend(std::iter::repeat_n(k as u32, kept.len()));
+                points.extend(kept);
+            }
+        }
+        if voxel <= 0.0 {
+            return (points, labels);
+        }
+        // one point per voxel over all scans: the first scan's point wins a shared voxel
+        let mut seen = std::collections::HashSet::new();
+        let mut out = (Vec::new(), Vec::new());
+        for (p, l) in points.into_iter().zip(labels) {
+            let key = [0, 1, 2].map(|i| (p[i] as f64 / voxel).floor() as i64);
+            if seen.insert(key) {
+                out.0.push(p);
+                out.1.push(l);
+            }
+        }
+        out
+    }
+}
+
+/// The pairs (target, source) to register: all of them for up to [`ALL_PAIRS_UP_TO`] scans,
+/// else each scan's `window` successors and its `loop_candidates` most alike by descriptor.
+pub fn candidate_pairs(clouds: &[Vec<[f32; 3]>], options: &ReconstructOptions) -> Vec<(usize, usize)> {
+    let n = clouds.len();
+    if n <= ALL_PAIRS_UP_TO {
+        return (0..n).flat_map(|t| (t + 1..n).map(move |s| (t, s))).collect();
+    }
+    let mut pairs: std::collections::BTreeSet<(usize, usize)> = std::collections::BTreeSet::new();
+    for t in 0..n {
+        for s in t + 1..(t + 1 + options.window).min(n) {
+            pairs.insert((t, s));
+        }
+    }
+    let d: Vec<Option<[f64; 33]>> = clouds.iter().map(|c| descriptor(c)).collect();
+    for t in 0..n {
+        let Some(dt) = d[t] else { continue };
+        let mut others: Vec<(f64, usize)> = (0..n)
+            .filter(|&s| s.abs_diff(t) > options.window)
+            .filter_map(|s| d[s].map(|ds| (dt.iter().zip(&ds).map(|(a, b)| a * b).sum::<f64>(), s)))
+            .collect();
+        others.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        for &(_, s) in others.iter().take(options.loop_candidates) {
+            pairs.insert((t.min(s), t.max(s)));
+        }
+    }
+    pairs.into_iter().collect()
+}
+
+/// A rotation-invariant global descriptor: the unit-length mean FPFH at 2,000 points.
+fn descriptor(cloud: &[[f32; 3]]) -> Option<[f64; 33]> {
+    let v = voxel_for_points(cloud, cloud, 2000)?;
+    let pts = grid_subsample(cloud, v as f32, VoxelOrder::Sorted);
+    let normals = estimate_normals(&pts, &HybridSearch::new(2.0 * v, 30), Orientation::TowardsCentroid);
+    let f = compute_fpfh(&pts, &normals, &HybridSearch::new(5.0 * v, 100));
+    let mut d = [0f64; 33];
+    for (feat, n) in f.iter().zip(&normals) {
+        if has_normal(n) {
+            for (a, b) in d.iter_mut().zip(feat.iter()) {
+                *a += *b as f64;
+            }
+        }
+    }
+    let norm = d.iter().map(|x| x * x).sum::<f64>().sqrt();
+    (norm > 0.0).then(|| d.map(|x| x / norm))
+}
+
+/// The information matrix of `src → tgt` at `pose`: the source points (at `voxel`) with a target
+/// point within `dist` after the pose, and how many there are.
+fn edge_information(src: &[[f32; 3]], tgt: &[[f32; 3]], pose: &Rigid, voxel: f64, dist: f64) -> nalgebra::Matrix6<f64> {
+    let s = grid_subsample(src, voxel as f32, VoxelOrder::Sorted);
+    let t = grid_subsample(tgt, voxel as f32, VoxelOrder::Sorted);
+    let index = CloudIndex::new(&t);
+    let d2 = (dist * dist) as f32;
+    let matched: Vec<[f32; 3]> =
+        s.into_iter().filter(|p| index.nearest(&pose.apply(p)).is_some_and(|(_, dd)| dd <= d2)).collect();
+    information_matrix(&matched)
+}
+
+/// Registers every candidate pair of `clouds` with `registrar` and optimises the pose graph;
+/// `progress(done, total)` after each pair.
+pub fn reconstruct(
+    registrar: &Registrar,
+    clouds: &[Vec<[f32; 3]>],
+    options: &ReconstructOptions,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Reconstruction> {
+    let t_all = Instant::now();
+    let n = clouds.len();
+    if n < 2 {
+        return Err(Error::InvalidInput(format!("{n} scan(s): a reconstruction needs at least two")));
+    }
+    if options.anchor >= n {
+        return Err(Error::InvalidInput(format!("anchor scan {} of {n}: expected an existing scan", options.anchor)));
+    }
+    let mut timings = ReconstructionTimings::default();
+    let clock = Instant::now();
+    let pairs = candidate_pairs(clouds, options);
+    timings.candidates = clock.elapsed().as_secs_f64();
+    let clock = Instant::now();
+    let mut edges = Vec::with_capacity(pairs.len());
+    let mut graph_edges: Vec<(usize, Edge)> = Vec::new();
+    let mut distances = Vec::new();
+    for (done, &(t, s)) in pairs.iter().enumerate() {
+        let c = Instant::now();
+        let (status, transform, confidence, method) = match registrar.register(&clouds[s], &clouds[t]) {
+            Ok(r) => {
+                let status = match &r.status {
+                    Status::Ok => EdgeStatus::Kept,
+                    Status::Failed(why) => EdgeStatus::Failed(why.clone()),
+                };
+                if status == EdgeStatus::Kept {
+                    let voxel = voxel_for_points(&clouds[s], &clouds[t], INFO_POINTS).unwrap_or(1.0);
+                    let dist = CORRESPONDENCE_VOXELS * voxel;
+                    let information = edge_information(&clouds[s], &clouds[t], &r.transform, voxel, dist);
+                    distances.push(dist);
+                    let e =
+                        Edge { target: t, source: s, transform: r.transform, information, confidence: r.confidence };
+                    graph_edges.push((edges.len(), e));
+                }
+                (status, r.transform, r.confidence, r.method)
+            }
+            Err(e @ (Error::InvalidInput(_) | Error::Classical(_) | Error::Pipeline(_) | Error::Pyramid(_))) => {
+                (EdgeStatus::Failed(e.to_string()), Rigid::identity(), 0.0, registrar.options().method)
+            }
+            Err(e) => return Err(e),
+        };
+        edges.push(ReconstructionEdge {
+            target: t,
+            source: s,
+            transform,
+            confidence,
+            method,
+            status,
+            line_process: None,
+            rms_displacement: None,
+            bridge: false,
+            time_s: c.elapsed().as_secs_f64(),
+        });
+        progress(done + 1, pairs.len());
+    }
+    timings.registration = clock.elapsed().as_secs_f64();
+    distances.sort_by(f64::total_cmp);
+    let dist = distances.get(distances.len() / 2).copied().unwrap_or(0.0);
+    let mut poses: Vec<Option<Rigid>> = vec![None; n];
+    poses[options.anchor] = Some(Rigid::identity());
+    if !graph_edges.is_empty() {
+        let clock = Instant::now();
+        let list: Vec<Edge> = graph_edges.iter().map(|(_, e)| e.clone()).collect();
+        let sol = optimize(n, options.anchor, &list, &GraphConfig::new(dist))
+            .map_err(|e| Error::InvalidInput(format!("pose graph: {e}")))?;
+        timings.optimisation = clock.elapsed().as_secs_f64();
+        for ((i, _), o) in graph_edges.iter().zip(&sol.edges) {
+            let e = &mut edges[*i];
+            e.line_process = Some(o.line_process);
+            e.rms_displacement = o.rms_displacement.is_finite().then_some(o.rms_displacement);
+            if !o.kept {
+                e.status = EdgeStatus::Rejected;
+            }
+        }
+        poses = sol.poses;
+    }
+    mark_bridges(n, &mut edges);
+    let unlinked = (0..n).filter(|&k| poses[k].is_none()).collect();
+    timings.total = t_all.elapsed().as_secs_f64();
+    Ok(Reconstruction { poses, edges, unlinked, anchor: options.anchor, max_correspondence_distance: dist, timings })
+}
+
+/// Sets [`ReconstructionEdge::bridge`] on each kept edge whose scans no other kept edges join.
+fn mark_bridges(n: usize, edges: &mut [ReconstructionEdge]) {
+    let kept: Vec<usize> = (0..edges.len()).filter(|&i| edges[i].status == EdgeStatus::Kept).collect();
+    for &i in &kept {
+        let mut root: Vec<usize> = (0..n).collect();
+        fn find(r: &mut [usize], mut i: usize) -> usize {
+            while r[i] != i {
+                r[i] = r[r[i]];
+                i = r[i];
+            }
+            i
+        }
+        for &j in kept.iter().filter(|&&j| j != i) {
+            let (a, b) = (find(&mut root, edges[j].target), find(&mut root, edges[j].source));
+            root[a] = b;
+        }
+        edges[i].bridge = find(&mut root, edges[i].target) != find(&mut root, edges[i].source);
+    }
+}

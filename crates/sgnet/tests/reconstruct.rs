@@ -1,0 +1,84 @@
+//! `sgnet::reconstruct` (issue 20) on a generated sequence with exact poses: overlapping crops
+//! of a real 3DMatch fragment, each independently subsampled and moved by a random pose.
+
+use nalgebra::Vector3;
+use sgnet::reconstruct::EdgeStatus;
+use sgnet::{Method, ReconstructOptions, Registrar, Rigid};
+
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
+    }
+}
+
+fn rre(a: &Rigid, b: &Rigid) -> f64 {
+    (((a.rotation.transpose() * b.rotation).trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// `n` crops of radius `r` whose centres walk across the fragment, each in its own frame; the
+/// true pose of crop k maps it back into the fragment's frame.
+fn sequence(cloud: &[[f32; 3]], n: usize, r: f32, seed: u64) -> (Vec<Vec<[f32; 3]>>, Vec<Rigid>) {
+    let mut g = Lcg(seed);
+    let (lo, hi) = sgnet_geom::stats::bounds(cloud).unwrap();
+    let mut clouds = Vec::new();
+    let mut poses = Vec::new();
+    for k in 0..n {
+        let t = (k as f32 + 0.5) / n as f32;
+        let c = [lo[0] + (hi[0] - lo[0]) * t, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0];
+        let crop: Vec<[f32; 3]> = cloud
+            .iter()
+            .filter(|p| (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) < r * r)
+            .filter(|_| g.next() < 0.7)
+            .copied()
+            .collect();
+        let axis = Vector3::new(g.next() - 0.5, g.next() - 0.5, g.next() - 0.5).normalize();
+        let pose = Rigid::from_axis_angle(axis, std::f64::consts::PI * g.next(), Vector3::new(g.next(), g.next(), 0.0));
+        clouds.push(pose.inverse().apply_all(&crop));
+        poses.push(pose);
+    }
+    (clouds, poses)
+}
+
+#[test]
+fn a_generated_sequence_is_reconstructed_and_a_stranger_is_named() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let frag = sgnet::read_cloud(s.join("data/pairs/3dm_kitchen_6to5/tgt_xyz.ply")).unwrap();
+    let (mut clouds, poses) = sequence(&frag, 6, 1.6, 20);
+    // a seventh scan from elsewhere (the bunny): it overlaps nothing
+    clouds.push(sgnet::read_cloud(s.join("data/pairs/bunny_045to000/src_xyz.ply")).unwrap());
+    let reg = Registrar::builder().method(Method::Fpfh).build().unwrap();
+    let rec = sgnet::reconstruct(&reg, &clouds, &ReconstructOptions::default(), |_, _| {}).unwrap();
+    assert_eq!(rec.edges.len(), 21, "every pair of 7 scans");
+    assert_eq!(rec.unlinked, vec![6], "the bunny is named, not placed: {:?}", rec.edges);
+    let a = poses[0].inverse();
+    let voxel = rec.max_correspondence_distance / 1.5;
+    let mut sq = 0.0;
+    for k in 0..6 {
+        let (p, g) = (rec.poses[k].unwrap(), a.compose(&poses[k]));
+        let (dr, dt) = (rre(&p, &g), (p.translation - g.translation).norm());
+        eprintln!("scan {k}: {dr:.3}° {dt:.4}");
+        assert!(dr < 2.0, "scan {k}: {dr}°");
+        sq += dt * dt;
+    }
+    let ate = (sq / 6.0).sqrt();
+    eprintln!(
+        "ATE {ate:.4} = {:.2} voxels; pose graph {:.3} s of {:.2} s",
+        ate / voxel,
+        rec.timings.optimisation,
+        rec.timings.total
+    );
+    assert!(ate <= 2.0 * voxel, "ATE {ate} over 2 voxels ({voxel})");
+    assert!(rec.edges.iter().filter(|e| e.source == 6).all(|e| matches!(e.status, EdgeStatus::Failed(_))));
+    let (map, labels) = rec.merge(&clouds, voxel);
+    assert_eq!(map.len(), labels.len());
+    assert!(labels.iter().all(|&l| l < 6) && !map.is_empty());
+}
+
+#[test]
+fn fewer_than_two_scans_is_an_error() {
+    let reg = Registrar::builder().method(Method::Fpfh).build().unwrap();
+    let one = vec![vec![[0.0f32, 0.0, 0.0]; 10]];
+    assert!(sgnet::reconstruct(&reg, &one, &ReconstructOptions::default(), |_, _| {}).is_err());
+}
