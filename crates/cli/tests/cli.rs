@@ -881,3 +881,106 @@ fn eval_with_icp_refinement() {
     eprintln!("RRE without refinement {plain:.3}°, with ICP {icp:.3}°");
     assert!((plain - icp).abs() > 1e-6, "ICP did not change the pose");
 }
+
+/// The five 7-scenes-redkitchen fragments of the shared pairs (0, 5, 6, 21, 34) with their
+/// ground-truth poses chained from the benchmark's gt.log files (3DMatch and 3DLoMatch list all
+/// ten pairs between them): `sgnet reconstruct` writes the map, the poses and the picture, and
+/// `sgnet eval --reconstruct` scores it.
+#[test]
+fn reconstruct_the_five_kitchen_fragments() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let dir = std::env::temp_dir().join(format!("sgnet-k5-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = s.join("data/pairs");
+    let frags = [
+        (0, "3dm_kitchen_6to0_geotr/tgt_xyz.ply"),
+        (5, "3dm_kitchen_6to5/tgt_xyz.ply"),
+        (6, "3dm_kitchen_6to5/src_xyz.ply"),
+        (21, "3dlm_kitchen_34to21_predator/tgt_xyz.ply"),
+        (34, "3dlm_kitchen_34to21_predator/src_xyz.ply"),
+    ];
+    for (id, f) in frags {
+        std::fs::copy(p.join(f), dir.join(format!("frag{id:02}.ply"))).unwrap();
+    }
+    let bench = s.join("data/3DMatch/metadata/benchmarks");
+    let mut rel = std::collections::HashMap::new();
+    for b in ["3DMatch", "3DLoMatch"] {
+        for e in sgnet_io::metadata::read_gt_log(bench.join(b).join("7-scenes-redkitchen/gt.log")).unwrap() {
+            rel.insert((e.ref_id, e.src_id), sgnet::Rigid::from_rows(&e.transform));
+        }
+    }
+    let x5 = rel[&(0, 5)];
+    let truth = [sgnet::Rigid::identity(), x5, rel[&(0, 6)], x5.compose(&rel[&(5, 21)]), rel[&(0, 34)]];
+    // the chain agrees with the pairs it did not use
+    let x = |id: usize| truth[frags.iter().position(|f| f.0 == id).unwrap()];
+    for (i, j) in [(5, 6), (6, 21), (21, 34), (5, 34)] {
+        let e = x(i).compose(&rel[&(i, j)]).inverse().compose(&x(j));
+        assert!(e.translation.norm() < 1e-3, "gt.log pair ({i}, {j}) disagrees");
+    }
+    let entries: Vec<_> = truth
+        .iter()
+        .enumerate()
+        .map(|(k, t)| sgnet_io::metadata::LogEntry { ref_id: k, src_id: k, num_fragments: 5, transform: t.to_rows() })
+        .collect();
+    std::fs::write(dir.join("poses.log"), sgnet_io::metadata::format_log(&entries)).unwrap();
+
+    // outputs beside the scans' folder, not in it (its cloud files are the scans)
+    let o = dir.join("out");
+    std::fs::create_dir_all(&o).unwrap();
+    let (map, poses, png) = (o.join("map.ply"), o.join("poses.log"), o.join("map.png"));
+    let d = dir.to_str().unwrap();
+    let (code, out, err) = sgnet(&[
+        "reconstruct",
+        d,
+        "--out",
+        map.to_str().unwrap(),
+        "--poses",
+        poses.to_str().unwrap(),
+        "--png",
+        png.to_str().unwrap(),
+        "--colors",
+        "--method",
+        "fpfh",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["edges"].as_array().unwrap().len(), 10, "every pair of five");
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+    assert!(!sgnet::read_cloud(&map).unwrap().is_empty());
+    let written = sgnet_io::metadata::read_gt_log(&poses).unwrap();
+    assert_eq!(written.len(), 5 - v["unlinked"].as_array().unwrap().len());
+
+    let (code, out, err) = sgnet(&["eval", "--reconstruct", d, "--method", "fpfh", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let scans = v["evaluation"]["scans"].as_array().unwrap();
+    // fragments 0, 5, 6, 21 (3DMatch overlaps); 34 meets the others only at 3DLoMatch overlaps
+    for s in &scans[..4] {
+        let (r, t) = (s["rre_deg"].as_f64().unwrap(), s["rte"].as_f64().unwrap());
+        assert!(r < 5.0 && t < 0.2, "fragment {}: {r}° {t} m", s["index"]);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Two scans that do not overlap: nothing links, a non-zero exit that says so, no map written.
+#[test]
+fn reconstruct_with_nothing_linking_fails_cleanly() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let p = s.join("data/pairs");
+    let out = std::env::temp_dir().join(format!("sgnet-nolink-{}.ply", std::process::id()));
+    let a = p.join("bunny_045to000/src_xyz.ply");
+    let b = p.join("3dm_kitchen_6to5/tgt_xyz.ply");
+    let (code, _, err) = sgnet(&[
+        "reconstruct",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--method",
+        "fpfh",
+    ]);
+    assert_ne!(code, 0);
+    assert!(err.contains("nothing links"), "{err}");
+    assert!(!out.exists());
+}
