@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 from typing import Any, Optional, Tuple, Union
+import json
 import os
 
 import numpy as np
@@ -16,7 +17,7 @@ import numpy as np
 from . import _sgnet
 from ._sgnet import RegistrationError, RegistrationResult, MIN_POINTS
 
-__all__ = ["Registrar", "RegistrationResult", "RegistrationError", "read_cloud", "MIN_POINTS"]
+__all__ = ["Registrar", "RegistrationResult", "RegistrationError", "read_cloud", "reconstruct", "MIN_POINTS"]
 
 
 def _points(a: Any, name: str) -> np.ndarray:
@@ -87,8 +88,24 @@ class Registrar:
         """The pose mapping `src` into `tgt`'s frame; both (N, 3) arrays. Releases the GIL."""
         return self._inner.register(_points(src, "src"), _points(tgt, "tgt"))
 
+    def reconstruct(self, clouds: Any) -> dict:
+        """Many scans to one map (see `sgnet.reconstruct`) with this registrar's method."""
+        arrays = [_points(c, f"clouds[{k}]") for k, c in enumerate(clouds)]
+        out = json.loads(self._inner.reconstruct_json(arrays))
+        out["poses"] = [None if p is None else np.asarray(p, dtype=np.float64) for p in out["poses"]]
+        return out
+
     def __repr__(self) -> str:
         return f"sgnet.Registrar(config={self.config!r})"
+
+
+def reconstruct(clouds: Any, **registrar: Any) -> dict:
+    """Registers every pair of `clouds` ((N, 3) arrays; neighbours and loop candidates above 30
+    scans), optimises a robust pose graph and returns {"poses": [4x4 array or None per scan, scan 0
+    the map frame], "edges": [{target, source, transform, confidence, method, status, line_process,
+    bridge, ...}], "unlinked": [scans nothing links], "timings": {...}}. Keyword arguments go to
+    `Registrar` (e.g. method="fpfh")."""
+    return Registrar(**registrar).reconstruct(clouds)
 
 
 def read_cloud(path: Union[str, "os.PathLike[str]"], drop_invalid: bool = False) -> np.ndarray:

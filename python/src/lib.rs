@@ -242,6 +242,23 @@ impl Registrar {
         let inner = py.detach(|| self.inner.register(&s, &t)).map_err(to_py)?;
         Ok(RegistrationResult { inner })
     }
+
+    /// Reconstructs a map from `clouds` (a list of (N, 3) float64 arrays, scan 0 the map frame):
+    /// poses, edges and timings as JSON (the Python wrapper turns it into dicts and arrays).
+    fn reconstruct_json(&self, py: Python<'_>, clouds: Vec<PyReadonlyArray2<'_, f64>>) -> PyResult<String> {
+        let clouds: Vec<Vec<[f32; 3]>> =
+            clouds.iter().enumerate().map(|(k, c)| points(c, &format!("clouds[{k}]"))).collect::<PyResult<_>>()?;
+        let opts = sgnet::ReconstructOptions::default();
+        let rec = py.detach(|| sgnet::reconstruct(&self.inner, &clouds, &opts, |_, _| {})).map_err(to_py)?;
+        let v = serde_json::json!({
+            "poses": rec.poses.iter().map(|p| p.map(|p| p.to_rows())).collect::<Vec<_>>(),
+            "edges": rec.edges,
+            "unlinked": rec.unlinked,
+            "max_correspondence_distance": rec.max_correspondence_distance,
+            "timings": rec.timings,
+        });
+        Ok(v.to_string())
+    }
 }
 
 /// Reads a point cloud file (PLY, PCD, NPY, .pth, KITTI .bin, XYZ/TXT/CSV) as an (N, 3) float64 array.

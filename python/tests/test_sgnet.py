@@ -125,3 +125,25 @@ def test_files_and_checkpoints_raise_the_right_exceptions(tmp_path):
     assert len(msg) < 1000 and "is for small" in msg, msg
     with pytest.raises(ValueError, match="refine"):
         sgnet.Registrar(refine="fast")
+
+
+def test_reconstruct_three_kitchen_fragments():
+    """Fragments 0, 5 and 6 of 7-scenes-redkitchen: all placed, poses near the benchmark's."""
+    p = shared() / "data" / "pairs"
+    clouds = [
+        sgnet.read_cloud(p / "3dm_kitchen_6to0_geotr" / "tgt_xyz.ply"),
+        sgnet.read_cloud(p / "3dm_kitchen_6to5" / "tgt_xyz.ply"),
+        sgnet.read_cloud(p / "3dm_kitchen_6to5" / "src_xyz.ply"),
+    ]
+    out = sgnet.reconstruct(clouds, method="fpfh")
+    assert out["unlinked"] == []
+    assert len(out["edges"]) == 3
+    assert all(e["status"] == "kept" for e in out["edges"])
+    # fragment 6 → 0 as the shared pair's ground truth
+    gt = np.loadtxt(p / "3dm_kitchen_6to0_geotr" / "gt.txt")
+    pose6 = out["poses"][2]
+    assert pose6.shape == (4, 4)
+    assert rotation_angle_deg(pose6, gt) < 5.0
+    assert np.linalg.norm(pose6[:3, 3] - gt[:3, 3]) < 0.2
+    with pytest.raises(ValueError):
+        sgnet.reconstruct([clouds[0]], method="fpfh")

@@ -94,6 +94,12 @@ pub fn run(a: ReconstructArgs) -> Result<(), CliError> {
     if let Some(v) = a.voxel.filter(|v| !(v.is_finite() && *v > 0.0)) {
         return Err(CliError::Usage(format!("--voxel {v}: expected a positive size in the scans' units")));
     }
+    // output folders checked before the (long) run, not after it
+    for out in std::iter::once(&a.out).chain(&a.poses).chain(&a.png) {
+        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
+            return Err(CliError::Usage(format!("{}: the folder {} does not exist", out.display(), dir.display())));
+        }
+    }
     let files = scan_files(&a.scans)?;
     let opts = ReadOptions { drop_non_finite: a.drop_invalid, ..Default::default() };
     let clouds =
