@@ -276,8 +276,10 @@ fn draw_map(path: &Path, rec: &Reconstruction, clouds: &[Vec<[f32; 3]>]) -> Resu
         }
         for (k, _, _) in &placed {
             if let Some(c) = centre(*k) {
-                chart.draw_series(std::iter::once(Circle::new(c, 6, BLACK.filled())))?;
-                chart.draw_series(std::iter::once(Text::new(format!("{k}"), (c.0, c.1), ("sans-serif", 18))))?;
+                let label = EmptyElement::at(c)
+                    + Circle::new((0, 0), 6, BLACK.filled())
+                    + Text::new(format!("{k}"), (8, -22), ("sans-serif", 20).into_font().color(&BLACK));
+                chart.draw_series(std::iter::once(label))?;
             }
         }
         root.present()?;

@@ -68,6 +68,10 @@ pub struct ReconstructionEdge {
     /// registration alone, so a wrong pose there cannot be voted out.
     pub bridge: bool,
     pub time_s: f64,
+    /// The 6×6 information of a verified registration (and its correspondence distance): what
+    /// puts the edge in the pose graph. `None` for failed ones.
+    #[serde(skip)]
+    pub information: Option<(nalgebra::Matrix6<f64>, f64)>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -187,26 +191,40 @@ pub fn reconstruct(
     registrar: &Registrar,
     clouds: &[Vec<[f32; 3]>],
     options: &ReconstructOptions,
-    mut progress: impl FnMut(usize, usize),
+    progress: impl FnMut(usize, usize),
 ) -> Result<Reconstruction> {
     let t_all = Instant::now();
     let n = clouds.len();
     if n < 2 {
         return Err(Error::InvalidInput(format!("{n} scan(s): a reconstruction needs at least two")));
     }
-    if options.anchor >= n {
-        return Err(Error::InvalidInput(format!("anchor scan {} of {n}: expected an existing scan", options.anchor)));
-    }
-    let mut timings = ReconstructionTimings::default();
     let clock = Instant::now();
     let pairs = candidate_pairs(clouds, options);
-    timings.candidates = clock.elapsed().as_secs_f64();
+    let candidates = clock.elapsed().as_secs_f64();
     let clock = Instant::now();
+    let edges = register_pairs(registrar, clouds, &pairs, progress)?;
+    let registration = clock.elapsed().as_secs_f64();
+    let mut rec = solve(n, options.anchor, edges)?;
+    rec.timings.candidates = candidates;
+    rec.timings.registration = registration;
+    rec.timings.total = t_all.elapsed().as_secs_f64();
+    Ok(rec)
+}
+
+/// Registers each pair (target, source) of `clouds`; a verified pose gets its information matrix.
+pub fn register_pairs(
+    registrar: &Registrar,
+    clouds: &[Vec<[f32; 3]>],
+    pairs: &[(usize, usize)],
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Vec<ReconstructionEdge>> {
     let mut edges = Vec::with_capacity(pairs.len());
-    let mut graph_edges: Vec<(usize, Edge)> = Vec::new();
-    let mut distances = Vec::new();
     for (done, &(t, s)) in pairs.iter().enumerate() {
+        if t >= clouds.len() || s >= clouds.len() || t == s {
+            return Err(Error::InvalidInput(format!("pair ({t}, {s}) of {} scans", clouds.len())));
+        }
         let c = Instant::now();
+        let mut information = None;
         let (status, transform, confidence, method) = match registrar.register(&clouds[s], &clouds[t]) {
             Ok(r) => {
                 let status = match &r.status {
@@ -216,11 +234,7 @@ pub fn reconstruct(
                 if status == EdgeStatus::Kept {
                     let voxel = voxel_for_points(&clouds[s], &clouds[t], INFO_POINTS).unwrap_or(1.0);
                     let dist = CORRESPONDENCE_VOXELS * voxel;
-                    let information = edge_information(&clouds[s], &clouds[t], &r.transform, voxel, dist);
-                    distances.push(dist);
-                    let e =
-                        Edge { target: t, source: s, transform: r.transform, information, confidence: r.confidence };
-                    graph_edges.push((edges.len(), e));
+                    information = Some((edge_information(&clouds[s], &clouds[t], &r.transform, voxel, dist), dist));
                 }
                 (status, r.transform, r.confidence, r.method)
             }
@@ -240,34 +254,60 @@ pub fn reconstruct(
             rms_displacement: None,
             bridge: false,
             time_s: c.elapsed().as_secs_f64(),
+            information,
         });
         progress(done + 1, pairs.len());
     }
-    timings.registration = clock.elapsed().as_secs_f64();
+    Ok(edges)
+}
+
+/// The pose graph over the edges with an information matrix (verified registrations), `anchor`
+/// the map frame: each such edge comes back kept or rejected, the others as they were.
+pub fn solve(n: usize, anchor: usize, mut edges: Vec<ReconstructionEdge>) -> Result<Reconstruction> {
+    let t_all = Instant::now();
+    if anchor >= n {
+        return Err(Error::InvalidInput(format!("anchor scan {anchor} of {n}: expected an existing scan")));
+    }
+    let graph: Vec<(usize, Edge)> = edges
+        .iter()
+        .enumerate()
+        .filter_map(|(i, e)| {
+            e.information.map(|(information, _)| {
+                let g = Edge {
+                    target: e.target,
+                    source: e.source,
+                    transform: e.transform,
+                    information,
+                    confidence: e.confidence,
+                };
+                (i, g)
+            })
+        })
+        .collect();
+    let mut distances: Vec<f64> = edges.iter().filter_map(|e| e.information.map(|(_, d)| d)).collect();
     distances.sort_by(f64::total_cmp);
     let dist = distances.get(distances.len() / 2).copied().unwrap_or(0.0);
+    let mut timings = ReconstructionTimings::default();
     let mut poses: Vec<Option<Rigid>> = vec![None; n];
-    poses[options.anchor] = Some(Rigid::identity());
-    if !graph_edges.is_empty() {
+    poses[anchor] = Some(Rigid::identity());
+    if !graph.is_empty() {
         let clock = Instant::now();
-        let list: Vec<Edge> = graph_edges.iter().map(|(_, e)| e.clone()).collect();
-        let sol = optimize(n, options.anchor, &list, &GraphConfig::new(dist))
+        let list: Vec<Edge> = graph.iter().map(|(_, e)| e.clone()).collect();
+        let sol = optimize(n, anchor, &list, &GraphConfig::new(dist))
             .map_err(|e| Error::InvalidInput(format!("pose graph: {e}")))?;
         timings.optimisation = clock.elapsed().as_secs_f64();
-        for ((i, _), o) in graph_edges.iter().zip(&sol.edges) {
+        for ((i, _), o) in graph.iter().zip(&sol.edges) {
             let e = &mut edges[*i];
             e.line_process = Some(o.line_process);
             e.rms_displacement = o.rms_displacement.is_finite().then_some(o.rms_displacement);
-            if !o.kept {
-                e.status = EdgeStatus::Rejected;
-            }
+            e.status = if o.kept { EdgeStatus::Kept } else { EdgeStatus::Rejected };
         }
         poses = sol.poses;
     }
     mark_bridges(n, &mut edges);
     let unlinked = (0..n).filter(|&k| poses[k].is_none()).collect();
     timings.total = t_all.elapsed().as_secs_f64();
-    Ok(Reconstruction { poses, edges, unlinked, anchor: options.anchor, max_correspondence_distance: dist, timings })
+    Ok(Reconstruction { poses, edges, unlinked, anchor, max_correspondence_distance: dist, timings })
 }
 
 /// Sets [`ReconstructionEdge::bridge`] on each kept edge whose scans no other kept edges join.

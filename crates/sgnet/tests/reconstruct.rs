@@ -74,6 +74,22 @@ fn a_generated_sequence_is_reconstructed_and_a_stranger_is_named() {
     let (map, labels) = rec.merge(&clouds, voxel);
     assert_eq!(map.len(), labels.len());
     assert!(labels.iter().all(|&l| l < 6) && !map.is_empty());
+
+    // a planted false edge: a kept registration turned 90° and 0.5 m off, more confident than
+    // any real one (so the spanning tree that starts the poses takes it)
+    let mut edges = rec.edges.clone();
+    let mut bad = edges.iter().filter(|e| e.status == EdgeStatus::Kept).last().unwrap().clone();
+    bad.transform = bad.transform.compose(&Rigid::from_axis_angle(Vector3::z(), 1.57, Vector3::new(0.5, 0.0, 0.0)));
+    bad.confidence = 0.99;
+    edges.push(bad);
+    let planted = sgnet::reconstruct::solve(7, 0, edges).unwrap();
+    let last = planted.edges.last().unwrap();
+    assert_eq!(last.status, EdgeStatus::Rejected, "{last:?}");
+    for k in 0..6 {
+        let (a, b) = (planted.poses[k].unwrap(), rec.poses[k].unwrap());
+        let (dr, dt) = (rre(&a, &b), (a.translation - b.translation).norm());
+        assert!(dr < 0.1 && dt < 0.1 * voxel, "scan {k} moved {dr}° {dt} with the planted edge");
+    }
 }
 
 #[test]
