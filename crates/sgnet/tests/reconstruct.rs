@@ -78,7 +78,7 @@ fn a_generated_sequence_is_reconstructed_and_a_stranger_is_named() {
     // a planted false edge: a kept registration turned 90° and 0.5 m off, more confident than
     // any real one (so the spanning tree that starts the poses takes it)
     let mut edges = rec.edges.clone();
-    let mut bad = edges.iter().filter(|e| e.status == EdgeStatus::Kept).last().unwrap().clone();
+    let mut bad = edges.iter().rfind(|e| e.status == EdgeStatus::Kept).unwrap().clone();
     bad.transform = bad.transform.compose(&Rigid::from_axis_angle(Vector3::z(), 1.57, Vector3::new(0.5, 0.0, 0.0)));
     bad.confidence = 0.99;
     edges.push(bad);
