@@ -329,3 +329,50 @@ fn mark_bridges(n: usize, edges: &mut [ReconstructionEdge]) {
         edges[i].bridge = find(&mut root, edges[i].target) != find(&mut root, edges[i].source);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Above 30 scans: the successors in order, plus loop candidates, each pair once.
+    #[test]
+    fn large_sets_pair_neighbours_and_loop_candidates() {
+        let mut s = 1u64;
+        let mut r = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 40) as f32) / (1u64 << 24) as f32
+        };
+        // 36 scans of a corner (two planes and a box), alternately shaped
+        let clouds: Vec<Vec<[f32; 3]>> = (0..36)
+            .map(|k| {
+                (0..600)
+                    .map(|i| {
+                        let (a, b) = (r(), r());
+                        match (i + k % 2) % 3 {
+                            0 => [a, b, 0.0],
+                            1 => [a, 0.0, b],
+                            _ => [0.3 + 0.2 * a, 0.3 + 0.2 * b, 0.25],
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let o = ReconstructOptions::default();
+        let pairs = candidate_pairs(&clouds, &o);
+        for t in 0..35 {
+            assert!(pairs.contains(&(t, t + 1)), "({t}, {})", t + 1);
+        }
+        let mut unique = pairs.clone();
+        unique.dedup();
+        assert_eq!(unique.len(), pairs.len());
+        assert!(pairs.iter().all(|&(t, s)| t < s && s < 36));
+        let loops = pairs.iter().filter(|&&(t, s)| s - t > o.window).count();
+        assert!(
+            loops > 0 && pairs.len() <= 36 * (o.window + o.loop_candidates),
+            "{} pairs, {loops} loops",
+            pairs.len()
+        );
+        // small sets: every pair
+        assert_eq!(candidate_pairs(&clouds[..5], &o).len(), 10);
+    }
+}
