@@ -24,6 +24,7 @@ mod demo;
 mod eval_cmd;
 mod info;
 mod pictures;
+mod pseudo_cmd;
 mod reconstruct_cmd;
 mod register_cmd;
 mod train_cmd;
@@ -93,6 +94,9 @@ enum Command {
     /// Many scans to one map: every pair (or neighbours and loop candidates) registered, a robust
     /// pose graph over the verified pairs, the merged cloud and every scan's pose.
     Reconstruct(reconstruct_cmd::ReconstructArgs),
+    /// Training pairs from real scans of one place, each with a verified pseudo ground truth
+    /// (classical path + ICP, a strict confidence bar, cycles of three scans).
+    PseudoPairs(pseudo_cmd::PseudoArgs),
     /// Calibrate the per-level neighbour limits on pairs (SPEC §2.4) and print them.
     Calibrate {
         /// Pairs folders (src/tgt files as in shared/data/pairs: src.npy/ref.npy or src_xyz.ply/tgt_xyz.ply).
@@ -265,6 +269,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         }
         Command::Register(args) => register_cmd::run(args),
         Command::Reconstruct(args) => reconstruct_cmd::run(args),
+        Command::PseudoPairs(args) => pseudo_cmd::run(args),
         Command::Calibrate { pairs, config } => bench::calibrate(&pairs, &config),
         Command::Init { config, out, seed } => {
             let cfg = sgnet_model::config::ModelConfig::load(&config)?;

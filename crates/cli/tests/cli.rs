@@ -984,3 +984,31 @@ fn reconstruct_with_nothing_linking_fails_cleanly() {
     assert!(err.contains("nothing links"), "{err}");
     assert!(!out.exists());
 }
+
+/// `sgnet pseudo-pairs`: two places of the shared training scans (two scans each) become pairs
+/// folders with a pseudo ground truth that `sgnet eval` reads back as a correct registration.
+#[test]
+fn pseudo_pairs_from_real_scans_of_one_place() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let t = s.join("data/train-scans");
+    let out = std::env::temp_dir().join(format!("sgnet-pseudo-{}", std::process::id()));
+    let scans = ["pcl_room_scan1.ply", "pcl_room_scan2.ply", "ethasl_lpm_cloud00000.ply", "ethasl_lpm_cloud00002.ply"];
+    let mut args: Vec<String> = vec!["pseudo-pairs".into()];
+    args.extend(scans.iter().map(|f| t.join(f).to_string_lossy().into_owned()));
+    args.extend(["--out".into(), out.to_string_lossy().into_owned(), "--json".into()]);
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let (code, stdout, err) = sgnet(&refs);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    // one pair per place (the two places never meet)
+    assert_eq!(v["pairs"].as_array().unwrap().len(), 2, "{v}");
+    assert_eq!(v["kept"], 2, "{v}");
+    let dir = out.join("pcl_room_scan2__to__pcl_room_scan1");
+    let md = std::fs::read_to_string(dir.join("SOURCE.md")).unwrap();
+    assert!(md.contains("Pseudo ground truth") && md.contains("Kind: indoor"), "{md}");
+    let (code, stdout, err) = sgnet(&["eval", "--pairs", dir.to_str().unwrap(), "--method", "fpfh", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let e: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(e["pairs"][0]["success"], true, "{e}");
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -38,6 +38,7 @@ pub mod device;
 mod error;
 pub mod evaluate;
 pub mod pipeline;
+pub mod pseudo;
 pub mod reconstruct;
 mod registrar;
 pub mod verify;
