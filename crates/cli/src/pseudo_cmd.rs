@@ -22,6 +22,10 @@ pub struct PseudoArgs {
     /// What the scans show, written to each SOURCE.md (`sgnet eval`'s success rule follows it).
     #[arg(long, value_parser = ["indoor", "outdoor", "object"], default_value = "indoor")]
     pub kind: String,
+    /// Write each pair at this model configuration's scale (e.g. sgnet-small), as `synth --kind
+    /// self` does, so that `sgnet train --data` takes it; the factor goes into SOURCE.md.
+    #[arg(long)]
+    pub scale_to: Option<String>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -46,15 +50,20 @@ pub fn run(a: PseudoArgs) -> Result<(), CliError> {
         bar.set_position(done as u64);
     })?;
     bar.finish_and_clear();
+    let scale_cfg = a.scale_to.as_deref().map(sgnet::ModelConfig::load).transpose()?;
     std::fs::create_dir_all(&a.out).map_err(|e| CliError::Usage(format!("{}: {e}", a.out.display())))?;
     let mut written = Vec::new();
     for p in pairs.iter().filter(|p| p.rejected.is_none()) {
         let (t, s) = (&names[p.target], &names[p.source]);
         let dir = a.out.join(format!("{s}__to__{t}"));
         std::fs::create_dir_all(&dir).map_err(|e| CliError::Usage(format!("{}: {e}", dir.display())))?;
-        write_ply(dir.join("src_xyz.ply"), &clouds[p.source])?;
-        write_ply(dir.join("tgt_xyz.ply"), &clouds[p.target])?;
-        write_transform(dir.join("gt.txt"), &p.transform.to_rows(), TransformFormat::Text)?;
+        let f =
+            scale_cfg.as_ref().map_or(1.0, |c| sgnet::pipeline::choose_scale(&clouds[p.target], &clouds[p.source], c));
+        let mut gt = p.transform;
+        gt.translation *= f;
+        write_ply(dir.join("src_xyz.ply"), &sgnet::pipeline::scale_points(&clouds[p.source], f))?;
+        write_ply(dir.join("tgt_xyz.ply"), &sgnet::pipeline::scale_points(&clouds[p.target], f))?;
+        write_transform(dir.join("gt.txt"), &gt.to_rows(), TransformFormat::Text)?;
         let kind = &a.kind;
         let cycle = p.cycle.map_or("no cycle (fewer than three scans of this place)".to_string(), |(r, v)| {
             format!("closes a cycle with a third scan within {r:.3}° and {v:.2} voxels")
@@ -63,6 +72,7 @@ pub fn run(a: PseudoArgs) -> Result<(), CliError> {
             "# {s} → {t}\n\nKind: {kind}.\n\n**Pseudo ground truth**: `gt.txt` was not measured. `sgnet pseudo-pairs` \
              estimated it ({method}, then point-to-plane ICP, which converged).\n\nIt was kept because:\n\
              - its shared confidence is {c:.3}, at or above the bar {bar:.2};\n- {cycle}.\n\n\
+             Coordinates: the scans' own multiplied by {f} (`--scale-to`).\n\n\
              Sources: `{sp}` (source) and `{tp}` (target); see their own provenance and licences.\n",
             method = reg.options().method,
             c = p.confidence,

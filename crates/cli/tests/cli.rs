@@ -996,6 +996,8 @@ fn pseudo_pairs_from_real_scans_of_one_place() {
     let mut args: Vec<String> = vec!["pseudo-pairs".into()];
     args.extend(scans.iter().map(|f| t.join(f).to_string_lossy().into_owned()));
     args.extend(["--out".into(), out.to_string_lossy().into_owned(), "--json".into()]);
+    // at the small model's scale, so that `sgnet train --data` takes them
+    args.extend(["--scale-to".into(), "sgnet-small".into()]);
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     let (code, stdout, err) = sgnet(&refs);
     assert_eq!(code, 0, "{err}");
@@ -1005,7 +1007,7 @@ fn pseudo_pairs_from_real_scans_of_one_place() {
     assert_eq!(v["kept"], 2, "{v}");
     let dir = out.join("pcl_room_scan2__to__pcl_room_scan1");
     let md = std::fs::read_to_string(dir.join("SOURCE.md")).unwrap();
-    assert!(md.contains("Pseudo ground truth") && md.contains("Kind: indoor"), "{md}");
+    assert!(md.contains("Pseudo ground truth") && md.contains("Kind: indoor") && md.contains("multiplied by"), "{md}");
     let (code, stdout, err) = sgnet(&["eval", "--pairs", dir.to_str().unwrap(), "--method", "fpfh", "--json"]);
     assert_eq!(code, 0, "{err}");
     let e: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
