@@ -15,8 +15,9 @@ pub struct TrainArgs {
     /// A benchmark root (metadata/train.pkl: 3DMatch or KITTI), or pairs folders / trees of them.
     #[arg(long, num_args = 1..)]
     pub data: Vec<PathBuf>,
-    /// Draw a new synthetic pair every step instead of --data: indoor or outdoor.
-    #[arg(long, value_parser = ["indoor", "outdoor"], conflicts_with = "data")]
+    /// Draw a new synthetic pair every step: indoor or outdoor (with --data or --self-pairs the
+    /// steps alternate between the sources).
+    #[arg(long, value_parser = ["indoor", "outdoor"])]
     pub synth: Option<String>,
     /// Steps per epoch of --synth / --self-pairs (the schedule and checkpoint period).
     #[arg(long, default_value_t = 200)]
@@ -25,9 +26,9 @@ pub struct TrainArgs {
     #[arg(long, value_delimiter = ',', default_values_t = [0.1, 0.9])]
     pub overlap: Vec<f64>,
     /// Self-pairs: two overlapping crops of each scan, randomly moved. Scans: cloud files,
-    /// folders of them, or pairs folders (both clouds of each pair). With --synth, the steps
-    /// alternate between the two.
-    #[arg(long, num_args = 1.., conflicts_with = "data")]
+    /// folders of them, or pairs folders (both clouds of each pair). With --synth and/or --data
+    /// (e.g. `sgnet pseudo-pairs` folders), the steps alternate between the sources.
+    #[arg(long, num_args = 1..)]
     pub self_pairs: Vec<PathBuf>,
     /// Largest rotation (degrees) between the two crops of a self-pair (180: any orientation).
     #[arg(long, default_value_t = 180.0)]
@@ -103,32 +104,35 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         eprintln!("self-pairs from {} scans ({rescaled} brought to the model's scale)", sp.scans.len());
         Some(Box::new(sp) as Box<dyn PairSource>)
     };
-    let source: Box<dyn PairSource> = match (synth, selfp) {
-        (Some(x), Some(y)) => Box::new(Mixed { sources: vec![x, y], epoch_len: a.epoch_len.max(1) }),
-        (Some(x), None) | (None, Some(x)) => x,
-        (None, None) => {
-            let root = a.data.first().filter(|d| a.data.len() == 1 && d.join("metadata/train.pkl").exists());
-            match root {
-                Some(r) => {
-                    let ds = sgnet_train::datasets::threedmatch(r, "train")
-                        .or_else(|_| sgnet_train::datasets::kitti(r, "train"))?;
-                    eprintln!("{}", ds.summary("training set"));
-                    Box::new(ds)
-                }
-                None if a.data.is_empty() => {
-                    return Err(CliError::Usage(
-                        "give --data (pairs folders or a benchmark root), --synth or --self-pairs".into(),
-                    ))
-                }
-                None => {
-                    let mut folders = Vec::new();
-                    for d in &a.data {
-                        folders.extend(sgnet_train::trainer::find_pairs(d)?);
-                    }
-                    Box::new(folders)
-                }
+    let data: Option<Box<dyn PairSource>> = if a.data.is_empty() {
+        None
+    } else {
+        let root = a.data.first().filter(|d| a.data.len() == 1 && d.join("metadata/train.pkl").exists());
+        Some(match root {
+            Some(r) => {
+                let ds = sgnet_train::datasets::threedmatch(r, "train")
+                    .or_else(|_| sgnet_train::datasets::kitti(r, "train"))?;
+                eprintln!("{}", ds.summary("training set"));
+                Box::new(ds)
             }
+            None => {
+                let mut folders = Vec::new();
+                for d in &a.data {
+                    folders.extend(sgnet_train::trainer::find_pairs(d)?);
+                }
+                Box::new(folders)
+            }
+        })
+    };
+    let mut sources: Vec<Box<dyn PairSource>> = [synth, selfp, data].into_iter().flatten().collect();
+    let source: Box<dyn PairSource> = match sources.len() {
+        0 => {
+            return Err(CliError::Usage(
+                "give --data (pairs folders or a benchmark root), --synth or --self-pairs".into(),
+            ))
         }
+        1 => sources.remove(0),
+        _ => Box::new(Mixed { sources, epoch_len: a.epoch_len.max(1) }),
     };
     if source.is_empty() {
         return Err(CliError::Usage("no training pairs on disk".into()));
