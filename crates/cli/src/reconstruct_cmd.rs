@@ -232,16 +232,11 @@ fn draw_map(path: &Path, rec: &Reconstruction, clouds: &[Vec<[f32; 3]>]) -> Resu
         let n = pts.len().max(1) as f64;
         Some((pts.iter().map(|p| p[0] as f64).sum::<f64>() / n, pts.iter().map(|p| p[1] as f64).sum::<f64>() / n))
     };
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for p in placed.iter().flat_map(|(_, _, pts)| pts) {
-        for d in 0..2 {
-            lo[d] = lo[d].min(p[d] as f64);
-            hi[d] = hi[d].max(p[d] as f64);
-        }
-    }
-    if !lo[0].is_finite() {
+    let all: Vec<[f32; 3]> = placed.iter().flat_map(|(_, _, pts)| pts.iter().copied()).collect();
+    let Some((lo, hi)) = sgnet_geom::stats::bounds(&all) else {
         return Err(CliError::Usage(format!("{}: nothing to draw", path.display())));
-    }
+    };
+    let (lo, hi) = (lo.map(f64::from), hi.map(f64::from));
     let mut draw = || -> Result<(), Box<dyn std::error::Error>> {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
         root.fill(&WHITE)?;

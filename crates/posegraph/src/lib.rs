@@ -115,14 +115,14 @@ fn perturb(x: &Rigid, d: &[f64]) -> Rigid {
     x.compose(&Rigid::new(*r.matrix(), Vector3::new(d[3], d[4], d[5])))
 }
 
-/// Disjoint-set forest over scans.
-struct Components(Vec<usize>);
+/// Disjoint-set forest over scans (which scans a set of edges links).
+pub struct Components(Vec<usize>);
 
 impl Components {
-    fn new(n: usize) -> Self {
+    pub fn new(n: usize) -> Self {
         Components((0..n).collect())
     }
-    fn find(&mut self, mut i: usize) -> usize {
+    pub fn find(&mut self, mut i: usize) -> usize {
         while self.0[i] != i {
             self.0[i] = self.0[self.0[i]];
             i = self.0[i];
@@ -130,7 +130,7 @@ impl Components {
         i
     }
     /// Joins the sets of a and b; false when they were one already.
-    fn union(&mut self, a: usize, b: usize) -> bool {
+    pub fn union(&mut self, a: usize, b: usize) -> bool {
         let (ra, rb) = (self.find(a), self.find(b));
         self.0[ra] = rb;
         ra != rb
@@ -163,22 +163,17 @@ fn spanning_tree_poses(n: usize, anchor: usize, edges: &[&Edge]) -> Vec<Option<R
     poses
 }
 
-/// Robust cost Σ ½·c²r²/(c² + r²) of the edges at `poses` (c² = μ·scale) and each edge's r².
-fn cost(poses: &[Option<Rigid>], edges: &[&Edge], mu: &[f64], scale: f64) -> (f64, Vec<f64>) {
+/// Robust cost Σ ½·c²r²/(c² + r²) of the edges at `poses` (c² = μ·scale).
+fn cost(poses: &[Option<Rigid>], edges: &[&Edge], mu: &[f64], scale: f64) -> f64 {
     let mut total = 0.0;
-    let mut r2s = Vec::with_capacity(edges.len());
     for (e, &m) in edges.iter().zip(mu) {
-        let (Some(t), Some(s)) = (poses[e.target], poses[e.source]) else {
-            r2s.push(f64::INFINITY);
-            continue;
-        };
+        let (Some(t), Some(s)) = (poses[e.target], poses[e.source]) else { continue };
         let err = edge_error(e, &t, &s);
         let r2 = (err.transpose() * e.information * err)[(0, 0)].max(0.0);
         let c2 = m * scale;
         total += 0.5 * c2 * r2 / (c2 + r2);
-        r2s.push(r2);
     }
-    (total, r2s)
+    total
 }
 
 /// Iteratively reweighted Levenberg–Marquardt over the placed scans with the given edges,
@@ -197,7 +192,7 @@ fn solve(anchor: usize, poses: &mut [Option<Rigid>], edges: &[&Edge], mu: &[f64]
         return;
     }
     let mut lambda = 1e-4;
-    let (mut current, _) = cost(poses, edges, mu, scale);
+    let mut current = cost(poses, edges, mu, scale);
     for _ in 0..cfg.max_iterations {
         let mut h = DMatrix::<f64>::zeros(m, m);
         let mut g = DVector::<f64>::zeros(m);
@@ -270,7 +265,7 @@ fn solve(anchor: usize, poses: &mut [Option<Rigid>], edges: &[&Edge], mu: &[f64]
                     )
                 })
                 .collect();
-            let (next, _) = cost(&trial, edges, mu, scale);
+            let next = cost(&trial, edges, mu, scale);
             if next <= current {
                 let done = current - next <= 1e-12 * current.max(1e-30);
                 poses.copy_from_slice(&trial);

@@ -47,10 +47,6 @@ pub struct PseudoPair {
     pub rejected: Option<String>,
 }
 
-fn angle_deg(r: &Rigid) -> f64 {
-    ((r.rotation.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
-}
-
 /// Registers every pair of scans of each place (`names` give the places) and verifies each pose.
 /// `progress(done, total)` after each pair.
 pub fn pseudo_pairs(
@@ -117,7 +113,7 @@ pub fn check_cycles(pairs: &mut [PseudoPair], places: &[String]) {
                 continue;
             };
             let e = ab.compose(&bc).compose(&ca);
-            let err = (angle_deg(&e), e.translation.norm() / p.voxel.max(1e-12));
+            let err = (sgnet_eval::rre_deg(&e, &Rigid::identity()), e.translation.norm() / p.voxel.max(1e-12));
             if best
                 .is_none_or(|b| err.0.max(err.1 / CYCLE_VOXELS * CYCLE_DEG) < b.0.max(b.1 / CYCLE_VOXELS * CYCLE_DEG))
             {

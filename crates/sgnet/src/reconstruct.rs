@@ -12,7 +12,7 @@ use sgnet_geom::stats::voxel_for_points;
 use sgnet_geom::{
     estimate_normals, grid_subsample, has_normal, CloudIndex, HybridSearch, Orientation, Rigid, VoxelOrder,
 };
-use sgnet_posegraph::{information_matrix, optimize, Edge, GraphConfig};
+use sgnet_posegraph::{information_matrix, optimize, Components, Edge, GraphConfig};
 use std::time::Instant;
 
 /// Up to this many scans every pair is a candidate edge.
@@ -314,19 +314,11 @@ pub fn solve(n: usize, anchor: usize, mut edges: Vec<ReconstructionEdge>) -> Res
 fn mark_bridges(n: usize, edges: &mut [ReconstructionEdge]) {
     let kept: Vec<usize> = (0..edges.len()).filter(|&i| edges[i].status == EdgeStatus::Kept).collect();
     for &i in &kept {
-        let mut root: Vec<usize> = (0..n).collect();
-        fn find(r: &mut [usize], mut i: usize) -> usize {
-            while r[i] != i {
-                r[i] = r[r[i]];
-                i = r[i];
-            }
-            i
-        }
+        let mut sets = Components::new(n);
         for &j in kept.iter().filter(|&&j| j != i) {
-            let (a, b) = (find(&mut root, edges[j].target), find(&mut root, edges[j].source));
-            root[a] = b;
+            sets.union(edges[j].target, edges[j].source);
         }
-        edges[i].bridge = find(&mut root, edges[i].target) != find(&mut root, edges[i].source);
+        edges[i].bridge = sets.find(edges[i].target) != sets.find(edges[i].source);
     }
 }
 
