@@ -2,7 +2,8 @@
 //! constant ones as the default): eigenvalue "dimensionality" features of each point's local
 //! covariance over its level-0 radius neighbours (Weinmann et al., 2015), plus neighbour density
 //! and the neighbourhood's spread. All are functions of distances only, so they do not change
-//! when a cloud is rotated or moved.
+//! when a cloud is rotated or moved. Or the cloud's FPFH (issue 19 §1), the descriptor of the
+//! classical path, scaled to unit blocks.
 
 use crate::NeighborMatrix;
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
@@ -55,6 +56,35 @@ pub fn local_shape_features(
         .collect()
 }
 
+/// Normal neighbourhood of [`fpfh_inputs`], in voxels of the input resolution (≤ 30 points).
+pub const FPFH_INPUT_NORMAL_RADIUS: f64 = 2.0;
+/// Histogram neighbourhood of [`fpfh_inputs`], in voxels (≤ 100 points).
+pub const FPFH_INPUT_FEATURE_RADIUS: f64 = 5.0;
+
+/// The FPFH of every point of one cloud as network inputs: normals over 2 voxels oriented towards
+/// the cloud's centroid (so rotating or moving the cloud changes nothing), histograms over 5
+/// voxels, the classical path's settings; each 11-bin block divided by its sum (200 for a point
+/// whose neighbours have histograms, 100 if only its own), so every channel lies in [0, 1] and
+/// a described point's channels sum to 3. A point without a normal or neighbours gets zeros.
+pub fn fpfh_inputs(points: &[[f32; 3]], voxel: f64) -> Vec<crate::Fpfh> {
+    use crate::normals::{estimate_normals, HybridSearch, Orientation};
+    let normals = estimate_normals(
+        points,
+        &HybridSearch::new(FPFH_INPUT_NORMAL_RADIUS * voxel, 30),
+        Orientation::TowardsCentroid,
+    );
+    let mut f = crate::compute_fpfh(points, &normals, &HybridSearch::new(FPFH_INPUT_FEATURE_RADIUS * voxel, 100));
+    f.par_iter_mut().for_each(|h| {
+        for block in h.chunks_mut(crate::fpfh::FPFH_BINS) {
+            let sum: f32 = block.iter().sum();
+            if sum > 0.0 {
+                block.iter_mut().for_each(|x| *x /= sum);
+            }
+        }
+    });
+    f
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -86,5 +116,31 @@ mod tests {
         // isolated point: only the constant and the density
         let lone = features_of(&[[0.0, 0.0, 0.0]])[0];
         assert_eq!(&lone[1..5], &[0.0; 4]);
+    }
+
+    #[test]
+    fn fpfh_inputs_are_unit_blocks_and_rotation_invariant() {
+        // a wavy sheet, curved enough for varied histograms; jittered, since a grid puts many
+        // neighbours exactly on the radius and many pairs on bin edges
+        let jitter = |i: u32, k: u32| ((i.wrapping_mul(2654435761) ^ k.wrapping_mul(40503)) % 1000) as f32 * 1.6e-5;
+        let sheet: Vec<[f32; 3]> = (0..900u32)
+            .map(|i| {
+                let (x, y) = ((i % 30) as f32 * 0.04 + jitter(i, 1), (i / 30) as f32 * 0.04 + jitter(i, 2));
+                [x, y, 0.1 * (3.0 * x).sin() * (2.0 * y).cos()]
+            })
+            .collect();
+        let f = fpfh_inputs(&sheet, 0.04);
+        let mid = &f[15 * 30 + 15];
+        for block in mid.chunks(crate::fpfh::FPFH_BINS) {
+            assert!((block.iter().sum::<f32>() - 1.0).abs() < 1e-4, "{block:?}");
+        }
+        assert!(f.iter().flatten().all(|x| (0.0..=1.0 + 1e-6).contains(x)));
+        let t = Rigid::from_axis_angle(Vector3::new(0.3, -1.0, 0.5), 2.1, Vector3::new(4.0, -1.0, 7.0));
+        let g = fpfh_inputs(&t.apply_all(&sheet), 0.04);
+        // float rounding may move a pair across a bin edge: a few points, never many
+        let moved = f.iter().zip(&g).filter(|(a, b)| a.iter().zip(b.iter()).any(|(x, y)| (x - y).abs() > 1e-3)).count();
+        assert!(moved * 20 < f.len(), "rotation changed the inputs of {moved} of {} points", f.len());
+        // an isolated point: no normal, all zeros
+        assert!(fpfh_inputs(&[[0.0, 0.0, 0.0]], 0.04)[0].iter().all(|&x| x == 0.0));
     }
 }

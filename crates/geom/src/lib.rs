@@ -25,7 +25,7 @@ pub mod pyramid;
 pub mod rigid;
 pub mod stats;
 
-pub use features::{local_shape_features, SHAPE_FEATURES};
+pub use features::{fpfh_inputs, local_shape_features, SHAPE_FEATURES};
 pub use fpfh::{compute_fpfh, Fpfh, FPFH_DIM};
 pub use grid::{grid_subsample, grid_subsample_stacked, VoxelOrder};
 pub use neighbors::{radius_search, squared_distance, CloudIndex, NeighborMatrix};

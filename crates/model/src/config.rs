@@ -15,8 +15,9 @@ pub struct BackboneConfig {
     pub input_dim: usize,
     pub init_dim: usize,
     pub output_dim: usize,
-    /// What each input point carries into the first KPConv: `ones` (GeoTransformer: a constant)
-    /// or `shape` (rotation-invariant local shape features, `input_dim` = 7).
+    /// What each input point carries into the first KPConv: `ones` (GeoTransformer: a constant),
+    /// `shape` (rotation-invariant local shape features, `input_dim` = 7) or `fpfh` (each point's
+    /// FPFH in unit blocks, `input_dim` = 33).
     pub input_features: InputFeatures,
 }
 
@@ -27,6 +28,25 @@ pub enum InputFeatures {
     #[default]
     Ones,
     Shape,
+    Fpfh,
+}
+
+impl InputFeatures {
+    /// The `backbone.input_dim` these inputs need; None: any (ones).
+    pub fn required_dim(self) -> Option<usize> {
+        match self {
+            InputFeatures::Ones => None,
+            InputFeatures::Shape => Some(sgnet_geom::SHAPE_FEATURES),
+            InputFeatures::Fpfh => Some(sgnet_geom::FPFH_DIM),
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            InputFeatures::Ones => "ones",
+            InputFeatures::Shape => "shape",
+            InputFeatures::Fpfh => "fpfh",
+        }
+    }
 }
 
 impl Default for BackboneConfig {
@@ -270,10 +290,10 @@ impl ModelConfig {
         if self.neighbor_limits.len() != b.num_stages {
             return Err(format!("neighbor_limits needs {} entries (one per stage)", b.num_stages));
         }
-        if b.input_features == InputFeatures::Shape && b.input_dim != sgnet_geom::SHAPE_FEATURES {
+        if let Some(dim) = b.input_features.required_dim().filter(|&d| d != b.input_dim) {
             return Err(format!(
-                "backbone.input_features = \"shape\" needs backbone.input_dim = {}",
-                sgnet_geom::SHAPE_FEATURES
+                "backbone.input_features = \"{}\" needs backbone.input_dim = {dim}",
+                b.input_features.name()
             ));
         }
         if b.group_norm == 0 || !(b.init_dim / 2).is_multiple_of(b.group_norm) {
@@ -335,6 +355,10 @@ mod tests {
         assert!(e.to_string().contains("neighbor_limits"), "{e}");
         let e = ModelConfig::from_toml("[backbone]\ninput_features = \"shape\"\n", "t").unwrap_err();
         assert!(e.to_string().contains("input_dim = 7"), "{e}");
+        let e = ModelConfig::from_toml("[backbone]\ninput_features = \"fpfh\"\ninput_dim = 7\n", "t").unwrap_err();
+        assert!(e.to_string().contains("input_dim = 33"), "{e}");
+        let c = ModelConfig::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/sgnet-small-fpfh.toml")).unwrap();
+        assert_eq!((c.backbone.input_features, c.backbone.input_dim), (InputFeatures::Fpfh, 33));
         let e = ModelConfig::from_toml("[backbone]\ninput_features = \"normals\"\n", "t").unwrap_err();
         assert!(e.to_string().contains("normals"), "{e}");
         let c = ModelConfig::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/small-shape.toml")).unwrap();

@@ -16,6 +16,8 @@ use sgnet_geom::{Pyramid, Rigid};
 use std::path::Path;
 use std::time::Instant;
 
+pub use crate::inputs::input_features;
+
 #[derive(Module, Debug)]
 pub struct GeoTransformer {
     pub backbone: KpConvFpn,
@@ -117,25 +119,6 @@ fn safetensors_scalar(bytes: &[u8], key: &str) -> Option<f32> {
     let off = entry.get("data_offsets")?.as_array()?;
     let a = off.first()?.as_u64()? as usize + 8 + n;
     Some(f32::from_le_bytes(bytes.get(a..a + 4)?.try_into().ok()?))
-}
-
-/// The backbone's per-point inputs (`backbone.input_features`): GeoTransformer's ones, or the
-/// rotation-invariant shape features of each level-0 point's radius neighbourhood.
-pub fn input_features(cfg: &ModelConfig, pyramid: &Pyramid, device: &Device) -> Tensor<2> {
-    let n0 = pyramid.points[0].len();
-    match cfg.backbone.input_features {
-        crate::config::InputFeatures::Ones => Tensor::<2>::ones([n0, cfg.backbone.input_dim], device),
-        crate::config::InputFeatures::Shape => {
-            let f = sgnet_geom::local_shape_features(
-                &pyramid.points[0],
-                &pyramid.neighbors[0],
-                cfg.backbone.init_radius(),
-                cfg.neighbor_limits[0],
-            );
-            let flat: Vec<f32> = f.iter().flatten().copied().collect();
-            float_tensor(flat, [n0, sgnet_geom::SHAPE_FEATURES], device)
-        }
-    }
 }
 
 impl GeoTransformer {

@@ -2,12 +2,14 @@
 //!
 //! - [`config`] — TOML configurations (3dmatch, kitti, small).
 //! - [`kpconv`], [`backbone`] — rigid KPConv and the KPConv-FPN (SPEC §3, §4).
+//! - [`inputs`] — per-point inputs: ones, shape features, FPFH.
 //! - [`nn`] — GroupNorm over a stacked batch, unary blocks, tensor helpers.
 //! - [`weights`] — official checkpoints (`.pth.tar`, safetensors) and our own format (SPEC §10).
 
 pub mod backbone;
 pub mod config;
 pub mod geotr;
+pub mod inputs;
 pub mod kpconv;
 pub mod matching;
 pub mod nn;

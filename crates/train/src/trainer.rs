@@ -597,6 +597,25 @@ pub fn train_with<D: PairSource + ?Sized>(
         let model = match init {
             Some(p) => match GeoTransformer::load(mcfg, p, &device) {
                 Ok(m) => m,
+                // new inputs (shape, fpfh) from weights trained on ones: the first KPConv spread
+                // over the new channels, the model starting as the old one
+                Err(e) if mcfg.backbone.input_features != sgnet_model::config::InputFeatures::Ones => {
+                    let m = GeoTransformer::adapt_inputs_from_ones(mcfg, p, &device).map_err(|w| {
+                        TrainError::Checkpoint {
+                            path: p.to_path_buf(),
+                            msg: format!(
+                                "not a {} checkpoint ({e}), nor weights trained on ones inputs ({w})",
+                                mcfg.name
+                            ),
+                        }
+                    })?;
+                    eprintln!(
+                        "{}: weights trained on ones; the first KPConv adapted to {} inputs",
+                        p.display(),
+                        mcfg.backbone.input_features.name()
+                    );
+                    m
+                }
                 // an SGN run from a GEO checkpoint: warm start (SPEC A20); the strict error if not
                 Err(e) if mcfg.sgn.use_aug || mcfg.sgn.use_hse || mcfg.sgn.use_hotr => {
                     let m =
