@@ -193,12 +193,17 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         hooks.validate = Some(Box::new(move |weights: &std::path::Path| {
             let device = burn::prelude::Device::flex();
             let m = sgnet_model::geotr::GeoTransformer::load(&vcfg, weights, &device).map_err(|e| e.to_string())?;
-            let reg =
-                sgnet::Registrar::from_model(m, vcfg.clone(), device, Default::default()).map_err(|e| e.to_string())?;
+            // the network alone: under `auto` the classical path would win the pairs it fails
+            let opts = sgnet::Options { method: sgnet::Method::Sgnet, ..Default::default() };
+            let reg = sgnet::Registrar::from_model(m, vcfg.clone(), device, opts).map_err(|e| e.to_string())?;
             let (res, _) =
                 evaluate_pairs(Some(&reg), &val_dirs, &EvalOptions::default(), &mut ()).map_err(|e| e.to_string())?;
             let sm = summarize(&res);
-            eprintln!("validation: RR {:.1}% over {} pairs", 100.0 * sm.registration_recall, sm.pairs);
+            eprintln!(
+                "validation (the network alone): RR {:.1}% over {} pairs",
+                100.0 * sm.registration_recall,
+                sm.pairs
+            );
             Ok(Validation {
                 registration_recall: sm.registration_recall,
                 pairs: sm.pairs,

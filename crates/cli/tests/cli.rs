@@ -746,7 +746,10 @@ fn train_synth_on_the_fly_with_validation() {
     let st: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).unwrap()).unwrap();
     assert_eq!(st["iter"], 4);
-    assert!(st["best_val_rr"].is_number());
+    // validation judges the network alone: four steps from scratch register nothing, where the
+    // classical path of `auto` registers this synthetic room
+    assert_eq!(st["best_val_rr"], 0.0, "{vals}");
+    assert!(err.contains("validation (the network alone"), "{err}");
     // a --val without pairs is a usage error before any training
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
