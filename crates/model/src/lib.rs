@@ -9,6 +9,7 @@
 pub mod backbone;
 pub mod config;
 pub mod geotr;
+pub mod hotr;
 pub mod inputs;
 pub mod kpconv;
 pub mod matching;
