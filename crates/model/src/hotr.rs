@@ -84,13 +84,19 @@ fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
 /// degrees: (N_c, N_c, K', 3) row-major.
 pub fn triangle_angles(x: &[[f32; 3]], anchors: &[u32], kk: usize) -> Vec<f32> {
     let n = x.len();
-    (0..n * n)
-        .into_par_iter()
-        .flat_map_iter(|ij| {
-            let (i, j) = (ij / n, ij % n);
-            anchors[i * kk..(i + 1) * kk].iter().flat_map(move |&a| vertex_angles(x[i], x[j], x[a as usize]))
-        })
-        .collect()
+    // filled in place, a row i per task: a flat_map collect concatenated per-thread pieces
+    let mut out = vec![0f32; n * n * kk * 3];
+    if kk > 0 {
+        out.par_chunks_mut(n * kk * 3).enumerate().for_each(|(i, row)| {
+            let anchors = &anchors[i * kk..(i + 1) * kk];
+            for (j, o) in row.chunks_exact_mut(kk * 3).enumerate() {
+                for (s, &a) in anchors.iter().enumerate() {
+                    o[3 * s..3 * s + 3].copy_from_slice(&vertex_angles(x[i], x[j], x[a as usize]));
+                }
+            }
+        });
+    }
+    out
 }
 
 /// (θ₁, θ₂, θ₃) in degrees of the triangle (x_i, x_j, x_a).
