@@ -66,6 +66,9 @@ pub struct Pyramid {
     pub subsampling: Vec<NeighborMatrix>,
     /// S−1 matrices: level l queries, level l+1 supports (only column 0 is used).
     pub upsampling: Vec<NeighborMatrix>,
+    /// Per-point inputs of level 0 computed ahead, e.g. by a training data thread while the model
+    /// runs: (channels, row-major values). None: the model computes its inputs itself.
+    pub inputs: Option<(usize, Vec<f32>)>,
 }
 
 /// Wall times of the pyramid's steps (seconds).
@@ -148,7 +151,7 @@ pub fn build_pyramid(
             times.upsampling_s += t.elapsed().as_secs_f64();
         }
     }
-    Ok((Pyramid { points, lengths, neighbors, subsampling, upsampling }, times))
+    Ok((Pyramid { points, lengths, neighbors, subsampling, upsampling, inputs: None }, times))
 }
 
 /// hist_n of the calibration: ceil(4/3·π·(r₀/v₀ + 1)³) (180 for 3DMatch, 607 for KITTI).

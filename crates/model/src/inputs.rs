@@ -11,13 +11,27 @@ use burn::prelude::*;
 use sgnet_geom::Pyramid;
 use std::path::Path;
 
-/// The backbone's per-point inputs (`backbone.input_features`): GeoTransformer's ones, the
-/// rotation-invariant shape features of each level-0 point's radius neighbourhood, or each
-/// level-0 point's FPFH within its own cloud.
+/// The backbone's per-point inputs (`backbone.input_features`) as an (N₀, input_dim) tensor:
+/// GeoTransformer's ones, or those of [`host_inputs`] (taken from `pyramid.inputs` when a data
+/// thread computed them ahead).
 pub fn input_features(cfg: &ModelConfig, pyramid: &Pyramid, device: &Device) -> Tensor<2> {
-    let n0 = pyramid.points[0].len();
+    let (n0, c) = (pyramid.points[0].len(), cfg.backbone.input_dim);
+    if cfg.backbone.input_features == InputFeatures::Ones {
+        return Tensor::<2>::ones([n0, c], device);
+    }
+    let values = match &pyramid.inputs {
+        Some((width, v)) if *width == c && v.len() == n0 * c => v.clone(),
+        _ => host_inputs(cfg, pyramid).expect("inputs other than ones"),
+    };
+    float_tensor(values, [n0, c], device)
+}
+
+/// The per-point inputs other than ones, row-major (N₀, input_dim): the rotation-invariant shape
+/// features of each level-0 point's radius neighbourhood, or each level-0 point's FPFH within its
+/// own cloud. None for ones (nothing worth computing ahead).
+pub fn host_inputs(cfg: &ModelConfig, pyramid: &Pyramid) -> Option<Vec<f32>> {
     match cfg.backbone.input_features {
-        InputFeatures::Ones => Tensor::<2>::ones([n0, cfg.backbone.input_dim], device),
+        InputFeatures::Ones => None,
         InputFeatures::Shape => {
             let f = sgnet_geom::local_shape_features(
                 &pyramid.points[0],
@@ -25,17 +39,16 @@ pub fn input_features(cfg: &ModelConfig, pyramid: &Pyramid, device: &Device) -> 
                 cfg.backbone.init_radius(),
                 cfg.neighbor_limits[0],
             );
-            let flat: Vec<f32> = f.iter().flatten().copied().collect();
-            float_tensor(flat, [n0, sgnet_geom::SHAPE_FEATURES], device)
+            Some(f.iter().flatten().copied().collect())
         }
         InputFeatures::Fpfh => {
             let (points, nr) = (&pyramid.points[0], pyramid.lengths[0][0]);
             let voxel = cfg.backbone.init_voxel_size;
-            let mut flat = Vec::with_capacity(n0 * sgnet_geom::FPFH_DIM);
+            let mut flat = Vec::with_capacity(points.len() * sgnet_geom::FPFH_DIM);
             for cloud in [&points[..nr], &points[nr..]] {
                 flat.extend(sgnet_geom::fpfh_inputs(cloud, voxel).iter().flatten());
             }
-            float_tensor(flat, [n0, sgnet_geom::FPFH_DIM], device)
+            Some(flat)
         }
     }
 }

@@ -76,6 +76,12 @@ fn fpfh_features_feed_the_backbone_and_survive_a_rotation() {
     eprintln!("{same} of {} unchanged; mean change {mean:.2e}", a.len());
     assert!(same as f64 > 0.75 * a.len() as f64 && mean < 1e-3, "{same} of {} unchanged, mean change {mean}", a.len());
     assert!(f[nr * 33..].chunks(33).zip(&a).all(|(c, x)| c == x.as_slice()), "inputs are per cloud");
+    // computed ahead (a training data thread): the same tensor; a cache of another width is ignored
+    let mut ahead = pyr.clone();
+    ahead.inputs = sgnet_model::inputs::host_inputs(&cfg, &pyr).map(|v| (33, v));
+    assert_eq!(to_vec(input_features(&cfg, &ahead, &device)), f);
+    ahead.inputs = Some((7, vec![0.5; n0 * 7]));
+    assert_eq!(to_vec(input_features(&cfg, &ahead, &device)), f);
     // a fpfh model runs, and its checkpoint says what it expects
     device.seed(5);
     let m = GeoTransformer::new(&cfg, &device);

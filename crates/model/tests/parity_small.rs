@@ -43,6 +43,7 @@ fn ref_pyramid(d: &Path) -> Pyramid {
         upsampling: (0..3).map(|l| matrix(&d.join(format!("in_upsampling_{l}.npy")), n(l + 1))).collect(),
         points,
         lengths,
+        inputs: None,
     }
 }
 

@@ -290,7 +290,7 @@ pub fn adam(cfg: &TrainConfig) -> ModuleOptimizer {
 
 /// The collated batch of a training pair, or why the pair does not fit the configuration.
 pub fn collate(mcfg: &ModelConfig, sample: &Sample) -> Result<sgnet_geom::Pyramid, TrainError> {
-    let (pyr, _) = build_pyramid(&sample.ref_points, &sample.src_points, &mcfg.pyramid())
+    let (mut pyr, _) = build_pyramid(&sample.ref_points, &sample.src_points, &mcfg.pyramid())
         .map_err(|source| TrainError::Pyramid { pair: sample.name.clone(), source })?;
     let top = pyr.lengths[mcfg.backbone.num_stages - 1];
     let nodes = top[0].max(top[1]);
@@ -302,6 +302,8 @@ pub fn collate(mcfg: &ModelConfig, sample: &Sample) -> Result<sgnet_geom::Pyrami
             voxel: mcfg.backbone.init_voxel_size,
         });
     }
+    // inputs other than ones (FPFH, shape) here in the data thread, not in the model's step
+    pyr.inputs = sgnet_model::inputs::host_inputs(mcfg, &pyr).map(|v| (mcfg.backbone.input_dim, v));
     Ok(pyr)
 }
 
