@@ -13,9 +13,24 @@ use sgnet_model::geotr::GeoTransformer;
 use sgnet_model::nn::to_vec;
 use sgnet_train::trainer::{adam, collate, pair_gradients, Sample, TrainConfig};
 
+/// Whether a Vulkan driver is installed (Linux: an ICD manifest). Without one wgpu's automatic
+/// choice falls back to OpenGL, which on Mesa's llvmpipe ran these tests for over 25 minutes and
+/// then deadlocked in wgpu-hal's GL device: they need Vulkan (lavapipe) or a real GPU.
+fn has_vulkan_driver() -> bool {
+    if !cfg!(target_os = "linux") || std::env::var_os("VK_ICD_FILENAMES").is_some() {
+        return true;
+    }
+    ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d"]
+        .iter()
+        .any(|d| std::fs::read_dir(d).is_ok_and(|mut e| e.next().is_some()))
+}
+
 /// The default wgpu adapter, if one answers a tiny computation.
 fn wgpu_device() -> Option<Device> {
     let probe = std::panic::catch_unwind(|| {
+        if !has_vulkan_driver() {
+            return None;
+        }
         let d = Device::wgpu(Default::default());
         let t = Tensor::<1>::from_floats([1.0, 2.0, 3.0], &d) * 2.0;
         (to_vec(t) == [2.0, 4.0, 6.0]).then_some(d)
@@ -23,11 +38,11 @@ fn wgpu_device() -> Option<Device> {
     match probe {
         Ok(Some(d)) => Some(d),
         _ if std::env::var_os("SGNET_REQUIRE_WGPU").is_some_and(|v| v == "1") => {
-            panic!("SGNET_REQUIRE_WGPU=1 but no wgpu adapter works (Debian: apt-get install mesa-vulkan-drivers libvulkan1)")
+            panic!("SGNET_REQUIRE_WGPU=1 but no Vulkan wgpu adapter works (Debian: apt-get install mesa-vulkan-drivers libvulkan1)")
         }
         _ => {
             eprintln!(
-                "skipping: no wgpu adapter (Debian: apt-get install mesa-vulkan-drivers libvulkan1 for lavapipe)"
+                "skipping: no Vulkan wgpu adapter (Debian: apt-get install mesa-vulkan-drivers libvulkan1 for lavapipe)"
             );
             None
         }
