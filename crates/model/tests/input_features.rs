@@ -6,16 +6,21 @@ use sgnet_model::config::{InputFeatures, ModelConfig};
 use sgnet_model::geotr::{input_features, GeoTransformer};
 use sgnet_model::nn::to_vec;
 
+/// The collated 3dm_kitchen_6to5 shared pair at `cfg`'s pyramid.
+fn kitchen_pyramid(s: &std::path::Path, cfg: &ModelConfig) -> sgnet_geom::Pyramid {
+    let pair = s.join("data/pairs/3dm_kitchen_6to5");
+    let r = sgnet_io::read_point_cloud(pair.join("tgt_xyz.ply")).unwrap().points;
+    let src = sgnet_io::read_point_cloud(pair.join("src_xyz.ply")).unwrap().points;
+    sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap().0
+}
+
 #[test]
 fn shape_features_feed_the_backbone_and_survive_a_rotation() {
     let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
     let cfg = ModelConfig::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/small-shape.toml")).unwrap();
     assert_eq!(cfg.backbone.input_features, InputFeatures::Shape);
     let device = Device::flex();
-    let pair = s.join("data/pairs/3dm_kitchen_6to5");
-    let r = sgnet_io::read_point_cloud(pair.join("tgt_xyz.ply")).unwrap().points;
-    let src = sgnet_io::read_point_cloud(pair.join("src_xyz.ply")).unwrap().points;
-    let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
+    let pyr = kitchen_pyramid(&s, &cfg);
     let f = to_vec(input_features(&cfg, &pyr, &device));
     let n0 = pyr.points[0].len();
     assert_eq!(f.len(), n0 * 7);
@@ -44,10 +49,7 @@ fn fpfh_features_feed_the_backbone_and_survive_a_rotation() {
     let cfg = ModelConfig::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/sgnet-small-fpfh.toml")).unwrap();
     assert_eq!((cfg.backbone.input_features, cfg.backbone.input_dim), (InputFeatures::Fpfh, 33));
     let device = Device::flex();
-    let pair = s.join("data/pairs/3dm_kitchen_6to5");
-    let r = sgnet_io::read_point_cloud(pair.join("tgt_xyz.ply")).unwrap().points;
-    let src = sgnet_io::read_point_cloud(pair.join("src_xyz.ply")).unwrap().points;
-    let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
+    let pyr = kitchen_pyramid(&s, &cfg);
     let f = to_vec(input_features(&cfg, &pyr, &device));
     let n0 = pyr.points[0].len();
     assert_eq!(f.len(), n0 * 33);
@@ -116,10 +118,7 @@ fn a_fpfh_model_warm_started_from_ones_weights_starts_as_the_ones_model() {
     assert!(GeoTransformer::load(&fpfh, &ckpt, &device).is_err());
     let b = GeoTransformer::adapt_inputs_from_ones(&fpfh, &ckpt, &device).unwrap();
     assert_eq!(b.backbone.encoder1_1.kpconv.weights.dims()[1], 33);
-    let pair = s.join("data/pairs/3dm_kitchen_6to5");
-    let r = sgnet_io::read_point_cloud(pair.join("tgt_xyz.ply")).unwrap().points;
-    let src = sgnet_io::read_point_cloud(pair.join("src_xyz.ply")).unwrap().points;
-    let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &ones.pyramid()).unwrap();
+    let pyr = kitchen_pyramid(&s, &ones);
     let (oa, ob) = (a.forward(&ones, &pyr, &device), b.forward(&fpfh, &pyr, &device));
     // the first layer agrees wherever every neighbour has a normal, up to the GroupNorm's
     // statistics, which the few points without one move a little
