@@ -30,6 +30,11 @@ pub struct TrainArgs {
     /// (e.g. `sgnet pseudo-pairs` folders), the steps alternate between the sources.
     #[arg(long, num_args = 1..)]
     pub self_pairs: Vec<PathBuf>,
+    /// With several sources, the steps each takes per round, in the order --synth, --self-pairs,
+    /// --data of those given (e.g. `--mix 3,1`: three self-pair steps, then one --data step).
+    /// Default: one each, in turn.
+    #[arg(long, value_delimiter = ',')]
+    pub mix: Vec<usize>,
     /// Largest rotation (degrees) between the two crops of a self-pair (180: any orientation).
     #[arg(long, default_value_t = 180.0)]
     pub self_rotation: f64,
@@ -84,6 +89,14 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
     if a.overlap.len() != 2 || !(0.0..=1.0).contains(&a.overlap[0]) || !(a.overlap[0]..=1.0).contains(&a.overlap[1]) {
         return Err(CliError::Usage(format!("--overlap {:?}: need MIN,MAX with 0 ≤ MIN ≤ MAX ≤ 1", a.overlap)));
     }
+    let n_sources =
+        usize::from(a.synth.is_some()) + usize::from(!a.self_pairs.is_empty()) + usize::from(!a.data.is_empty());
+    if !a.mix.is_empty() && (a.mix.len() != n_sources || a.mix.contains(&0)) {
+        return Err(CliError::Usage(format!(
+            "--mix {:?}: give one weight of at least 1 per source ({n_sources} given: --synth, --self-pairs, --data in that order)",
+            a.mix
+        )));
+    }
     let replicas = sgnet::device::replicas(&a.backend, a.replicas)?;
     let synth = a.synth.as_ref().map(|kind| {
         let kind = if kind == "outdoor" { SceneKind::Outdoor } else { SceneKind::Indoor };
@@ -132,7 +145,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
             ))
         }
         1 => sources.remove(0),
-        _ => Box::new(Mixed { sources, epoch_len: a.epoch_len.max(1) }),
+        _ => Box::new(Mixed { sources, weights: a.mix.clone(), epoch_len: a.epoch_len.max(1) }),
     };
     if source.is_empty() {
         return Err(CliError::Usage("no training pairs on disk".into()));

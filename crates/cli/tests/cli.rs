@@ -857,6 +857,17 @@ fn train_rejects_a_bad_overlap_range() {
     }
 }
 
+/// `--mix` takes one weight ≥ 1 per training source.
+#[test]
+fn train_rejects_a_mix_that_does_not_match_its_sources() {
+    for bad in ["1", "1,0", "1,1,1"] {
+        let arg = format!("--mix={bad}");
+        let (code, _, err) = sgnet(&["train", "--config", "small", "--synth", "indoor", "--data", "missing-dir", &arg]);
+        assert_eq!(code, 2, "{bad}: {err}");
+        assert!(err.contains("--mix") && err.contains("one weight"), "{bad}: {err}");
+    }
+}
+
 /// `eval --refine icp` runs ICP after LGR on every pair (the pose changes; the run reports).
 #[test]
 fn eval_with_icp_refinement() {

@@ -594,11 +594,30 @@ fn scans_of(pairs: Vec<Sample>) -> Vec<(String, Vec<[f32; 3]>)> {
         .collect()
 }
 
-/// Several sources in turn: step n draws from source n mod k (its own step n div k), so each
-/// keeps its reproducible per-step stream.
+/// Several sources in turn: source j takes `weights[j]` steps of every round of Σ weights (all
+/// ones: step n draws from source n mod k), each at its own step count, so every source keeps its
+/// reproducible per-step stream.
 pub struct Mixed {
     pub sources: Vec<Box<dyn crate::trainer::PairSource>>,
+    /// Steps per round of each source; empty means one each.
+    pub weights: Vec<usize>,
     pub epoch_len: usize,
+}
+
+impl Mixed {
+    /// The source of global step `i` and that source's own step count.
+    fn route(&self, i: usize) -> (usize, usize) {
+        let w: Vec<usize> = (0..self.sources.len()).map(|j| self.weights.get(j).copied().unwrap_or(1).max(1)).collect();
+        let round: usize = w.iter().sum();
+        let (r, mut pos) = (i / round, i % round);
+        for (j, &wj) in w.iter().enumerate() {
+            if pos < wj {
+                return (j, r * wj + pos);
+            }
+            pos -= wj;
+        }
+        unreachable!("pos < round")
+    }
 }
 
 impl crate::trainer::PairSource for Mixed {
@@ -606,9 +625,9 @@ impl crate::trainer::PairSource for Mixed {
         self.epoch_len.max(1)
     }
     fn get(&self, i: usize) -> Result<Sample, crate::trainer::TrainError> {
-        let k = self.sources.len();
-        let s = &self.sources[i % k];
-        s.get(s.item_of_step(i / k))
+        let (j, n) = self.route(i);
+        let s = &self.sources[j];
+        s.get(s.item_of_step(n))
     }
     fn item_of_step(&self, iter: usize) -> usize {
         iter
@@ -693,10 +712,20 @@ mod tests {
         let sp = SelfPairs::from_paths(std::slice::from_ref(&dir), &cfg, 3).unwrap();
         assert_eq!(sp.scans.len(), 1, "only the cloud file is a scan");
         let synth = SynthSource { kind: SceneKind::Indoor, seed: 2, epoch_len: 10, overlap: (0.2, 0.9) };
-        let mixed = Mixed { sources: vec![Box::new(synth), Box::new(sp)], epoch_len: 10 };
+        let mixed = Mixed { sources: vec![Box::new(synth), Box::new(sp)], weights: vec![], epoch_len: 10 };
         let names: Vec<String> = (0..4).map(|i| mixed.get(mixed.item_of_step(i)).unwrap().name).collect();
         assert!(names[0].starts_with("synth") && names[2].starts_with("synth"), "{names:?}");
         assert!(names[1].starts_with("self_scan_0") && names[3].starts_with("self_scan_1"), "{names:?}");
         assert!(SelfPairs::from_paths(&[dir.join("missing")], &cfg, 3).is_err());
+    }
+    #[test]
+    fn weighted_mix_routes_each_source_its_own_consecutive_steps() {
+        let none = || Box::new(Vec::<Sample>::new()) as Box<dyn crate::trainer::PairSource>;
+        let even = Mixed { sources: vec![none(), none()], weights: vec![], epoch_len: 10 };
+        let routes: Vec<_> = (0..4).map(|i| even.route(i)).collect();
+        assert_eq!(routes, [(0, 0), (1, 0), (0, 1), (1, 1)], "no weights: alternate as before");
+        let mix = Mixed { sources: vec![none(), none()], weights: vec![3, 1], epoch_len: 10 };
+        let routes: Vec<_> = (0..9).map(|i| mix.route(i)).collect();
+        assert_eq!(routes, [(0, 0), (0, 1), (0, 2), (1, 0), (0, 3), (0, 4), (0, 5), (1, 1), (0, 6)]);
     }
 }

@@ -564,6 +564,23 @@ pub fn train<D: PairSource + ?Sized>(
     train_with(mcfg, data, out, cfg, resume, init, &Replicas::threads(&Device::flex(), 1), &mut TrainHooks::default())
 }
 
+/// Rewrites a JSON-lines log without its entries past step `iter` (atomically; untouched when
+/// it has none).
+fn drop_entries_after(path: &Path, iter: usize) -> Result<(), TrainError> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let past = |l: &str| {
+        serde_json::from_str::<serde_json::Value>(l)
+            .ok()
+            .and_then(|v| v["iter"].as_u64())
+            .is_some_and(|i| i as usize > iter)
+    };
+    if !text.lines().any(past) {
+        return Ok(());
+    }
+    let kept: String = text.lines().filter(|l| !past(l)).flat_map(|l| [l, "\n"]).collect();
+    Ok(sgnet_io::write_atomic(path, kept.as_bytes())?)
+}
+
 /// The loop. Checkpoints (model, optimizer, state) are written atomically at every epoch end and
 /// at the last step; `best.bpk` keeps the weights of the best validation RR. Each optimizer step
 /// takes one pair per replica (one: GeoTransformer's batch of one); the model and optimizer live
@@ -637,6 +654,12 @@ pub fn train_with<D: PairSource + ?Sized>(
         };
         (model, adam(cfg), 0)
     };
+    if start > 0 {
+        // steps logged after the checkpoint were lost with the stop and are redone now
+        for path in [run.log(), run.0.join("val.jsonl")] {
+            drop_entries_after(&path, start)?;
+        }
+    }
     let mut log = Vec::new();
     let mut logf =
         std::fs::OpenOptions::new().create(true).append(true).open(run.log()).map_err(|e| ck(e.to_string()))?;

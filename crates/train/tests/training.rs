@@ -42,8 +42,19 @@ fn loss_falls_and_resume_is_exact() {
 
     // 6 steps, stop, resume to 12: the same losses as the uninterrupted run
     let a = train(&mcfg, &data, &root.join("split"), &cfg(6), false, None).unwrap();
+    // a stop between checkpoints leaves steps in the log that the resumed run redoes
+    let split_log = root.join("split/log.jsonl");
+    let mut text = std::fs::read_to_string(&split_log).unwrap();
+    text.push_str("{\"iter\":7,\"loss\":9.0}\n");
+    std::fs::write(&split_log, text).unwrap();
     let b = train(&mcfg, &data, &root.join("split"), &cfg(12), true, None).unwrap();
     assert_eq!(a.len() + b.len(), 12);
+    let iters: Vec<u64> = std::fs::read_to_string(&split_log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["iter"].as_u64().unwrap())
+        .collect();
+    assert_eq!(iters, (1..=12).collect::<Vec<u64>>(), "each step logged once, the stale one dropped");
     for (x, y) in a.iter().chain(&b).zip(&full) {
         assert_eq!(x.iter, y.iter);
         assert!((x.loss - y.loss).abs() <= 1e-6 * (1.0 + y.loss.abs()), "iter {}: {} vs {}", x.iter, x.loss, y.loss);
