@@ -3,6 +3,7 @@
 //! strictly within `salient_radius`, eigenvalues e₀ ≥ e₁ ≥ e₂; candidate iff e₁/e₀ < λ₁₀ and
 //! e₂/e₁ < λ₂₁; keypoint iff candidate, ≥ `min_neighbors` supports within `non_max_radius` and its
 //! e₂ is the largest there (non-candidates count as 0). Salient score γ = (1 − e₁/e₀)(1 − e₂/e₁).
+//! [`augment`] is SGNet's salient superpoint augmentation on top (SPEC §12.3, PROPOSED "snap").
 
 use crate::neighbors::CloudIndex;
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
@@ -119,6 +120,48 @@ pub fn iss_keypoints(points: &[[f32; 3]], cfg: &IssConfig) -> IssResult {
         .flatten()
         .collect();
     IssResult { per_point, keypoints }
+}
+
+/// Superpoints after augmentation: coordinates N' and salient scores γ.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Augmented {
+    pub nodes: Vec<[f32; 3]>,
+    pub gamma: Vec<f32>,
+    /// Nodes moved onto a keypoint.
+    pub snapped: usize,
+    pub keypoints: usize,
+}
+
+/// ISS on the dense cloud; every keypoint goes to its nearest node; a node owning keypoints moves
+/// to the one with the largest γ (ties: lowest index) and takes its γ; other nodes keep their
+/// coordinate and get the ISS γ at it.
+pub fn augment(dense: &[[f32; 3]], nodes: &[[f32; 3]], cfg: &IssConfig) -> Augmented {
+    let iss = iss_keypoints(dense, cfg);
+    let node_index = CloudIndex::new(nodes);
+    let mut best: Vec<Option<(f32, usize)>> = vec![None; nodes.len()];
+    for &kp in &iss.keypoints {
+        let Some((n, _)) = node_index.nearest(&dense[kp]) else { continue };
+        let g = iss.per_point[kp].gamma;
+        let slot = &mut best[n as usize];
+        if slot.is_none_or(|(bg, bi)| g > bg || (g == bg && kp < bi)) {
+            *slot = Some((g, kp));
+        }
+    }
+    let dense_index = CloudIndex::new(dense);
+    let out: Vec<([f32; 3], f32)> = nodes
+        .par_iter()
+        .zip(best.par_iter())
+        .map_init(Vec::new, |buf, (p, b)| match b {
+            Some((g, kp)) => (dense[*kp], *g),
+            None => (*p, iss_at(&dense_index, p, cfg, buf).gamma),
+        })
+        .collect();
+    Augmented {
+        snapped: best.iter().filter(|b| b.is_some()).count(),
+        keypoints: iss.keypoints.len(),
+        nodes: out.iter().map(|o| o.0).collect(),
+        gamma: out.iter().map(|o| o.1).collect(),
+    }
 }
 
 #[cfg(test)]

@@ -69,6 +69,9 @@ pub struct Pyramid {
     /// Per-point inputs of level 0 computed ahead, e.g. by a training data thread while the model
     /// runs: (channels, row-major values). None: the model computes its inputs itself.
     pub inputs: Option<(usize, Vec<f32>)>,
+    /// SGNet's salient superpoints of the top level (ref, src), computed ahead like `inputs`,
+    /// with the ISS settings they were computed under. None: the model computes them itself.
+    pub salient: Option<(crate::iss::IssConfig, [crate::iss::Augmented; 2])>,
 }
 
 /// Wall times of the pyramid's steps (seconds).
@@ -151,7 +154,7 @@ pub fn build_pyramid(
             times.upsampling_s += t.elapsed().as_secs_f64();
         }
     }
-    Ok((Pyramid { points, lengths, neighbors, subsampling, upsampling, inputs: None }, times))
+    Ok((Pyramid { points, lengths, neighbors, subsampling, upsampling, inputs: None, salient: None }, times))
 }
 
 /// hist_n of the calibration: ceil(4/3·π·(r₀/v₀ + 1)³) (180 for 3DMatch, 607 for KITTI).

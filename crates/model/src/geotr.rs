@@ -6,7 +6,7 @@ use crate::backbone::{BackboneOutput, BatchTensors, KpConvFpn};
 use crate::config::ModelConfig;
 use crate::matching::{point_to_node_partition, NodeCorrespondences, Partition};
 use crate::nn::{float_tensor, gather_padded, int_tensor, to_vec};
-use crate::sgn::{augment, nearest_nodes, Fusion, HighOrderTransformer, SemanticEncoder};
+use crate::sgn::{nearest_nodes, salient_nodes, Fusion, HighOrderTransformer, SemanticEncoder};
 use crate::sinkhorn::LearnableLogOptimalTransport;
 use crate::transformer::{GeometricTransformer, TransformerOutput};
 use crate::weights::{self, WeightsError, ALPHA_KEY};
@@ -246,20 +246,15 @@ impl GeoTransformer {
 
         let [nr_c, ns_c] = pyramid.lengths[s - 1];
         let [nr_f, ns_f] = pyramid.lengths[1];
-        let [nr_0, _] = pyramid.lengths[0];
         let pc = &pyramid.points[s - 1];
         let pf = &pyramid.points[1];
-        let p0 = &pyramid.points[0];
         let (ref_f, src_f) = (&pf[..nr_f], &pf[nr_f..nr_f + ns_f]);
 
         // AUG (SPEC §12.3): snap superpoints onto ISS keypoints of the dense clouds
         let t = Instant::now();
-        let (ref_nodes, src_nodes, ref_gamma, src_gamma) = if cfg.sgn.use_aug {
-            let a = augment(&p0[..nr_0], &pc[..nr_c], &cfg.sgn.iss);
-            let b = augment(&p0[nr_0..], &pc[nr_c..nr_c + ns_c], &cfg.sgn.iss);
-            (a.nodes, b.nodes, Some(a.gamma), Some(b.gamma))
-        } else {
-            (pc[..nr_c].to_vec(), pc[nr_c..nr_c + ns_c].to_vec(), None, None)
+        let (ref_nodes, src_nodes, ref_gamma, src_gamma) = match salient_nodes(cfg, pyramid) {
+            Some([a, b]) => (a.nodes, b.nodes, Some(a.gamma), Some(b.gamma)),
+            None => (pc[..nr_c].to_vec(), pc[nr_c..nr_c + ns_c].to_vec(), None, None),
         };
         times.aug = t.elapsed().as_secs_f64();
         let k = cfg.matching.num_points_in_patch;

@@ -3,6 +3,7 @@
 //! feature fusion. Each is a switch; with all three off the model is GeoTransformer exactly. HOTR
 //! itself lives in [`crate::hotr`] (re-exported here).
 
+use crate::config::ModelConfig;
 use crate::nn::{float_tensor, int_tensor};
 use crate::transformer::TransformerLayer;
 use burn::module::Param;
@@ -11,8 +12,8 @@ use burn::prelude::*;
 use burn::tensor::activation::relu;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use sgnet_geom::iss::{iss_at, iss_keypoints, IssConfig};
-use sgnet_geom::{grid_subsample, radius_search, CloudIndex, VoxelOrder};
+pub use sgnet_geom::iss::{augment, Augmented, IssConfig};
+use sgnet_geom::{grid_subsample, radius_search, CloudIndex, Pyramid, VoxelOrder};
 
 pub use crate::hotr::*;
 
@@ -84,46 +85,26 @@ impl Default for SgnConfig {
 // ---------------------------------------------------------------------------------------------
 // AUG (SPEC §12.3, PROPOSED "snap")
 
-/// Superpoints after augmentation: coordinates N' and salient scores γ.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Augmented {
-    pub nodes: Vec<[f32; 3]>,
-    pub gamma: Vec<f32>,
-    /// Nodes moved onto a keypoint.
-    pub snapped: usize,
-    pub keypoints: usize,
-}
-
-/// ISS on the dense cloud; every keypoint goes to its nearest node; a node owning keypoints moves
-/// to the one with the largest γ (ties: lowest index) and takes its γ; other nodes keep their
-/// coordinate and get the ISS γ at it.
-pub fn augment(dense: &[[f32; 3]], nodes: &[[f32; 3]], cfg: &IssConfig) -> Augmented {
-    let iss = iss_keypoints(dense, cfg);
-    let node_index = CloudIndex::new(nodes);
-    let mut best: Vec<Option<(f32, usize)>> = vec![None; nodes.len()];
-    for &kp in &iss.keypoints {
-        let Some((n, _)) = node_index.nearest(&dense[kp]) else { continue };
-        let g = iss.per_point[kp].gamma;
-        let slot = &mut best[n as usize];
-        if slot.is_none_or(|(bg, bi)| g > bg || (g == bg && kp < bi)) {
-            *slot = Some((g, kp));
+/// AUG's salient superpoints (ref, src) of a collated pair (SPEC §12.3): those computed ahead in
+/// `pyramid.salient` when their ISS settings are the config's, else computed here. None when the
+/// config has AUG off.
+pub fn salient_nodes(cfg: &ModelConfig, pyramid: &Pyramid) -> Option<[Augmented; 2]> {
+    if !cfg.sgn.use_aug {
+        return None;
+    }
+    if let Some((iss, pair)) = &pyramid.salient {
+        if *iss == cfg.sgn.iss {
+            return Some(pair.clone());
         }
     }
-    let dense_index = CloudIndex::new(dense);
-    let out: Vec<([f32; 3], f32)> = nodes
-        .par_iter()
-        .zip(best.par_iter())
-        .map_init(Vec::new, |buf, (p, b)| match b {
-            Some((g, kp)) => (dense[*kp], *g),
-            None => (*p, iss_at(&dense_index, p, cfg, buf).gamma),
-        })
-        .collect();
-    Augmented {
-        snapped: best.iter().filter(|b| b.is_some()).count(),
-        keypoints: iss.keypoints.len(),
-        nodes: out.iter().map(|o| o.0).collect(),
-        gamma: out.iter().map(|o| o.1).collect(),
-    }
+    let s = cfg.backbone.num_stages;
+    let ([nr_0, _], [nr_c, ns_c]) = (pyramid.lengths[0], pyramid.lengths[s - 1]);
+    let (p0, pc) = (&pyramid.points[0], &pyramid.points[s - 1]);
+    let (a, b) = rayon::join(
+        || augment(&p0[..nr_0], &pc[..nr_c], &cfg.sgn.iss),
+        || augment(&p0[nr_0..], &pc[nr_c..nr_c + ns_c], &cfg.sgn.iss),
+    );
+    Some([a, b])
 }
 
 /// For every point, the index of its nearest node (SPEC §12.3: the decoder's first upsampling

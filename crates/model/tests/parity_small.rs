@@ -44,6 +44,7 @@ fn ref_pyramid(d: &Path) -> Pyramid {
         points,
         lengths,
         inputs: None,
+        salient: None,
     }
 }
 

@@ -160,8 +160,25 @@ fn sgn_mode_runs_end_to_end() {
     let moved = out.ref_nodes.iter().zip(&pyr.points[3][..pyr.lengths[3][0]]).filter(|(a, b)| a != b).count();
     assert!(moved > 0);
     assert_eq!(out.node_corr.ref_indices.len(), 256);
-    assert!(to_vec(out.matching_scores).iter().all(|x| x.is_finite()));
+    let scores = to_vec(out.matching_scores);
+    assert!(scores.iter().all(|x| x.is_finite()));
     eprintln!("{:?}", out.times);
+
+    // salient superpoints computed ahead (a training data thread): the same outputs; ahead under
+    // other ISS settings: ignored
+    let mut ahead = pyr.clone();
+    let pair = sgnet_model::sgn::salient_nodes(&cfg, &pyr).unwrap();
+    assert_eq!(pair[0].nodes, out.ref_nodes);
+    ahead.salient = Some((cfg.sgn.iss.clone(), pair.clone()));
+    let again = model.forward(&cfg, &ahead, &device);
+    assert_eq!((&again.ref_nodes, &again.ref_gamma), (&out.ref_nodes, &out.ref_gamma));
+    assert_eq!(to_vec(again.matching_scores), scores);
+    let mut other = cfg.sgn.iss.clone();
+    other.salient_radius *= 2.0;
+    let mut wrong = pair;
+    wrong[0].gamma.iter_mut().for_each(|g| *g = 0.0);
+    ahead.salient = Some((other, wrong));
+    assert_eq!(model.forward(&cfg, &ahead, &device).ref_gamma, out.ref_gamma, "a cache of other settings is ignored");
 }
 
 /// The fused host form of HOTR's positional inputs (inference) equals the graph form (training).

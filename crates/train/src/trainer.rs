@@ -304,6 +304,8 @@ pub fn collate(mcfg: &ModelConfig, sample: &Sample) -> Result<sgnet_geom::Pyrami
     }
     // inputs other than ones (FPFH, shape) here in the data thread, not in the model's step
     pyr.inputs = sgnet_model::inputs::host_inputs(mcfg, &pyr).map(|v| (mcfg.backbone.input_dim, v));
+    // and SGNet's salient superpoints (ISS), pure geometry as well
+    pyr.salient = sgnet_model::sgn::salient_nodes(mcfg, &pyr).map(|pair| (mcfg.sgn.iss.clone(), pair));
     Ok(pyr)
 }
 
