@@ -219,11 +219,44 @@ fn hotr_host_and_graph_positional_inputs_agree() {
     }
     // the training form (arg-max on the host, rows gathered in the graph) gives the same values
     let ad = Device::flex().autodiff();
-    let ho_ad = ho.clone().fork(&ad);
-    let ea = ho_ad.triangle_embeddings(&p, &anchors, kk, &ad);
-    for k in 0..3 {
-        let (a, b) = (to_vec(ea.g[k].clone()), to_vec(es.g[k].clone()));
+    ad.seed(9);
+    let ho_ad = HighOrderTransformer::new(&cfg, 16, &ad);
+    let host = ho_ad.positional_inputs_host(&p, &q, &anchors, kk, &ad);
+    let graph = ho_ad.positional_inputs_graph(&p, &q, &anchors, kk, &ad);
+    for (name, a, b) in [("g_src", 0, 0), ("g_ref", 1, 1), ("delta", 2, 2)] {
+        let (a, b) = (to_vec(graph[a].clone()), to_vec(host[b].clone()));
+        assert_eq!(a.len(), b.len(), "{name}");
         let e = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
-        assert!(e <= 1e-6, "autodiff g[{k}]: {e}");
+        assert!(e <= 1e-6, "autodiff {name}: {e}");
+    }
+    // and its gradient reaches every angle projection: ∂/∂W_k of Σ (g_src + g_ref + Δ)·r for a
+    // fixed r equals the finite difference of the host form
+    let r: Vec<f32> = (0..n * 5 * 16 * n).map(|i| ((i * 7919) % 13) as f32 / 13.0 - 0.5).collect();
+    let weigh = |t: [Tensor<3>; 3], dev: &Device| {
+        let [a, b, c] = t;
+        let flat = Tensor::cat(vec![a.reshape([n * 16 * n]), b.reshape([n * 16 * n]), c.reshape([n * 48 * n])], 0);
+        (flat * sgnet_model::nn::float_tensor(r.clone(), [n * 5 * 16 * n], dev)).sum()
+    };
+    let grads = weigh(graph, &ad).backward();
+    for k in 0..3 {
+        let g = to_vec(ho_ad.angle_proj[k].weight.grad(&grads).expect("gradient of W_k"));
+        for (row, col) in [(3, 5), (11, 2)] {
+            // a max of linear maps is piecewise linear: a small step switches few winners
+            let eps = 1e-3;
+            let bump = |delta: f32| {
+                let mut h = ho_ad.clone();
+                let mut v = to_vec(h.angle_proj[k].weight.val());
+                v[row * 16 + col] += delta;
+                h.angle_proj[k].weight =
+                    burn::module::Param::from_tensor(sgnet_model::nn::float_tensor(v, [16, 16], &ad));
+                to_vec(weigh(h.positional_inputs_host(&p, &q, &anchors, kk, &ad), &ad))[0]
+            };
+            let fd = (bump(eps) - bump(-eps)) / (2.0 * eps);
+            let an = g[row * 16 + col];
+            assert!(
+                (fd - an).abs() <= 0.05 * (1.0 + an.abs()),
+                "W_{k}[{row},{col}]: autodiff {an}, finite difference {fd}"
+            );
+        }
     }
 }

@@ -1,0 +1,340 @@
+//! Host kernels of HOTR's triangle embedding (SPEC §12.6): vertex angles of the triangles
+//! (i, j, a ∈ A(i)), a polynomial atan2, and the channel-wise max over anchors of the interpolated
+//! angle table — fused per query row for inference, as winning (row, weight) per channel for the
+//! training form whose rows are gathered in the graph.
+
+use super::ANGLE_STEP_DEG;
+use rayon::prelude::*;
+/// ∠(u, v) = atan2(‖u × v‖, u·v) ∈ [0, π], 0 for zero-length vectors.
+pub fn vector_angle(u: [f32; 3], v: [f32; 3]) -> f32 {
+    let c = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+    let s = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+    let d = 0.0 + u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+    atan2_upper(s, d)
+}
+
+/// atan(t) ≈ t·P(t²) on [0, 1]: least-squares minimax fit of degree 15, within 1.1e-7 rad in f32.
+const ATAN_POLY: [f32; 8] = [
+    0.999_999_34,
+    -0.333_298_56,
+    0.199_464_92,
+    -0.139_082_25,
+    0.096_410_915,
+    -0.055_896_37,
+    0.021_851_39,
+    -0.004_051_247_6,
+];
+
+/// atan2(y, x) for y ≥ 0 (the upper half plane, where every vector angle lies): octant reduction
+/// and [`ATAN_POLY`], without libm's call (the triangle angles of HOTR are millions per pass).
+/// Within 5e-7 rad (two f32 steps at π) of `f32::atan2`; 0 at the origin.
+#[inline(always)]
+pub fn atan2_upper(y: f32, x: f32) -> f32 {
+    let ax = x.abs();
+    let swap = y > ax;
+    let (num, den) = if swap { (ax, y) } else { (y, ax) };
+    let t = if den > 0.0 { num / den } else { 0.0 };
+    let t2 = t * t;
+    let mut p = ATAN_POLY[7];
+    for &c in ATAN_POLY[..7].iter().rev() {
+        p = p * t2 + c;
+    }
+    let a = t * p;
+    let a = if swap { std::f32::consts::FRAC_PI_2 - a } else { a };
+    if x < 0.0 {
+        std::f32::consts::PI - a
+    } else {
+        a
+    }
+}
+
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// Vertex angles (θ₁ at i, θ₂ at j, θ₃ at a) of the triangles (i, j, a ∈ A(i)) of one cloud, in
+/// degrees: (N_c, N_c, K', 3) row-major.
+pub fn triangle_angles(x: &[[f32; 3]], anchors: &[u32], kk: usize) -> Vec<f32> {
+    let n = x.len();
+    // filled in place, a row i per task: a flat_map collect concatenated per-thread pieces
+    let mut out = vec![0f32; n * n * kk * 3];
+    if kk > 0 {
+        out.par_chunks_mut(n * kk * 3).enumerate().for_each(|(i, row)| {
+            let anchors = &anchors[i * kk..(i + 1) * kk];
+            for (j, o) in row.chunks_exact_mut(kk * 3).enumerate() {
+                for (s, &a) in anchors.iter().enumerate() {
+                    o[3 * s..3 * s + 3].copy_from_slice(&vertex_angles(x[i], x[j], x[a as usize]));
+                }
+            }
+        });
+    }
+    out
+}
+
+/// (θ₁, θ₂, θ₃) in degrees of the triangle (x_i, x_j, x_a).
+#[inline]
+fn vertex_angles(xi: [f32; 3], xj: [f32; 3], xa: [f32; 3]) -> [f32; 3] {
+    [
+        vector_angle(sub(xa, xi), sub(xj, xi)).to_degrees(),
+        vector_angle(sub(xa, xj), sub(xi, xj)).to_degrees(),
+        vector_angle(sub(xi, xa), sub(xj, xa)).to_degrees(),
+    ]
+}
+
+/// Channels per block of the host triangle-embedding kernel (one AVX-512 register).
+pub(crate) const CB: usize = 16;
+
+/// Table (rows, d) → blocks [d/CB][rows][value CB | slope CB], channels padded with zeros.
+pub(crate) fn block_table(t: &[f32], rows: usize, d: usize) -> Vec<f32> {
+    let nb = d.div_ceil(CB);
+    let mut out = vec![0f32; nb * rows * 2 * CB];
+    for b in 0..nb {
+        for r in 0..rows {
+            let o = &mut out[(b * rows + r) * 2 * CB..][..2 * CB];
+            for c in 0..CB.min(d - b * CB) {
+                let ch = b * CB + c;
+                let x0 = t[r * d + ch];
+                // the last row has no successor; it is never the lower row of an interpolation
+                let x1 = if r + 1 < rows { t[(r + 1) * d + ch] } else { x0 };
+                o[c] = x0;
+                o[CB + c] = x1 - x0;
+            }
+        }
+    }
+    out
+}
+
+/// Table row and weight of an angle (degrees).
+#[inline]
+pub(crate) fn angle_lookup(theta: f32, rows: usize) -> (u32, f32) {
+    let u = theta / ANGLE_STEP_DEG;
+    let lo = (u.floor() as usize).min(rows - 2);
+    (lo as u32, u - lo as f32)
+}
+
+/// Channel-wise max over the anchors of the interpolated table rows of one channel block.
+#[inline(always)]
+fn max_over(tab: &[f32], lk: &[(u32, f32)]) -> [f32; CB] {
+    // four independent accumulators hide the latency of the max chain; max is exact, so the
+    // grouping does not change the result
+    let mut v = [[f32::NEG_INFINITY; CB]; 4];
+    let mut chunks = lk.chunks_exact(4);
+    for ch in &mut chunks {
+        for a in 0..4 {
+            max_step(&mut v[a], tab, ch[a]);
+        }
+    }
+    for &x in chunks.remainder() {
+        max_step(&mut v[0], tab, x);
+    }
+    let mut out = v[0];
+    for a in 1..4 {
+        for c in 0..CB {
+            out[c] = if v[a][c] > out[c] { v[a][c] } else { out[c] };
+        }
+    }
+    out
+}
+
+#[inline(always)]
+fn max_step(v: &mut [f32; CB], tab: &[f32], (lo, w): (u32, f32)) {
+    let r: &[f32; 2 * CB] = tab[lo as usize * 2 * CB..][..2 * CB].try_into().expect("block row");
+    for c in 0..CB {
+        let e = r[c] + r[CB + c] * w;
+        // not f32::max: its NaN rule costs a compare and blend per step (no NaN reaches here)
+        v[c] = if e > v[c] { e } else { v[c] };
+    }
+}
+
+/// The per-query-row work of `positional_inputs_host`.
+pub(crate) struct PosKernel<'a> {
+    pub p: &'a [[f32; 3]],
+    pub q: &'a [[f32; 3]],
+    pub anchors: &'a [u32],
+    pub kk: usize,
+    pub rows: usize,
+    pub d: usize,
+    pub inv_h: f32,
+    pub tables: &'a [Vec<f32>],
+}
+
+impl PosKernel<'_> {
+    pub fn row(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { self.row_avx512(i, look, gs, gr, dl) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { self.row_avx2(i, look, gs, gr, dl) };
+            }
+        }
+        self.row_generic(i, look, gs, gr, dl)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn row_avx512(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
+        self.row_generic(i, look, gs, gr, dl)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn row_avx2(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
+        self.row_generic(i, look, gs, gr, dl)
+    }
+
+    /// Lookups of row i: look[((cloud·3 + t)·N + j)·K + s]; then per channel block and key j the
+    /// max over the anchors, written transposed (channel-major, key-minor).
+    #[inline(always)]
+    fn row_generic(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
+        let (n, kk, d, rows) = (self.p.len(), self.kk, self.d, self.rows);
+        let anchors = &self.anchors[i * kk..(i + 1) * kk];
+        look.resize(6 * n * kk, (0, 0.0));
+        for (cloud, x) in [self.p, self.q].into_iter().enumerate() {
+            for j in 0..n {
+                for (s, &a) in anchors.iter().enumerate() {
+                    let th = vertex_angles(x[i], x[j], x[a as usize]);
+                    for t in 0..3 {
+                        look[((cloud * 3 + t) * n + j) * kk + s] = angle_lookup(th[t], rows);
+                    }
+                }
+            }
+        }
+        for b in 0..d.div_ceil(CB) {
+            let (c0, width) = (b * CB, CB.min(d - b * CB));
+            let tabs: [&[f32]; 3] = std::array::from_fn(|t| &self.tables[t][b * rows * 2 * CB..][..rows * 2 * CB]);
+            for j in 0..n {
+                let (mut ss, mut sr) = ([0f32; CB], [0f32; CB]);
+                for t in 0..3 {
+                    let vs = max_over(tabs[t], &look[(t * n + j) * kk..][..kk]);
+                    let vr = max_over(tabs[t], &look[((3 + t) * n + j) * kk..][..kk]);
+                    for c in 0..width {
+                        // Σ_t in the order ((0 + g₁) + g₂) + g₃, as the graph path
+                        ss[c] += vs[c];
+                        sr[c] += vr[c];
+                        dl[(t * d + c0 + c) * n + j] = (vs[c] - vr[c]) * self.inv_h;
+                    }
+                }
+                for c in 0..width {
+                    gs[(c0 + c) * n + j] = ss[c];
+                    gr[(c0 + c) * n + j] = sr[c];
+                }
+            }
+        }
+    }
+}
+
+/// Training form of the positional inputs of one cloud: per query row i, key j, angle kind t and
+/// channel c, the flat index ((t·rows + lo)·d + c) into the three stacked tables of the winning
+/// anchor's lower row and its interpolation weight (first maximum on ties, as the strict `>` of
+/// the inference kernel). Written in the (i, t, c, j) order of the transposed (N, 3d, N) layout, so
+/// the rows gathered in the graph are the layer's positional input without a transpose. The
+/// angles are computed per (i, j) as they are needed, never stored.
+pub(crate) struct TrainKernel<'a> {
+    pub x: &'a [[f32; 3]],
+    pub anchors: &'a [u32],
+    pub kk: usize,
+    pub rows: usize,
+    pub d: usize,
+    /// `block_table` layout per angle kind.
+    pub blocked: &'a [Vec<f32>],
+}
+
+impl TrainKernel<'_> {
+    /// Row i: `ix` and `w` are its (3, d, N) slices.
+    pub fn row(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [i64], w: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { self.row_avx512(i, look, ix, w) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the feature was detected at run time.
+                return unsafe { self.row_avx2(i, look, ix, w) };
+            }
+        }
+        self.row_generic(i, look, ix, w)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn row_avx512(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [i64], w: &mut [f32]) {
+        self.row_generic(i, look, ix, w)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn row_avx2(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [i64], w: &mut [f32]) {
+        self.row_generic(i, look, ix, w)
+    }
+
+    #[inline(always)]
+    fn row_generic(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [i64], w: &mut [f32]) {
+        let (x, kk, d, rows) = (self.x, self.kk, self.d, self.rows);
+        let n = x.len();
+        let anchors = &self.anchors[i * kk..(i + 1) * kk];
+        look.resize(3 * kk, (0, 0.0));
+        for j in 0..n {
+            for (s, &a) in anchors.iter().enumerate() {
+                let th = vertex_angles(x[i], x[j], x[a as usize]);
+                for t in 0..3 {
+                    look[t * kk + s] = angle_lookup(th[t], rows);
+                }
+            }
+            for t in 0..3 {
+                let lk = &look[t * kk..(t + 1) * kk];
+                // channel blocks of the (value, slope) table: fixed-width loops that vectorise
+                for b in 0..d.div_ceil(CB) {
+                    let tab = &self.blocked[t][b * rows * 2 * CB..(b + 1) * rows * 2 * CB];
+                    let mut v = [f32::NEG_INFINITY; CB];
+                    let mut best = [0u32; CB];
+                    for (s, &(lo, wt)) in lk.iter().enumerate() {
+                        let r: &[f32; 2 * CB] = tab[lo as usize * 2 * CB..][..2 * CB].try_into().expect("block row");
+                        let code = s as u32;
+                        for c in 0..CB {
+                            let e = r[c] + r[CB + c] * wt;
+                            let m = e > v[c];
+                            v[c] = if m { e } else { v[c] };
+                            best[c] = if m { code } else { best[c] };
+                        }
+                    }
+                    for c in 0..CB.min(d - b * CB) {
+                        let ch = b * CB + c;
+                        let (lo, wt) = lk[best[c] as usize];
+                        let o = (t * d + ch) * n + j;
+                        ix[o] = ((t * rows + lo as usize) * d + ch) as i64;
+                        w[o] = wt;
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_polynomial_atan2_follows_libm() {
+        // a deterministic sweep of the upper half plane, every magnitude from 1e-6 to 1e3
+        let mut worst = 0f32;
+        let mut st = 17u64;
+        for _ in 0..200_000 {
+            st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let a = (st >> 40) as f32 / (1u64 << 24) as f32 * std::f32::consts::PI;
+            let r = 10f32.powf(((st >> 8) & 0xffff) as f32 / 65535.0 * 9.0 - 6.0);
+            let (y, x) = (r * a.sin(), r * a.cos());
+            worst = worst.max((atan2_upper(y, x) - y.atan2(x)).abs());
+        }
+        assert!(worst < 5e-7, "{worst}");
+        for (y, x) in [(0.0, 0.0), (0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (1.0, 1.0), (1.0, -1.0), (3.0, -1e-9)] {
+            assert!((atan2_upper(y, x) - f32::atan2(y, x)).abs() < 5e-7, "({y}, {x})");
+        }
+        assert_eq!(vector_angle([0.0; 3], [1.0, 0.0, 0.0]), 0.0);
+    }
+}
