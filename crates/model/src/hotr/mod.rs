@@ -149,7 +149,18 @@ impl HighOrderTransformer {
             return [z(d), z(d), z(3 * d)];
         }
         let blocked: Vec<Vec<f32>> = tables.iter().map(|t| block_table(&to_vec(t.clone().detach()), rows, d)).collect();
-        let stacked = Tensor::cat(tables, 0).reshape([3 * rows * d]);
+        // values and slopes (T[r + 1] − T[r]) of the stacked tables, flat: a row r ≤ rows − 2 never
+        // reaches across into the next table, so the slope rows at the seams are never read
+        let stacked = Tensor::cat(tables, 0);
+        let slopes = Tensor::cat(
+            vec![
+                stacked.clone().slice([1..3 * rows, 0..d]) - stacked.clone().slice([0..3 * rows - 1, 0..d]),
+                Tensor::zeros([1, d], device),
+            ],
+            0,
+        )
+        .reshape([3 * rows * d]);
+        let values = stacked.reshape([3 * rows * d]);
         let per_cloud = |x: &[[f32; 3]]| -> Tensor<4> {
             let mut ix = vec![0i64; n * 3 * d * n];
             let mut w = vec![0f32; n * 3 * d * n];
@@ -158,13 +169,11 @@ impl HighOrderTransformer {
                 .zip(w.par_chunks_mut(3 * d * n))
                 .enumerate()
                 .for_each_init(Vec::new, |look, (i, (ix_i, w_i))| k.row(i, look, ix_i, w_i));
-            // the upper row of an interpolation is d entries on (lo ≤ rows − 2 within its table)
-            let upper: Vec<i64> = ix.iter().map(|&v| v + d as i64).collect();
             let shape = [n * 3 * d * n];
-            let a = stacked.clone().select(0, int_tensor(ix, shape, device));
-            let b = stacked.clone().select(0, int_tensor(upper, shape, device));
+            let ix = int_tensor(ix, shape, device);
             let w = float_tensor(w, shape, device);
-            (a.clone() + (b - a) * w).reshape([n, 3, d, n])
+            // value + slope·w, the host kernels' arithmetic
+            (values.clone().select(0, ix.clone()) + slopes.clone().select(0, ix) * w).reshape([n, 3, d, n])
         };
         let (es, er) = (per_cloud(p), per_cloud(q));
         let sum = |e: Tensor<4>| e.sum_dim(1).reshape([n, d, n]);
