@@ -78,6 +78,10 @@ pub struct TrainArgs {
     /// all-reduce). The pairs per step grow with it.
     #[arg(long, default_value_t = 1)]
     pub replicas: usize,
+    /// Pairs per optimizer step (default: one per replica). More than --replicas gives each
+    /// replica several, longest first, so a step waits less for its largest pair.
+    #[arg(long)]
+    pub pairs_per_step: Option<usize>,
     #[arg(long, default_value = "flex")]
     pub backend: String,
     #[arg(long, default_value_t = 7351)]
@@ -165,6 +169,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         max_iters: a.max_iters.unwrap_or(source.len()),
         grad_clip: a.grad_clip,
         workers: a.workers,
+        pairs_per_step: a.pairs_per_step.unwrap_or(0),
         ..Default::default()
     };
     eprintln!(

@@ -11,6 +11,9 @@
 //!   their own rayon pool as wide as the machine: on the shared pool their parallel kernels
 //!   queue behind each other's.
 //!
+//! A step of more pairs than replicas gives each replica several, longest first
+//! ([`assign_longest_first`]).
+//!
 //! Either way every replica is forked from the one model at the start of a step, so all of them
 //! hold the same parameters, and the step equals one device accumulating the same N pairs.
 
@@ -117,9 +120,11 @@ impl Replicas {
         &self.devices
     }
 
-    /// Forward, losses and backward of `pairs[i]` on replica i, all at once (at most
-    /// [`Replicas::len`] pairs): the averaged gradients on the main device and each pair's
-    /// losses, in order.
+    /// Forward, losses and backward of every pair of one optimizer step: the averaged gradients
+    /// (each pair weighs the same) on the main device and each pair's losses, in order. Up to
+    /// [`Replicas::len`] pairs run one per replica; with more, the pairs go to the replicas longest
+    /// first, each to the least loaded ([`assign_longest_first`]), and each replica runs its own in
+    /// turn, so that a step does not wait for one replica's two large pairs.
     pub fn gradients(
         &self,
         model: &GeoTransformer,
@@ -127,35 +132,51 @@ impl Replicas {
         pairs: &[(&Sample, &Pyramid, u64)],
         circle: &CircleLossConfig,
     ) -> (GradientsParams, Vec<PairLosses>) {
-        assert!(!pairs.is_empty() && pairs.len() <= self.len(), "1..={} pairs per step", self.len());
-        // a collective waits for every device: a short last step runs on the main device alone
+        assert!(!pairs.is_empty(), "a step needs a pair");
+        // a collective waits for every device once per backward: one pair per replica only
         let collective = self.reduction == Reduction::Collective && pairs.len() == self.len();
+        let work: Vec<Vec<usize>> = if pairs.len() <= self.len() {
+            (0..pairs.len()).map(|i| vec![i]).collect()
+        } else {
+            let sizes: Vec<usize> = pairs.iter().map(|(_, pyr, _)| pyr.points[0].len()).collect();
+            assign_longest_first(&sizes, self.len())
+        };
         let replica = |i: usize| {
             let m = if i == 0 { model.clone() } else { model.clone().fork(&self.devices[i]) };
             (if collective { m.map(&mut Distribute) } else { m }, self.devices[i].clone())
         };
-        let run = |i: usize, m: GeoTransformer, dev: Device| {
-            let (sample, pyr, seed) = pairs[i];
-            let work = || pair_gradients(&m, mcfg, sample, pyr, seed, circle, &dev);
-            match self.pools.as_ref().filter(|_| pairs.len() > 1) {
-                Some(pools) => pools[i].install(work),
-                None => work(),
+        let run = |r: usize, m: GeoTransformer, dev: Device| -> Vec<(usize, (GradientsParams, f64, f64, f64))> {
+            let job = || {
+                work[r]
+                    .iter()
+                    .map(|&i| {
+                        let (sample, pyr, seed) = pairs[i];
+                        (i, pair_gradients(&m, mcfg, sample, pyr, seed, circle, &dev))
+                    })
+                    .collect()
+            };
+            match self.pools.as_ref().filter(|_| work.len() > 1) {
+                Some(pools) => pools[r].install(job),
+                None => job(),
             }
         };
-        let results: Vec<(GradientsParams, f64, f64, f64)> = std::thread::scope(|s| {
-            let handles: Vec<_> = (1..pairs.len())
-                .map(|i| {
-                    let (m, dev) = replica(i);
-                    s.spawn(move || run(i, m, dev))
+        let mut results: Vec<(usize, (GradientsParams, f64, f64, f64))> = std::thread::scope(|s| {
+            let handles: Vec<_> = (1..work.len())
+                .map(|r| {
+                    let (m, dev) = replica(r);
+                    s.spawn(move || run(r, m, dev))
                 })
                 .collect();
             let (m, dev) = replica(0);
-            let mut out = vec![run(0, m, dev)];
-            out.extend(handles.into_iter().map(|h| h.join().expect("a replica thread panicked")));
+            let mut out = run(0, m, dev);
+            for h in handles {
+                out.extend(h.join().expect("a replica thread panicked"));
+            }
             out
         });
-        let losses = results.iter().map(|r| (r.1, r.2, r.3)).collect();
-        let mut grads: Vec<GradientsParams> = results.into_iter().map(|r| r.0).collect();
+        results.sort_by_key(|r| r.0);
+        let losses = results.iter().map(|(_, r)| (r.1, r.2, r.3)).collect();
+        let mut grads: Vec<GradientsParams> = results.into_iter().map(|(_, r)| r.0).collect();
         let grads = if collective {
             // every replica holds the same mean after the all-reduce: keep the main device's
             grads.swap_remove(0)
@@ -165,5 +186,37 @@ impl Replicas {
             average_gradients(model, grads)
         };
         (grads, losses)
+    }
+}
+
+/// Longest processing time first (Graham's LPT rule): items by decreasing size, each to the bin
+/// with the least total so far (ties: the lower bin, and equal sizes keep their order). Returns
+/// each bin's items in the order they were given to it; bins may be empty.
+pub fn assign_longest_first(sizes: &[usize], bins: usize) -> Vec<Vec<usize>> {
+    let mut order: Vec<usize> = (0..sizes.len()).collect();
+    order.sort_by(|&a, &b| sizes[b].cmp(&sizes[a]).then(a.cmp(&b)));
+    let mut out = vec![Vec::new(); bins.max(1)];
+    let mut load = vec![0usize; bins.max(1)];
+    for i in order {
+        let b = (0..load.len()).min_by_key(|&b| (load[b], b)).expect("a bin");
+        load[b] += sizes[i];
+        out[b].push(i);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::assign_longest_first;
+
+    #[test]
+    fn longest_first_balances_the_bins() {
+        // in their order, pairs of replicas would wait for 9, then 8, then 2: 19; longest first
+        // gives 9 + 2 + 2 against 8 + 3 + 1
+        let bins = assign_longest_first(&[2, 9, 3, 8, 1, 2], 2);
+        assert_eq!(bins, vec![vec![1, 0, 5], vec![3, 2, 4]]);
+        let load = |b: &[usize]| b.iter().map(|&i| [2, 9, 3, 8, 1, 2][i]).sum::<usize>();
+        assert_eq!((load(&bins[0]), load(&bins[1])), (13, 12));
+        assert_eq!(assign_longest_first(&[5], 3), vec![vec![0], vec![], vec![]]);
     }
 }

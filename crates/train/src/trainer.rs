@@ -240,6 +240,8 @@ pub struct TrainConfig {
     pub grad_clip: Option<f32>,
     /// Threads that load, augment and collate pairs ahead of the model.
     pub workers: usize,
+    /// Pairs per optimizer step; fewer than the replicas (0) means one per replica.
+    pub pairs_per_step: usize,
 }
 
 impl Default for TrainConfig {
@@ -255,6 +257,7 @@ impl Default for TrainConfig {
             circle: CircleLossConfig::default(),
             grad_clip: None,
             workers: 2,
+            pairs_per_step: 0,
         }
     }
 }
@@ -585,7 +588,7 @@ fn drop_entries_after(path: &Path, iter: usize) -> Result<(), TrainError> {
 
 /// The loop. Checkpoints (model, optimizer, state) are written atomically at every epoch end and
 /// at the last step; `best.bpk` keeps the weights of the best validation RR. Each optimizer step
-/// takes one pair per replica (one: GeoTransformer's batch of one); the model and optimizer live
+/// takes `pairs_per_step` pairs, at least one per replica (one: GeoTransformer's batch of one); the model and optimizer live
 /// on the replicas' main device.
 #[allow(clippy::too_many_arguments)]
 pub fn train_with<D: PairSource + ?Sized>(
@@ -688,7 +691,7 @@ pub fn train_with<D: PairSource + ?Sized>(
         let mut iter0 = start;
         while iter0 < target {
             // the pairs of this optimizer step: one per replica, in step order
-            let batch = replicas.len().min(target - iter0);
+            let batch = cfg.pairs_per_step.max(replicas.len()).min(target - iter0);
             let mut prepared = Vec::with_capacity(batch);
             for it in iter0..iter0 + batch {
                 let p = queues[(it - start) % workers].recv().map_err(|_| ck("a data worker stopped".into()))??;

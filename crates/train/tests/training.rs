@@ -93,6 +93,17 @@ fn loss_falls_on_a_synthetic_pair() {
 /// threads; the run equals one device accumulating the same pairs (losses and weights ≤ 1e-5).
 #[test]
 fn two_replicas_equal_one_device_accumulating_the_same_pairs() {
+    replicas_equal_one_device(2);
+}
+
+/// Three pairs per step on two replicas: one replica takes two of them (longest first); the run
+/// still equals one device accumulating the same three pairs.
+#[test]
+fn more_pairs_than_replicas_equal_one_device_accumulating_them() {
+    replicas_equal_one_device(3);
+}
+
+fn replicas_equal_one_device(per_step: usize) {
     use burn::prelude::*;
     use sgnet_model::geotr::GeoTransformer;
     use sgnet_model::nn::to_vec;
@@ -112,19 +123,19 @@ fn two_replicas_equal_one_device_accumulating_the_same_pairs() {
     device.seed(11);
     let init = root.join("init.bpk");
     GeoTransformer::new(&mcfg, &device).save(&mcfg, &init).unwrap();
-    let tcfg = TrainConfig { augment: Augment::indoor(), ..cfg(4) };
+    let tcfg = TrainConfig { augment: Augment::indoor(), pairs_per_step: per_step, ..cfg(2 * per_step) };
     let replicas = Replicas::threads(&Device::flex(), 2);
     assert_eq!(replicas.reduction(), Reduction::Mean, "flex has no collective in burn 0.22.1");
     let mut hooks = Default::default();
     let log = train_with(&mcfg, &data, &root.join("run"), &tcfg, false, Some(&init), &replicas, &mut hooks).unwrap();
-    assert_eq!(log.len(), 4);
+    assert_eq!(log.len(), 2 * per_step);
     // the same two optimizer steps by hand, one pair after the other on one device
     let mut model = GeoTransformer::load(&mcfg, &init, &device).unwrap();
     let mut optim = adam(&tcfg);
     let mut losses = Vec::new();
     for step in 0..2 {
         let mut grads = Vec::new();
-        for it in 2 * step..2 * step + 2 {
+        for it in per_step * step..per_step * (step + 1) {
             let p = prepare(data.as_slice(), &mcfg, &tcfg, it).unwrap();
             let (g, c, f, _) =
                 pair_gradients(&model, &mcfg, &p.sample, &p.pyramid.unwrap(), p.seed, &tcfg.circle, &device);
@@ -133,13 +144,17 @@ fn two_replicas_equal_one_device_accumulating_the_same_pairs() {
         }
         let g = average_gradients(&model, grads);
         // the schedule: epoch = first pair of the step / pairs per epoch
-        let lr = tcfg.lr * tcfg.lr_decay.powi(((2 * step) / data.len()) as i32);
+        let lr = tcfg.lr * tcfg.lr_decay.powi(((per_step * step) / data.len()) as i32);
         model = optim.step(lr, model, g);
     }
     for (l, want) in log.iter().zip(&losses) {
         assert!((l.loss - want).abs() <= 1e-5 * want.abs().max(1.0), "{} vs {want}", l.loss);
     }
-    assert!(log[0].pair != log[1].pair && log[1].step_s == log[0].step_s, "two pairs per optimizer step");
+    assert!(
+        log[0].pair != log[1].pair && log[per_step - 1].step_s == log[0].step_s,
+        "{per_step} pairs per optimizer step"
+    );
+    assert!(log[per_step].step_s != log[0].step_s, "a new step after {per_step} pairs");
     // the weights: the threads' gradients are bit-identical to one device's, so is the update
     let trained = GeoTransformer::load(&mcfg, &root.join("run/model.bpk"), &device).unwrap();
     let start = GeoTransformer::load(&mcfg, &init, &device).unwrap();
