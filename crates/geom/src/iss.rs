@@ -59,7 +59,8 @@ pub struct IssResult {
 /// ISS analysis of `query` against the supports in `index`.
 pub fn iss_at(index: &CloudIndex, query: &[f32; 3], cfg: &IssConfig, buf: &mut Vec<(f32, u32)>) -> IssPoint {
     let r2 = cfg.salient_radius * cfg.salient_radius;
-    index.within_sorted(query, r2, buf);
+    // the covariance and the NMS test do not depend on the supports' order: no sort
+    index.within_unsorted(query, r2, buf);
     if buf.len() < cfg.min_neighbors.max(1) {
         return IssPoint::default();
     }
@@ -110,7 +111,7 @@ pub fn iss_keypoints(points: &[[f32; 3]], cfg: &IssConfig) -> IssResult {
             if !per_point[i].candidate || e[2] <= e[0] * 1e-9 {
                 return None;
             }
-            index.within_sorted(&points[i], nms2, buf);
+            index.within_unsorted(&points[i], nms2, buf);
             if buf.len() < cfg.min_neighbors {
                 return None;
             }
