@@ -71,14 +71,17 @@ pub fn triangle_angles(x: &[[f32; 3]], anchors: &[u32], kk: usize) -> Vec<f32> {
     out
 }
 
-/// (θ₁, θ₂, θ₃) in degrees of the triangle (x_i, x_j, x_a).
+/// (θ₁, θ₂, θ₃) in degrees of the triangle (x_i, x_j, x_a): atan2(‖u × v‖, u·v) at each vertex,
+/// where ‖u × v‖ is twice the triangle's area at all three, so one cross product serves them.
 #[inline]
 fn vertex_angles(xi: [f32; 3], xj: [f32; 3], xa: [f32; 3]) -> [f32; 3] {
-    [
-        vector_angle(sub(xa, xi), sub(xj, xi)).to_degrees(),
-        vector_angle(sub(xa, xj), sub(xi, xj)).to_degrees(),
-        vector_angle(sub(xi, xa), sub(xj, xa)).to_degrees(),
-    ]
+    let (ia, ij, ja) = (sub(xa, xi), sub(xj, xi), sub(xa, xj));
+    let c = [ia[1] * ij[2] - ia[2] * ij[1], ia[2] * ij[0] - ia[0] * ij[2], ia[0] * ij[1] - ia[1] * ij[0]];
+    let s = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+    let dot = |u: [f32; 3], v: [f32; 3]| u[0] * v[0] + u[1] * v[1] + u[2] * v[2];
+    // at j: (a − j)·(i − j) = −(ja·ij); at a: (i − a)·(j − a) = ia·ja
+    let (d1, d2, d3) = (dot(ia, ij), -dot(ja, ij), dot(ia, ja));
+    [atan2_upper(s, d1).to_degrees(), atan2_upper(s, d2).to_degrees(), atan2_upper(s, d3).to_degrees()]
 }
 
 /// Channels per block of the host triangle-embedding kernel (one AVX-512 register).
