@@ -206,24 +206,22 @@ impl PosKernel<'_> {
                 }
             }
         }
+        // one (block, angle kind) table at a time: its 230 KB of (value, slope) rows stay in L2
+        // while every key j reads them (all three at once would not fit)
         for b in 0..d.div_ceil(CB) {
             let (c0, width) = (b * CB, CB.min(d - b * CB));
-            let tabs: [&[f32]; 3] = std::array::from_fn(|t| &self.tables[t][b * rows * 2 * CB..][..rows * 2 * CB]);
-            for j in 0..n {
-                let (mut ss, mut sr) = ([0f32; CB], [0f32; CB]);
-                for t in 0..3 {
-                    let vs = max_over(tabs[t], &look[(t * n + j) * kk..][..kk]);
-                    let vr = max_over(tabs[t], &look[((3 + t) * n + j) * kk..][..kk]);
+            for t in 0..3 {
+                let tab = &self.tables[t][b * rows * 2 * CB..][..rows * 2 * CB];
+                for j in 0..n {
+                    let vs = max_over(tab, &look[(t * n + j) * kk..][..kk]);
+                    let vr = max_over(tab, &look[((3 + t) * n + j) * kk..][..kk]);
                     for c in 0..width {
-                        // Σ_t in the order ((0 + g₁) + g₂) + g₃, as the graph path
-                        ss[c] += vs[c];
-                        sr[c] += vr[c];
+                        let o = (c0 + c) * n + j;
+                        // Σ_t in the order ((0 + g₁) + g₂) + g₃ (the outputs start at zero)
+                        gs[o] += vs[c];
+                        gr[o] += vr[c];
                         dl[(t * d + c0 + c) * n + j] = (vs[c] - vr[c]) * self.inv_h;
                     }
-                }
-                for c in 0..width {
-                    gs[(c0 + c) * n + j] = ss[c];
-                    gr[(c0 + c) * n + j] = sr[c];
                 }
             }
         }
@@ -280,19 +278,23 @@ impl TrainKernel<'_> {
         let (x, kk, d, rows) = (self.x, self.kk, self.d, self.rows);
         let n = x.len();
         let anchors = &self.anchors[i * kk..(i + 1) * kk];
-        look.resize(3 * kk, (0, 0.0));
+        // the lookups of every key first, look[(t·N + j)·K + s], then one (angle kind, block)
+        // table at a time so that its rows stay in L2 while every key reads them
+        look.resize(3 * n * kk, (0, 0.0));
         for j in 0..n {
             for (s, &a) in anchors.iter().enumerate() {
                 let th = vertex_angles(x[i], x[j], x[a as usize]);
                 for t in 0..3 {
-                    look[t * kk + s] = angle_lookup(th[t], rows);
+                    look[(t * n + j) * kk + s] = angle_lookup(th[t], rows);
                 }
             }
-            for t in 0..3 {
-                let lk = &look[t * kk..(t + 1) * kk];
-                // channel blocks of the (value, slope) table: fixed-width loops that vectorise
-                for b in 0..d.div_ceil(CB) {
-                    let tab = &self.blocked[t][b * rows * 2 * CB..(b + 1) * rows * 2 * CB];
+        }
+        for t in 0..3 {
+            // channel blocks of the (value, slope) table: fixed-width loops that vectorise
+            for b in 0..d.div_ceil(CB) {
+                let tab = &self.blocked[t][b * rows * 2 * CB..(b + 1) * rows * 2 * CB];
+                for j in 0..n {
+                    let lk = &look[(t * n + j) * kk..][..kk];
                     let mut v = [f32::NEG_INFINITY; CB];
                     let mut best = [0u32; CB];
                     for (s, &(lo, wt)) in lk.iter().enumerate() {
