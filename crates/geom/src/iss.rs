@@ -5,7 +5,7 @@
 //! e₂ is the largest there (non-candidates count as 0). Salient score γ = (1 − e₁/e₀)(1 − e₂/e₁).
 //! [`augment`] is SGNet's salient superpoint augmentation on top (SPEC §12.3, PROPOSED "snap").
 
-use crate::neighbors::CloudIndex;
+use crate::neighbors::{CloudIndex, RadiusIndex};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
 
@@ -57,7 +57,8 @@ pub struct IssResult {
 }
 
 /// ISS analysis of `query` against the supports in `index`.
-pub fn iss_at(index: &CloudIndex, query: &[f32; 3], cfg: &IssConfig, buf: &mut Vec<(f32, u32)>) -> IssPoint {
+/// `index` is built for at least `cfg.salient_radius`.
+pub fn iss_at(index: &RadiusIndex, query: &[f32; 3], cfg: &IssConfig, buf: &mut Vec<(f32, u32)>) -> IssPoint {
     let r2 = cfg.salient_radius * cfg.salient_radius;
     // the covariance and the NMS test do not depend on the supports' order: no sort
     index.within_unsorted(query, r2, buf);
@@ -92,8 +93,9 @@ pub fn iss_at(index: &CloudIndex, query: &[f32; 3], cfg: &IssConfig, buf: &mut V
 
 /// ISS over every point of `points` (each point is a query against all of them).
 pub fn iss_keypoints(points: &[[f32; 3]], cfg: &IssConfig) -> IssResult {
-    let index = CloudIndex::new(points);
+    let index = RadiusIndex::new(points, cfg.salient_radius);
     let per_point: Vec<IssPoint> = points.par_iter().map_init(Vec::new, |buf, q| iss_at(&index, q, cfg, buf)).collect();
+    let nms_index = RadiusIndex::new(points, cfg.non_max_radius);
     let saliency = |i: usize| {
         if per_point[i].candidate {
             per_point[i].eigenvalues[2]
@@ -111,7 +113,7 @@ pub fn iss_keypoints(points: &[[f32; 3]], cfg: &IssConfig) -> IssResult {
             if !per_point[i].candidate || e[2] <= e[0] * 1e-9 {
                 return None;
             }
-            index.within_unsorted(&points[i], nms2, buf);
+            nms_index.within_unsorted(&points[i], nms2, buf);
             if buf.len() < cfg.min_neighbors {
                 return None;
             }
@@ -148,7 +150,7 @@ pub fn augment(dense: &[[f32; 3]], nodes: &[[f32; 3]], cfg: &IssConfig) -> Augme
             *slot = Some((g, kp));
         }
     }
-    let dense_index = CloudIndex::new(dense);
+    let dense_index = RadiusIndex::new(dense, cfg.salient_radius);
     let out: Vec<([f32; 3], f32)> = nodes
         .par_iter()
         .zip(best.par_iter())
@@ -216,7 +218,7 @@ mod tests {
         }
         // γ is high on an edge and near zero in the middle of a face. (At the trihedral corner
         // itself the scatter is symmetric, e₁ = e₂, so ISS does not fire there: by design.)
-        let index = CloudIndex::new(&pts);
+        let index = RadiusIndex::new(&pts, cfg.salient_radius);
         let edge = iss_at(&index, &[0.0, 0.25, 0.0], &cfg, &mut Vec::new());
         let face = iss_at(&index, &[0.3, 0.3, 0.0], &cfg, &mut Vec::new());
         assert!(edge.candidate && edge.gamma > 0.3, "edge {edge:?}");

@@ -111,17 +111,35 @@ impl<'a> CloudIndex<'a> {
     }
 }
 
-/// Fixed-radius candidate search over one cloud.
-enum RadiusIndex<'a> {
+/// Fixed-radius search over one cloud, for queries of radius ≤ the one it was built for: a cell
+/// grid of that side (27 cells per query), or the kd-tree where the grid would be too large.
+pub enum RadiusIndex<'a> {
     Grid(CellGrid<'a>),
     Tree(CloudIndex<'a>),
 }
 
 impl<'a> RadiusIndex<'a> {
-    fn new(points: &'a [[f32; 3]], radius: f32) -> Self {
+    pub fn new(points: &'a [[f32; 3]], radius: f32) -> Self {
         match CellGrid::new(points, radius) {
             Some(g) => RadiusIndex::Grid(g),
             None => RadiusIndex::Tree(CloudIndex::new(points)),
+        }
+    }
+
+    pub fn points(&self) -> &'a [[f32; 3]] {
+        match self {
+            RadiusIndex::Grid(g) => g.points,
+            RadiusIndex::Tree(t) => t.points(),
+        }
+    }
+
+    /// (d², index) of every point with d² < r2 (r2 at most the build radius squared), unsorted.
+    pub fn within_unsorted(&self, q: &[f32; 3], r2: f32, out: &mut Vec<(f32, u32)>) {
+        out.clear();
+        let push = |d: f32, j: u32| out.push((d, j));
+        match self {
+            RadiusIndex::Grid(g) => g.visit_within(q, r2, push),
+            RadiusIndex::Tree(t) => t.visit_within(q, r2, push),
         }
     }
     /// Hits as sortable keys: d² ≥ 0, so its f32 bits order like the value; (d², index) order
@@ -138,7 +156,7 @@ impl<'a> RadiusIndex<'a> {
 
 /// Points bucketed into cubic cells of side ≥ r (counting sort), so that every support within r
 /// of a query lies in the 27 cells around the query's cell.
-struct CellGrid<'a> {
+pub struct CellGrid<'a> {
     points: &'a [[f32; 3]],
     origin: [f64; 3],
     inv_cell: f64,
