@@ -184,8 +184,8 @@ impl HighOrderTransformer {
     /// Inference form of the positional inputs: Σ_k g^src_k, Σ_k g^ref_k and cat_k[(g^src_k −
     /// g^ref_k)/σ_h], built on the host directly in the transposed (N, e, N) layout, one query row
     /// at a time (peak memory: the three outputs). Same arithmetic as `triangle_embeddings`, bit for
-    /// bit; the tables are blocked by 16 channels so that the 64-anchor max streams from L2 cache
-    /// (the (value, slope) rows of one block for the three angles fit in ~0.7 MB).
+    /// bit; the tables are blocked by 16 channels and read one (angle kind, block) at a time, so that
+    /// the max over anchors streams from L2 cache (~230 KB of (value, slope) rows).
     pub fn positional_inputs_host(
         &self,
         p: &[[f32; 3]],
