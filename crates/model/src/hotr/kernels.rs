@@ -84,6 +84,26 @@ fn vertex_angles(xi: [f32; 3], xj: [f32; 3], xa: [f32; 3]) -> [f32; 3] {
     [atan2_upper(s, d1).to_degrees(), atan2_upper(s, d2).to_degrees(), atan2_upper(s, d3).to_degrees()]
 }
 
+/// The table lookups of query row i of one cloud: look[(t·N + j)·K + s] for the angle θ_t of the
+/// triangle (x_i, x_j, x_{anchors[s]}). The anchors' coordinates are gathered once and the angles
+/// of a key computed over all anchors before their lookups, loops the compiler vectorises.
+#[inline(always)]
+fn row_lookups(x: &[[f32; 3]], i: usize, anchors: &[u32], rows: usize, look: &mut [(u32, f32)]) {
+    let (n, kk) = (x.len(), anchors.len());
+    let xa: Vec<[f32; 3]> = anchors.iter().map(|&a| x[a as usize]).collect();
+    let mut th = vec![[0f32; 3]; kk];
+    for j in 0..n {
+        for (o, a) in th.iter_mut().zip(&xa) {
+            *o = vertex_angles(x[i], x[j], *a);
+        }
+        for t in 0..3 {
+            for (l, a) in look[(t * n + j) * kk..][..kk].iter_mut().zip(&th) {
+                *l = angle_lookup(a[t], rows);
+            }
+        }
+    }
+}
+
 /// Channels per block of the host triangle-embedding kernel (one AVX-512 register).
 pub(crate) const CB: usize = 16;
 
@@ -196,16 +216,9 @@ impl PosKernel<'_> {
         let (n, kk, d, rows) = (self.p.len(), self.kk, self.d, self.rows);
         let anchors = &self.anchors[i * kk..(i + 1) * kk];
         look.resize(6 * n * kk, (0, 0.0));
-        for (cloud, x) in [self.p, self.q].into_iter().enumerate() {
-            for j in 0..n {
-                for (s, &a) in anchors.iter().enumerate() {
-                    let th = vertex_angles(x[i], x[j], x[a as usize]);
-                    for t in 0..3 {
-                        look[((cloud * 3 + t) * n + j) * kk + s] = angle_lookup(th[t], rows);
-                    }
-                }
-            }
-        }
+        let (ls, lr) = look.split_at_mut(3 * n * kk);
+        row_lookups(self.p, i, anchors, rows, ls);
+        row_lookups(self.q, i, anchors, rows, lr);
         // one (block, angle kind) table at a time: its 230 KB of (value, slope) rows stay in L2
         // while every key j reads them (all three at once would not fit)
         for b in 0..d.div_ceil(CB) {
@@ -281,14 +294,7 @@ impl TrainKernel<'_> {
         // the lookups of every key first, look[(t·N + j)·K + s], then one (angle kind, block)
         // table at a time so that its rows stay in L2 while every key reads them
         look.resize(3 * n * kk, (0, 0.0));
-        for j in 0..n {
-            for (s, &a) in anchors.iter().enumerate() {
-                let th = vertex_angles(x[i], x[j], x[a as usize]);
-                for t in 0..3 {
-                    look[(t * n + j) * kk + s] = angle_lookup(th[t], rows);
-                }
-            }
-        }
+        row_lookups(x, i, anchors, rows, look);
         for t in 0..3 {
             // channel blocks of the (value, slope) table: fixed-width loops that vectorise
             for b in 0..d.div_ceil(CB) {
