@@ -1,11 +1,13 @@
 //! Training (SPEC §8, §13).
 //!
+//! - [`data`] — training pairs and their sources, GeoTransformer's augmentation, per-step randomness.
 //! - [`datasets`] — 3DMatch/3DLoMatch and KITTI in their official layouts.
 //! - [`losses`] — overlap-aware circle loss on superpoints and the point-matching loss.
 //! - [`replicas`] — data parallelism: N replicas per optimizer step, gradients averaged.
 //! - [`synth`] — synthetic indoor/outdoor scenes, virtual depth camera and LiDAR, pairs with exact GT.
-//! - [`trainer`] — pairs-folder data, augmentation, Adam, the loop with checkpoints and resume.
+//! - [`trainer`] — collation, losses per pair, Adam, the loop with checkpoints, validation and resume.
 
+pub mod data;
 pub mod datasets;
 pub mod losses;
 pub mod replicas;

@@ -9,23 +9,16 @@ use burn::optim::decay::WeightDecayConfig;
 use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
-use nalgebra::{Matrix3, Rotation3, Vector3};
 use sgnet_geom::{build_pyramid, Rigid};
+
+use crate::data::limit_points;
+pub use crate::data::{augment, find_pairs, load_pair, step_rng, Augment, PairSource, Rng, Sample, POINT_LIMIT};
 use sgnet_model::config::ModelConfig;
 use sgnet_model::geotr::GeoTransformer;
 use sgnet_model::nn::to_vec;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// One training pair: ref (target), src, and T mapping src into ref.
-#[derive(Debug, Clone)]
-pub struct Sample {
-    pub name: String,
-    pub ref_points: Vec<[f32; 3]>,
-    pub src_points: Vec<[f32; 3]>,
-    pub transform: Rigid,
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -50,181 +43,6 @@ pub enum TrainError {
 
 /// Above this many superpoints per cloud the N²·d embedding and its gradient do not fit in memory.
 pub const MAX_TRAIN_SUPERPOINTS: usize = 2000;
-
-/// Reads a pairs folder (the layout of shared/data/pairs).
-pub fn load_pair(dir: &Path) -> Result<Sample, TrainError> {
-    let pick = |names: &[&str]| names.iter().map(|n| dir.join(n)).find(|p| p.exists());
-    let (Some(r), Some(s), Some(g)) =
-        (pick(&["ref.npy", "tgt_xyz.ply"]), pick(&["src.npy", "src_xyz.ply"]), pick(&["gt.txt"]))
-    else {
-        return Err(TrainError::NotAPair(dir.to_path_buf()));
-    };
-    Ok(Sample {
-        name: dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-        ref_points: sgnet_io::read_point_cloud(r)?.points,
-        src_points: sgnet_io::read_point_cloud(s)?.points,
-        transform: Rigid::from_rows(&sgnet_io::read_transform(g)?),
-    })
-}
-
-/// Every pairs folder at or below `root`, sorted.
-pub fn find_pairs(root: &Path) -> Result<Vec<Sample>, TrainError> {
-    let mut dirs = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        if d.join("gt.txt").exists() {
-            dirs.push(d);
-            continue;
-        }
-        if let Ok(rd) = std::fs::read_dir(&d) {
-            for e in rd.flatten() {
-                if e.path().is_dir() {
-                    stack.push(e.path());
-                }
-            }
-        }
-    }
-    dirs.sort();
-    if dirs.is_empty() {
-        return Err(TrainError::NoData(root.to_path_buf()));
-    }
-    dirs.iter().map(|d| load_pair(d)).collect()
-}
-
-/// splitmix64: the run's only source of randomness (seeded, so a run is reproducible).
-#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
-pub struct Rng(pub u64);
-
-impl Rng {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
-/// Training augmentation (GeoTransformer's datasets, SPEC §1.1 / §1.2).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Augment {
-    None,
-    /// 3DMatch: Euler rotation, then uniform noise ±noise/2 per coordinate.
-    Indoor {
-        noise: f64,
-        /// Largest rotation in radians; ≥ π is the reference's Euler sampling (any orientation),
-        /// less a random axis with an angle in [0, max] (a curriculum for small models).
-        rotation: f64,
-    },
-    /// KITTI: noise first, rotation, scale s ~ U[lo, hi] of both clouds, shifts U[−shift, shift]³.
-    Outdoor {
-        noise: f64,
-        scale: (f64, f64),
-        shift: f64,
-        rotation: f64,
-    },
-}
-
-impl Augment {
-    pub fn indoor() -> Self {
-        Augment::Indoor { noise: 0.005, rotation: std::f64::consts::PI }
-    }
-    pub fn outdoor() -> Self {
-        Augment::Outdoor { noise: 0.01, scale: (0.8, 1.2), shift: 2.0, rotation: std::f64::consts::PI }
-    }
-    /// The dataset's rule for a model configuration: outdoor for LiDAR-scale inputs (v₀ ≥ 0.1 m).
-    pub fn for_config(cfg: &ModelConfig) -> Self {
-        if cfg.backbone.init_voxel_size >= 0.1 {
-            Self::outdoor()
-        } else {
-            Self::indoor()
-        }
-    }
-    /// The same augmentation with rotations up to `max` radians.
-    pub fn with_rotation(self, max: f64) -> Self {
-        match self {
-            Augment::None => Augment::None,
-            Augment::Indoor { noise, .. } => Augment::Indoor { noise, rotation: max },
-            Augment::Outdoor { noise, scale, shift, .. } => Augment::Outdoor { noise, scale, shift, rotation: max },
-        }
-    }
-}
-
-fn jitter(pts: &mut [[f32; 3]], rng: &mut Rng, noise: f64) {
-    for p in pts.iter_mut() {
-        for v in p.iter_mut() {
-            *v += ((rng.uniform() - 0.5) * noise) as f32;
-        }
-    }
-}
-
-/// Euler rotation A = Rx(c)·Ry(b)·Rz(a), angles in [0, 2π), applied to ref or src with probability
-/// ½ each, pose updated (SPEC §1.1).
-fn rotate(out: &mut Sample, rng: &mut Rng, max: f64) {
-    let tau = std::f64::consts::TAU;
-    let r =
-        |axis: Vector3<f64>, ang: f64| *Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), ang).matrix();
-    let rot: Matrix3<f64> = if max >= std::f64::consts::PI {
-        let (a, b, c) = (rng.uniform() * tau, rng.uniform() * tau, rng.uniform() * tau);
-        r(Vector3::x(), c) * r(Vector3::y(), b) * r(Vector3::z(), a)
-    } else {
-        // a uniform axis (normalised Gaussian) and an angle in [0, max]
-        let mut g = || (-2.0 * rng.uniform().max(1e-300).ln()).sqrt() * (tau * rng.uniform()).cos();
-        let axis = Vector3::new(g(), g(), g());
-        let angle = rng.uniform() * max;
-        if axis.norm() < 1e-9 {
-            Matrix3::identity()
-        } else {
-            r(axis, angle)
-        }
-    };
-    let rot_t = Rigid::new(rot, Vector3::zeros());
-    if rng.uniform() > 0.5 {
-        out.ref_points = rot_t.apply_all(&out.ref_points);
-        out.transform = Rigid::new(rot * out.transform.rotation, rot * out.transform.translation);
-    } else {
-        out.src_points = rot_t.apply_all(&out.src_points);
-        out.transform = Rigid::new(out.transform.rotation * rot.transpose(), out.transform.translation);
-    }
-}
-
-/// Applies the augmentation to a copy of the sample.
-pub fn augment(s: &Sample, rng: &mut Rng, aug: Augment) -> Sample {
-    let mut out = s.clone();
-    match aug {
-        Augment::None => {}
-        Augment::Indoor { noise, rotation } => {
-            rotate(&mut out, rng, rotation);
-            jitter(&mut out.ref_points, rng, noise);
-            jitter(&mut out.src_points, rng, noise);
-        }
-        Augment::Outdoor { noise, scale, shift, rotation } => {
-            jitter(&mut out.ref_points, rng, noise);
-            jitter(&mut out.src_points, rng, noise);
-            rotate(&mut out, rng, rotation);
-            let k = scale.0 + (scale.1 - scale.0) * rng.uniform();
-            let mut shift3 = || Vector3::from_fn(|_, _| (rng.uniform() * 2.0 - 1.0) * shift);
-            let (a_ref, a_src) = (shift3(), shift3());
-            let move_all = |pts: &mut [[f32; 3]], a: &Vector3<f64>| {
-                for p in pts.iter_mut() {
-                    for d in 0..3 {
-                        p[d] = (p[d] as f64 * k + a[d]) as f32;
-                    }
-                }
-            };
-            move_all(&mut out.ref_points, &a_ref);
-            move_all(&mut out.src_points, &a_src);
-            // ref' = k·ref + a_ref, src' = k·src + a_src, ref = R·src + t ⇒ t' = k·t + a_ref − R·a_src
-            let r = out.transform.rotation;
-            out.transform = Rigid::new(r, out.transform.translation * k + a_ref - r * a_src);
-        }
-    }
-    out
-}
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainConfig {
@@ -423,62 +241,6 @@ pub fn patch_inlier_ratio(out: &sgnet_model::geotr::GeoOutput) -> f64 {
     hits as f64 / nc.ref_indices.len().max(1) as f64
 }
 
-/// Training pairs, read when needed (a benchmark's 20,642 pairs do not fit in memory).
-pub trait PairSource: Sync {
-    /// Pairs per epoch.
-    fn len(&self) -> usize;
-    fn get(&self, i: usize) -> Result<Sample, TrainError>;
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-    /// The item drawn at a global step: the epoch's order by default; generators override it to
-    /// draw a new pair every step.
-    fn item_of_step(&self, iter: usize) -> usize {
-        iter % self.len()
-    }
-}
-
-impl PairSource for [Sample] {
-    fn len(&self) -> usize {
-        <[Sample]>::len(self)
-    }
-    fn get(&self, i: usize) -> Result<Sample, TrainError> {
-        Ok(self[i].clone())
-    }
-}
-
-impl PairSource for Vec<Sample> {
-    fn len(&self) -> usize {
-        self.as_slice().len()
-    }
-    fn get(&self, i: usize) -> Result<Sample, TrainError> {
-        Ok(self[i].clone())
-    }
-}
-
-impl PairSource for crate::datasets::Dataset {
-    fn len(&self) -> usize {
-        self.pairs.len()
-    }
-    fn get(&self, i: usize) -> Result<Sample, TrainError> {
-        self.load(i)
-    }
-}
-
-/// GeoTransformer's training point limit: a random subset of 30,000 points per cloud.
-pub const POINT_LIMIT: usize = 30000;
-
-fn limit_points(points: &mut Vec<[f32; 3]>, rng: &mut Rng) {
-    if points.len() <= POINT_LIMIT {
-        return;
-    }
-    for i in 0..POINT_LIMIT {
-        let j = i + (rng.next_u64() % (points.len() - i) as u64) as usize;
-        points.swap(i, j);
-    }
-    points.truncate(POINT_LIMIT);
-}
-
 /// Where a run keeps its state.
 pub struct RunDir(pub PathBuf);
 
@@ -519,16 +281,6 @@ pub struct TrainHooks<'a> {
 pub type StepHook<'a> = Box<dyn FnMut(&StepLog) + 'a>;
 /// Weights file → validation result.
 pub type ValidateHook<'a> = Box<dyn Fn(&Path) -> Result<Validation, String> + 'a>;
-
-/// Per-step randomness derived from (seed, step), so worker threads and resumed runs draw exactly
-/// what an uninterrupted run draws.
-pub fn step_rng(seed: u64, iter: usize) -> Rng {
-    let mut r = Rng(seed);
-    let base = r.next_u64();
-    let mut r = Rng(base ^ (iter as u64).wrapping_mul(0xD1B5_4A32_D192_ED03));
-    r.next_u64();
-    r
-}
 
 /// A pair made ready for the model by a worker.
 /// A training pair as the loop consumes it: point-limited, augmented, collated, with the seed of
@@ -777,56 +529,4 @@ pub fn train_with<D: PairSource + ?Sized>(
         Ok(())
     })?;
     Ok(log)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// After augmentation the pose still maps src onto ref, up to the per-point noise.
-    #[test]
-    fn augmentations_keep_the_ground_truth() {
-        let mut rng = Rng(11);
-        let src: Vec<[f32; 3]> = (0..200)
-            .map(|_| [rng.uniform() as f32 * 10.0, rng.uniform() as f32 * 10.0, rng.uniform() as f32])
-            .collect();
-        let t = Rigid::new(*Rotation3::from_euler_angles(0.1, -0.2, 0.7).matrix(), Vector3::new(3.0, -1.0, 0.5));
-        let s = Sample { name: "x".into(), ref_points: t.apply_all(&src), src_points: src, transform: t };
-        for (aug, tol) in [
-            (Augment::None, 1e-5),
-            (Augment::indoor(), 0.005 * 3f64.sqrt()),
-            (Augment::indoor().with_rotation(0.5), 0.005 * 3f64.sqrt()),
-            (Augment::outdoor(), 1.2 * 0.01 * 3f64.sqrt()),
-        ] {
-            for k in 0..8 {
-                let a = augment(&s, &mut Rng(k), aug);
-                let moved = a.transform.apply_all(&a.src_points);
-                let err = moved
-                    .iter()
-                    .zip(&a.ref_points)
-                    .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
-                    .fold(0f32, f32::max) as f64;
-                assert!(err <= tol + 1e-4, "{aug:?}: {err}");
-                if aug != Augment::None {
-                    assert!(a.ref_points != s.ref_points || a.src_points != s.src_points);
-                }
-                if let Augment::Indoor { rotation, .. } = aug {
-                    // the applied rotation: T'·T⁻¹ on one side or T⁻¹·T' on the other
-                    let d1 = a.transform.rotation * t.rotation.transpose();
-                    let d2 = t.rotation.transpose() * a.transform.rotation;
-                    let ang = |m: Matrix3<f64>| ((m.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos();
-                    if rotation < 3.0 {
-                        assert!(ang(d1).min(ang(d2)) <= rotation + 1e-6, "{aug:?}: {}", ang(d1).min(ang(d2)));
-                    }
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn step_rng_depends_on_seed_and_step_only() {
-        assert_eq!(step_rng(5, 10).next_u64(), step_rng(5, 10).next_u64());
-        assert_ne!(step_rng(5, 10).next_u64(), step_rng(5, 11).next_u64());
-        assert_ne!(step_rng(5, 10).next_u64(), step_rng(6, 10).next_u64());
-    }
 }
