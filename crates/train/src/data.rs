@@ -258,6 +258,46 @@ pub fn step_rng(seed: u64, iter: usize) -> Rng {
     r
 }
 
+/// Several sources in turn: source j takes `weights[j]` steps of every round of Σ weights (all
+/// ones: step n draws from source n mod k), each at its own step count, so every source keeps its
+/// reproducible per-step stream.
+pub struct Mixed {
+    pub sources: Vec<Box<dyn PairSource>>,
+    /// Steps per round of each source; empty means one each.
+    pub weights: Vec<usize>,
+    pub epoch_len: usize,
+}
+
+impl Mixed {
+    /// The source of global step `i` and that source's own step count.
+    fn route(&self, i: usize) -> (usize, usize) {
+        let w: Vec<usize> = (0..self.sources.len()).map(|j| self.weights.get(j).copied().unwrap_or(1).max(1)).collect();
+        let round: usize = w.iter().sum();
+        let (r, mut pos) = (i / round, i % round);
+        for (j, &wj) in w.iter().enumerate() {
+            if pos < wj {
+                return (j, r * wj + pos);
+            }
+            pos -= wj;
+        }
+        unreachable!("pos < round")
+    }
+}
+
+impl PairSource for Mixed {
+    fn len(&self) -> usize {
+        self.epoch_len.max(1)
+    }
+    fn get(&self, i: usize) -> Result<Sample, TrainError> {
+        let (j, n) = self.route(i);
+        let s = &self.sources[j];
+        s.get(s.item_of_step(n))
+    }
+    fn item_of_step(&self, iter: usize) -> usize {
+        iter
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -307,5 +347,16 @@ mod tests {
         assert_eq!(step_rng(5, 10).next_u64(), step_rng(5, 10).next_u64());
         assert_ne!(step_rng(5, 10).next_u64(), step_rng(5, 11).next_u64());
         assert_ne!(step_rng(5, 10).next_u64(), step_rng(6, 10).next_u64());
+    }
+
+    #[test]
+    fn weighted_mix_routes_each_source_its_own_consecutive_steps() {
+        let none = || Box::new(Vec::<Sample>::new()) as Box<dyn crate::trainer::PairSource>;
+        let even = Mixed { sources: vec![none(), none()], weights: vec![], epoch_len: 10 };
+        let routes: Vec<_> = (0..4).map(|i| even.route(i)).collect();
+        assert_eq!(routes, [(0, 0), (1, 0), (0, 1), (1, 1)], "no weights: alternate as before");
+        let mix = Mixed { sources: vec![none(), none()], weights: vec![3, 1], epoch_len: 10 };
+        let routes: Vec<_> = (0..9).map(|i| mix.route(i)).collect();
+        assert_eq!(routes, [(0, 0), (0, 1), (0, 2), (1, 0), (0, 3), (0, 4), (0, 5), (1, 1), (0, 6)]);
     }
 }

@@ -4,6 +4,7 @@
 //! - [`datasets`] — 3DMatch/3DLoMatch and KITTI in their official layouts.
 //! - [`losses`] — overlap-aware circle loss on superpoints and the point-matching loss.
 //! - [`replicas`] — data parallelism: N replicas per optimizer step, gradients averaged.
+//! - [`self_pairs`] — self-pairs: two crops of one real scan, one moved, a new pair every step.
 //! - [`synth`] — synthetic indoor/outdoor scenes, virtual depth camera and LiDAR, pairs with exact GT.
 //! - [`trainer`] — collation, losses per pair, Adam, the loop with checkpoints, validation and resume.
 
@@ -11,5 +12,6 @@ pub mod data;
 pub mod datasets;
 pub mod losses;
 pub mod replicas;
+pub mod self_pairs;
 pub mod synth;
 pub mod trainer;
