@@ -35,6 +35,12 @@ pub struct TrainArgs {
     /// Default: one each, in turn.
     #[arg(long, value_delimiter = ',')]
     pub mix: Vec<usize>,
+    /// Voxelize each --data pair at the config's input voxel and cut it down to the self-pairs'
+    /// 600 superpoints per cloud, a new cut every step (a ball around a random target point and
+    /// the same ball in the source's frame), so whole dense scans such as `sgnet pseudo-pairs`
+    /// folders cost a step what a self-pair does.
+    #[arg(long)]
+    pub crop_data: bool,
     /// Largest rotation (degrees) between the two crops of a self-pair (180: any orientation).
     #[arg(long, default_value_t = 180.0)]
     pub self_rotation: f64,
@@ -140,6 +146,16 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
                 Box::new(folders)
             }
         })
+    };
+    let data = match data {
+        Some(d) if a.crop_data => Some(Box::new(sgnet_train::data::Cropped {
+            inner: d,
+            voxel: cfg.backbone.init_voxel_size as f32,
+            superpoint_voxel: cfg.superpoint_voxel() as f32,
+            max_superpoints: sgnet_train::self_pairs::MAX_VIEW_SUPERPOINTS,
+            seed: a.seed,
+        }) as Box<dyn PairSource>),
+        d => d,
     };
     let mut sources: Vec<Box<dyn PairSource>> = [synth, selfp, data].into_iter().flatten().collect();
     let source: Box<dyn PairSource> = match sources.len() {

@@ -298,6 +298,75 @@ impl PairSource for Mixed {
     }
 }
 
+/// Pairs of another source brought to the size the model trains at: both clouds voxelized at the
+/// input voxel v₀ (the self-pairs' views are), then cut down to at most `max_superpoints` per
+/// cloud, a new cut every step: a ball around a random target point and the same ball in the
+/// source's frame (the ground truth maps one onto the other), shrunk until both clouds fit. Whole
+/// dense scans (e.g. `sgnet pseudo-pairs` folders) then cost a step what a self-pair does. A pair
+/// whose cut keeps too few points is used whole (voxelized).
+pub struct Cropped {
+    pub inner: Box<dyn PairSource>,
+    /// The model's input voxel v₀.
+    pub voxel: f32,
+    /// The model's superpoint voxel (the size the limit counts in).
+    pub superpoint_voxel: f32,
+    pub max_superpoints: usize,
+    pub seed: u64,
+}
+
+/// Fewer points than this in either cut: the pair is used whole.
+const MIN_CROP_POINTS: usize = 64;
+
+impl Cropped {
+    fn cut(&self, mut s: Sample, step: usize) -> Sample {
+        if self.voxel > 0.0 {
+            s.ref_points = sgnet_geom::grid_subsample(&s.ref_points, self.voxel, sgnet_geom::VoxelOrder::Sorted);
+            s.src_points = sgnet_geom::grid_subsample(&s.src_points, self.voxel, sgnet_geom::VoxelOrder::Sorted);
+        }
+        let fits = |p: &[[f32; 3]]| {
+            sgnet_geom::grid_subsample(p, self.superpoint_voxel, sgnet_geom::VoxelOrder::Sorted).len()
+                <= self.max_superpoints
+        };
+        if s.ref_points.is_empty() || (fits(&s.ref_points) && fits(&s.src_points)) {
+            return s;
+        }
+        let mut rng = step_rng(self.seed ^ 0xC809, step);
+        let c = Vector3::from(s.ref_points[(rng.next_u64() % s.ref_points.len() as u64) as usize]).cast::<f64>();
+        // the centre in the source's frame: p_ref = R·p_src + t
+        let c_src = s.transform.inverse().apply(&[c.x as f32, c.y as f32, c.z as f32]);
+        let c_src = Vector3::from(c_src).cast::<f64>();
+        let (lo, hi) = sgnet_geom::stats::bounds(&s.ref_points).unwrap_or(([0.0; 3], [0.0; 3]));
+        let mut radius = 0.4 * (0..3).map(|k| (hi[k] - lo[k]) as f64).fold(0.0, f64::max);
+        let ball = |pts: &[[f32; 3]], c: &Vector3<f64>, r: f64| -> Vec<[f32; 3]> {
+            pts.iter().filter(|p| (Vector3::from(**p).cast::<f64>() - c).norm() < r).copied().collect()
+        };
+        for _ in 0..8 {
+            let (a, b) = (ball(&s.ref_points, &c, radius), ball(&s.src_points, &c_src, radius));
+            if a.len() < MIN_CROP_POINTS || b.len() < MIN_CROP_POINTS {
+                break;
+            }
+            if fits(&a) && fits(&b) {
+                return Sample { name: format!("{}_cut{step}", s.name), ref_points: a, src_points: b, ..s };
+            }
+            radius *= 0.85;
+        }
+        s
+    }
+}
+
+impl PairSource for Cropped {
+    fn len(&self) -> usize {
+        self.inner.len()
+    }
+    fn get(&self, step: usize) -> Result<Sample, TrainError> {
+        Ok(self.cut(self.inner.get(self.inner.item_of_step(step))?, step))
+    }
+    /// A new cut every step: the step itself is the item.
+    fn item_of_step(&self, iter: usize) -> usize {
+        iter
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -358,5 +427,45 @@ mod tests {
         let mix = Mixed { sources: vec![none(), none()], weights: vec![3, 1], epoch_len: 10 };
         let routes: Vec<_> = (0..9).map(|i| mix.route(i)).collect();
         assert_eq!(routes, [(0, 0), (0, 1), (0, 2), (1, 0), (0, 3), (0, 4), (0, 5), (1, 1), (0, 6)]);
+    }
+
+    #[test]
+    fn cropped_pairs_fit_keep_their_ground_truth_and_change_every_step() {
+        use crate::synth::{overlap, synth_pair, SceneKind};
+        let mut rng = Rng(21);
+        let pair = synth_pair(SceneKind::Indoor, &mut rng, 0.5, 0.95).expect("a synthetic pair");
+        let count = |p: &[[f32; 3]]| sgnet_geom::grid_subsample(p, 0.2, sgnet_geom::VoxelOrder::Sorted).len();
+        let whole = count(&pair.ref_points).max(count(&pair.src_points));
+        let max = whole / 3;
+        let c = Cropped {
+            inner: Box::new(vec![pair.clone()]),
+            voxel: 0.0,
+            superpoint_voxel: 0.2,
+            max_superpoints: max,
+            seed: 4,
+        };
+        let (a, b) = (c.get(c.item_of_step(0)).unwrap(), c.get(c.item_of_step(1)).unwrap());
+        for s in [&a, &b] {
+            assert!(count(&s.ref_points) <= max && count(&s.src_points) <= max, "{whole} → at most {max}");
+            assert!(s.ref_points.len() >= MIN_CROP_POINTS && s.ref_points.len() < pair.ref_points.len());
+            // the ground truth still aligns the cuts
+            let at_gt = overlap(&s.src_points, &s.ref_points, &s.transform, 0.05);
+            assert!(at_gt > 0.3, "overlap at GT {at_gt}");
+        }
+        assert_ne!(a.ref_points, b.ref_points, "a new cut every step");
+        assert_eq!(c.get(1).unwrap().ref_points, b.ref_points, "the cut of a step is reproducible");
+        // a pair that already fits is used whole
+        let roomy = |voxel: f32| Cropped {
+            inner: Box::new(vec![pair.clone()]),
+            voxel,
+            superpoint_voxel: 0.2,
+            max_superpoints: whole,
+            seed: 4,
+        };
+        assert_eq!(roomy(0.0).get(0).unwrap().ref_points, pair.ref_points);
+        // with v₀ the clouds are voxelized first
+        let grid = sgnet_geom::grid_subsample(&pair.ref_points, 0.05, sgnet_geom::VoxelOrder::Sorted);
+        assert!(grid.len() < pair.ref_points.len());
+        assert_eq!(roomy(0.05).get(0).unwrap().ref_points, grid);
     }
 }
