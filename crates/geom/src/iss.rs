@@ -93,8 +93,14 @@ pub fn iss_at(index: &RadiusIndex, query: &[f32; 3], cfg: &IssConfig, buf: &mut 
 
 /// ISS over every point of `points` (each point is a query against all of them).
 pub fn iss_keypoints(points: &[[f32; 3]], cfg: &IssConfig) -> IssResult {
-    let index = RadiusIndex::new(points, cfg.salient_radius);
-    let per_point: Vec<IssPoint> = points.par_iter().map_init(Vec::new, |buf, q| iss_at(&index, q, cfg, buf)).collect();
+    iss_keypoints_in(&RadiusIndex::new(points, cfg.salient_radius), cfg)
+}
+
+/// [`iss_keypoints`] over the points of `index` (built for at least `cfg.salient_radius`), for
+/// callers that query the same index again.
+pub fn iss_keypoints_in(index: &RadiusIndex, cfg: &IssConfig) -> IssResult {
+    let points = index.points();
+    let per_point: Vec<IssPoint> = points.par_iter().map_init(Vec::new, |buf, q| iss_at(index, q, cfg, buf)).collect();
     let nms_index = RadiusIndex::new(points, cfg.non_max_radius);
     let saliency = |i: usize| {
         if per_point[i].candidate {
@@ -139,7 +145,9 @@ pub struct Augmented {
 /// to the one with the largest γ (ties: lowest index) and takes its γ; other nodes keep their
 /// coordinate and get the ISS γ at it.
 pub fn augment(dense: &[[f32; 3]], nodes: &[[f32; 3]], cfg: &IssConfig) -> Augmented {
-    let iss = iss_keypoints(dense, cfg);
+    // one index for the dense cloud's ISS and the nodes' γ below
+    let dense_index = RadiusIndex::new(dense, cfg.salient_radius);
+    let iss = iss_keypoints_in(&dense_index, cfg);
     let node_index = CloudIndex::new(nodes);
     let mut best: Vec<Option<(f32, usize)>> = vec![None; nodes.len()];
     for &kp in &iss.keypoints {
@@ -150,7 +158,6 @@ pub fn augment(dense: &[[f32; 3]], nodes: &[[f32; 3]], cfg: &IssConfig) -> Augme
             *slot = Some((g, kp));
         }
     }
-    let dense_index = RadiusIndex::new(dense, cfg.salient_radius);
     let out: Vec<([f32; 3], f32)> = nodes
         .par_iter()
         .zip(best.par_iter())

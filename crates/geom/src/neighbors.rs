@@ -113,50 +113,53 @@ impl<'a> CloudIndex<'a> {
 
 /// Fixed-radius search over one cloud, for queries of radius ≤ the one it was built for: a cell
 /// grid of that side (27 cells per query), or the kd-tree where the grid would be too large.
-pub enum RadiusIndex<'a> {
+pub struct RadiusIndex<'a>(Search<'a>);
+
+enum Search<'a> {
     Grid(CellGrid<'a>),
     Tree(CloudIndex<'a>),
 }
 
 impl<'a> RadiusIndex<'a> {
     pub fn new(points: &'a [[f32; 3]], radius: f32) -> Self {
-        match CellGrid::new(points, radius) {
-            Some(g) => RadiusIndex::Grid(g),
-            None => RadiusIndex::Tree(CloudIndex::new(points)),
-        }
+        RadiusIndex(match CellGrid::new(points, radius) {
+            Some(g) => Search::Grid(g),
+            None => Search::Tree(CloudIndex::new(points)),
+        })
     }
 
     pub fn points(&self) -> &'a [[f32; 3]] {
-        match self {
-            RadiusIndex::Grid(g) => g.points,
-            RadiusIndex::Tree(t) => t.points(),
+        match &self.0 {
+            Search::Grid(g) => g.points,
+            Search::Tree(t) => t.points(),
+        }
+    }
+
+    /// Calls `f(d², j)` for every point with d² < r2 (r2 at most the build radius squared).
+    fn visit_within(&self, q: &[f32; 3], r2: f32, f: impl FnMut(f32, u32)) {
+        match &self.0 {
+            Search::Grid(g) => g.visit_within(q, r2, f),
+            Search::Tree(t) => t.visit_within(q, r2, f),
         }
     }
 
     /// (d², index) of every point with d² < r2 (r2 at most the build radius squared), unsorted.
     pub fn within_unsorted(&self, q: &[f32; 3], r2: f32, out: &mut Vec<(f32, u32)>) {
         out.clear();
-        let push = |d: f32, j: u32| out.push((d, j));
-        match self {
-            RadiusIndex::Grid(g) => g.visit_within(q, r2, push),
-            RadiusIndex::Tree(t) => t.visit_within(q, r2, push),
-        }
+        self.visit_within(q, r2, |d, j| out.push((d, j)));
     }
+
     /// Hits as sortable keys: d² ≥ 0, so its f32 bits order like the value; (d², index) order
     /// is the order of `bits << 32 | index`.
     fn within_keys(&self, q: &[f32; 3], r2: f32, out: &mut Vec<u64>) {
         out.clear();
-        let push = |d: f32, j: u32| out.push(((d.to_bits() as u64) << 32) | j as u64);
-        match self {
-            RadiusIndex::Grid(g) => g.visit_within(q, r2, push),
-            RadiusIndex::Tree(t) => t.visit_within(q, r2, push),
-        }
+        self.visit_within(q, r2, |d, j| out.push(((d.to_bits() as u64) << 32) | j as u64));
     }
 }
 
 /// Points bucketed into cubic cells of side ≥ r (counting sort), so that every support within r
 /// of a query lies in the 27 cells around the query's cell.
-pub struct CellGrid<'a> {
+struct CellGrid<'a> {
     points: &'a [[f32; 3]],
     origin: [f64; 3],
     inv_cell: f64,
