@@ -254,6 +254,7 @@ impl Registrar {
             "poses": rec.poses.iter().map(|p| p.map(|p| p.to_rows())).collect::<Vec<_>>(),
             "edges": rec.edges,
             "unlinked": rec.unlinked,
+            "scan_to_map": rec.map_attempts,
             "max_correspondence_distance": rec.max_correspondence_distance,
             "timings": rec.timings,
         });

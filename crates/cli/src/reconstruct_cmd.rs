@@ -42,6 +42,10 @@ pub struct ReconstructArgs {
     /// Above 30 scans: loop candidates per scan (most alike by a global FPFH descriptor).
     #[arg(long, default_value_t = 3)]
     pub loop_candidates: usize,
+    /// Skip the scan-to-map stage (scans that no cycle checks, or unlinked, registered again
+    /// against the map of the others).
+    #[arg(long)]
+    pub no_scan_to_map: bool,
     #[command(flatten)]
     pub m: MethodArgs,
 }
@@ -105,7 +109,12 @@ pub fn run(a: ReconstructArgs) -> Result<(), CliError> {
     let clouds =
         files.iter().map(|f| read_point_cloud_with(f, opts).map(|c| c.points)).collect::<Result<Vec<_>, _>>()?;
     let reg = a.m.builder()?.build()?;
-    let options = ReconstructOptions { window: a.window, loop_candidates: a.loop_candidates, ..Default::default() };
+    let options = ReconstructOptions {
+        window: a.window,
+        loop_candidates: a.loop_candidates,
+        scan_to_map: !a.no_scan_to_map,
+        ..Default::default()
+    };
     let pairs = sgnet::reconstruct::candidate_pairs(&clouds, &options).len();
     let name = |k: usize| files[k].file_name().map_or(k.to_string(), |n| n.to_string_lossy().into_owned());
     if !a.json {
@@ -162,6 +171,7 @@ pub fn json(rec: &Reconstruction, files: &[PathBuf], points: usize, voxel: f64) 
         })).collect::<Vec<_>>(),
         "edges": rec.edges,
         "unlinked": rec.unlinked,
+        "scan_to_map": rec.map_attempts,
         "max_correspondence_distance": rec.max_correspondence_distance,
         "map_points": points,
         "voxel": voxel,
@@ -177,7 +187,9 @@ fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usiz
             EdgeStatus::Kept => "kept".to_string(),
             EdgeStatus::Rejected => "rejected by the pose graph".to_string(),
             EdgeStatus::Failed(why) => format!("failed: {why}"),
+            EdgeStatus::Outvoted(why) => format!("outvoted: {why}"),
         };
+        let status = if e.scan_to_map { format!("{status} (scan-to-map)") } else { status };
         let l = e.line_process.map_or("-".to_string(), |l| format!("{l:.2}"));
         println!(
             "{:<28} {:<28} {:<6} {:>6.3} {:>6}  {status}",
@@ -196,14 +208,25 @@ fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usiz
         rec.edges.len(),
         out.display()
     );
+    for m in &rec.map_attempts {
+        let c = |c: Option<f64>| c.map_or("-".to_string(), |c| format!("{c:.3}"));
+        println!(
+            "scan-to-map {}: {} (map confidence now {}, found {})",
+            name(m.scan),
+            m.note,
+            c(m.current_confidence),
+            c(m.found_confidence)
+        );
+    }
     for &k in &rec.unlinked {
         println!("not linked (no verified edge reaches it): {}", name(k));
     }
     let t = &rec.timings;
     println!(
-        "time {:.2} s: registration {:.2} s, pose graph {:.3} s ({:.1}%)",
+        "time {:.2} s: registration {:.2} s, scan-to-map {:.2} s, pose graph {:.3} s ({:.1}%)",
         t.total,
         t.registration,
+        t.scan_to_map,
         t.optimisation,
         100.0 * t.optimisation / t.total.max(1e-9)
     );
@@ -259,7 +282,7 @@ fn draw_map(path: &Path, rec: &Reconstruction, clouds: &[Vec<[f32; 3]>]) -> Resu
                 EdgeStatus::Kept => {
                     chart.draw_series(std::iter::once(PathElement::new(vec![a, b], BLACK.stroke_width(2))))?;
                 }
-                EdgeStatus::Rejected => {
+                EdgeStatus::Rejected | EdgeStatus::Outvoted(_) => {
                     // dashes: 16 segments, every other drawn
                     let at = |t: f64| (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
                     chart.draw_series((0..16).step_by(2).map(|i| {

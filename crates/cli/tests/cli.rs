@@ -959,7 +959,8 @@ fn reconstruct_the_five_kitchen_fragments() {
     ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-    assert_eq!(v["edges"].as_array().unwrap().len(), 10, "every pair of five");
+    let pairwise = v["edges"].as_array().unwrap().iter().filter(|e| e["scan_to_map"] == false).count();
+    assert_eq!(pairwise, 10, "every pair of five");
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
     assert!(!sgnet::read_cloud(&map).unwrap().is_empty());
     let written = sgnet_io::metadata::read_gt_log(&poses).unwrap();
@@ -969,11 +970,20 @@ fn reconstruct_the_five_kitchen_fragments() {
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     let scans = v["evaluation"]["scans"].as_array().unwrap();
-    // fragments 0, 5, 6, 21 (3DMatch overlaps); 34 meets the others only at 3DLoMatch overlaps
-    for s in &scans[..4] {
+    // fragments 0, 5, 6, 21 (3DMatch overlaps) within 5°/0.2 m; 34 meets each other fragment
+    // only at 3DLoMatch overlaps and its one verified pairwise pose (with 21) is wrong: the
+    // scan-to-map stage places it against the other four, with the error they carry
+    for s in scans {
         let (r, t) = (s["rre_deg"].as_f64().unwrap(), s["rte"].as_f64().unwrap());
-        assert!(r < 5.0 && t < 0.2, "fragment {}: {r}° {t} m", s["index"]);
+        let max_deg = if s["index"] == 4 { 8.0 } else { 5.0 };
+        assert!(r < max_deg && t < 0.2, "fragment {}: {r}° {t} m", s["index"]);
     }
+    let edges = v["edges"].as_array().unwrap();
+    assert!(
+        edges.iter().any(|e| e["target"] == 3 && e["source"] == 4 && e["status"].get("outvoted").is_some()),
+        "the wrong 21–34 pose is outvoted: {edges:?}"
+    );
+    assert!(edges.iter().filter(|e| e["scan_to_map"] == true && e["status"] == "kept").count() >= 2);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

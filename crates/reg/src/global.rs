@@ -84,47 +84,88 @@ pub struct GlobalResult {
     pub timings: GlobalTimings,
 }
 
-/// The points that have a normal, their normals and their FPFH.
-fn describe(
-    points: &[[f32; 3]],
-    cfg: &GlobalConfig,
-    cloud: &'static str,
-    t: &mut GlobalTimings,
-) -> Result<(Vec<[f32; 3]>, Vec<sgnet_geom::Fpfh>), GlobalError> {
-    let v = cfg.voxel;
-    let clock = Instant::now();
-    let normals =
-        estimate_normals(points, &HybridSearch::new(cfg.normal_radius * v, cfg.normal_max_nn), cfg.orientation);
-    t.normals += clock.elapsed().as_secs_f64();
-    let clock = Instant::now();
-    let feats = compute_fpfh(points, &normals, &HybridSearch::new(cfg.feature_radius * v, cfg.feature_max_nn));
-    t.features += clock.elapsed().as_secs_f64();
-    let keep: Vec<usize> =
-        (0..points.len()).filter(|&i| has_normal(&normals[i]) && feats[i].iter().any(|&x| x > 0.0)).collect();
-    if keep.len() < MIN_SURFACE_POINTS {
-        return Err(GlobalError::NoSurface { cloud, with_normal: keep.len(), points: points.len(), voxel: v });
-    }
-    Ok((keep.iter().map(|&i| points[i]).collect(), keep.iter().map(|&i| feats[i]).collect()))
+/// A cloud ready for matching: its points after the voxel grid that have a normal and a non-zero
+/// FPFH, with those features. FPFH is rotation invariant, so a described scan moved into another
+/// frame ([`Described::moved`]) stays described, and several such scans concatenated
+/// ([`Described::extend`]) describe a map whose every part kept its own scan's normal signs.
+#[derive(Debug, Clone, Default)]
+pub struct Described {
+    pub points: Vec<[f32; 3]>,
+    pub features: Vec<sgnet_geom::Fpfh>,
+    /// Points after the voxel grid (with or without a normal).
+    pub gridded: usize,
 }
 
-/// Registers `src` onto `tgt` by FPFH correspondences and SC²-PCR.
-pub fn register_fpfh_sc2(src: &[[f32; 3]], tgt: &[[f32; 3]], cfg: &GlobalConfig) -> Result<GlobalResult, GlobalError> {
+impl Described {
+    /// Voxel grid, normals and FPFH of `cloud` at `cfg` (`name` says which cloud in errors).
+    pub fn new(cloud: &[[f32; 3]], cfg: &GlobalConfig, name: &'static str) -> Result<Self, GlobalError> {
+        let mut t = GlobalTimings::default();
+        describe(cloud, cfg, name, &mut t)
+    }
+    /// The same surface points and features in another frame.
+    pub fn moved(&self, pose: &sgnet_geom::Rigid) -> Self {
+        Described { points: pose.apply_all(&self.points), features: self.features.clone(), gridded: self.gridded }
+    }
+    pub fn extend(&mut self, other: &Described) {
+        self.points.extend_from_slice(&other.points);
+        self.features.extend_from_slice(&other.features);
+        self.gridded += other.gridded;
+    }
+}
+
+/// Voxel grid of `cloud`, then the points that have a normal, and their FPFH.
+fn describe(
+    cloud: &[[f32; 3]],
+    cfg: &GlobalConfig,
+    name: &'static str,
+    t: &mut GlobalTimings,
+) -> Result<Described, GlobalError> {
     let v = cfg.voxel;
     if !(v.is_finite() && v > 0.0) {
         return Err(GlobalError::Voxel(v));
     }
+    let clock = Instant::now();
+    let points = grid_subsample(cloud, v as f32, VoxelOrder::Sorted);
+    t.downsample += clock.elapsed().as_secs_f64();
+    let clock = Instant::now();
+    let normals =
+        estimate_normals(&points, &HybridSearch::new(cfg.normal_radius * v, cfg.normal_max_nn), cfg.orientation);
+    t.normals += clock.elapsed().as_secs_f64();
+    let clock = Instant::now();
+    let feats = compute_fpfh(&points, &normals, &HybridSearch::new(cfg.feature_radius * v, cfg.feature_max_nn));
+    t.features += clock.elapsed().as_secs_f64();
+    let keep: Vec<usize> =
+        (0..points.len()).filter(|&i| has_normal(&normals[i]) && feats[i].iter().any(|&x| x > 0.0)).collect();
+    if keep.len() < MIN_SURFACE_POINTS {
+        return Err(GlobalError::NoSurface { cloud: name, with_normal: keep.len(), points: points.len(), voxel: v });
+    }
+    Ok(Described {
+        points: keep.iter().map(|&i| points[i]).collect(),
+        features: keep.iter().map(|&i| feats[i]).collect(),
+        gridded: points.len(),
+    })
+}
+
+/// Registers `src` onto `tgt` by FPFH correspondences and SC²-PCR.
+pub fn register_fpfh_sc2(src: &[[f32; 3]], tgt: &[[f32; 3]], cfg: &GlobalConfig) -> Result<GlobalResult, GlobalError> {
+    let mut timings = GlobalTimings::default();
+    let s = describe(src, cfg, "source", &mut timings)?;
+    let t = describe(tgt, cfg, "target", &mut timings)?;
+    let mut r = register_described(&s, &t, cfg)?;
+    r.timings = GlobalTimings { matching: r.timings.matching, estimate: r.timings.estimate, ..timings };
+    Ok(r)
+}
+
+/// The matching and SC²-PCR of [`register_fpfh_sc2`] on clouds already described at `cfg`.
+pub fn register_described(src: &Described, tgt: &Described, cfg: &GlobalConfig) -> Result<GlobalResult, GlobalError> {
+    let v = cfg.voxel;
     let mut timings = GlobalTimings::default();
     let clock = Instant::now();
-    let (s, t) = (grid_subsample(src, v as f32, VoxelOrder::Sorted), grid_subsample(tgt, v as f32, VoxelOrder::Sorted));
-    timings.downsample = clock.elapsed().as_secs_f64();
-    let (sp, sf) = describe(&s, cfg, "source", &mut timings)?;
-    let (tp, tf) = describe(&t, cfg, "target", &mut timings)?;
-    let clock = Instant::now();
-    let matches = match_features(&sf, &tf, &cfg.matches);
+    let matches = match_features(&src.features, &tgt.features, &cfg.matches);
     timings.matching = clock.elapsed().as_secs_f64();
     let clock = Instant::now();
-    let src_corr: Vec<[f32; 3]> = matches.iter().map(|m| sp[m.0 as usize]).collect();
-    let tgt_corr: Vec<[f32; 3]> = matches.iter().map(|m| tp[m.1 as usize]).collect();
+    let src_corr: Vec<[f32; 3]> = matches.iter().map(|m| src.points[m.0 as usize]).collect();
+    let tgt_corr: Vec<[f32; 3]> = matches.iter().map(|m| tgt.points[m.1 as usize]).collect();
     let weights: Vec<f32> = matches.iter().map(|m| 1.0 / (1e-3 + m.2)).collect();
     let sc2 = Sc2Pcr::new(Sc2Config { inlier_threshold: cfg.inlier_threshold * v, ..cfg.sc2.clone() });
     let estimate = sc2.estimate(&src_corr, &tgt_corr, Some(&weights))?;
@@ -133,7 +174,7 @@ pub fn register_fpfh_sc2(src: &[[f32; 3]], tgt: &[[f32; 3]], cfg: &GlobalConfig)
         estimate,
         src_corr_points: src_corr,
         tgt_corr_points: tgt_corr,
-        points: (s.len(), t.len()),
+        points: (src.gridded, tgt.gridded),
         timings,
     })
 }

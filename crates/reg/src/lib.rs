@@ -17,7 +17,9 @@ pub mod matching;
 pub mod sc2;
 pub mod verify;
 
-pub use global::{register_fpfh_sc2, GlobalConfig, GlobalError, GlobalResult, GlobalTimings};
+pub use global::{
+    register_described, register_fpfh_sc2, Described, GlobalConfig, GlobalError, GlobalResult, GlobalTimings,
+};
 pub use icp::{icp_point_to_plane, IcpConfig, IcpError, IcpResult};
 pub use lgr::{local_to_global_registration, LgrConfig, LgrOutput, PatchPairs};
 pub use matching::{match_features, FeatureMatch, MatchConfig};

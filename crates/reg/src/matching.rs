@@ -25,47 +25,76 @@ impl Default for MatchConfig {
 /// Each query's nearest point: (index, squared distance).
 type Nearest = Vec<(u32, f32)>;
 
+/// Rows of `a` per block: one block's products with a target block stay in L2.
+const ROWS: usize = 128;
+/// Rows of `b` per block.
+const COLS: usize = 1024;
+
+/// `out[r·cols + c] = ⟨a[r], b[c]⟩` for row-major `a` (rows × K) and `b` (cols × K): one
+/// single-threaded GEMM (the `gemm` crate: the same kernels as burn's CPU backend).
+fn dot_block<const K: usize>(a: &[[f32; K]], b: &[[f32; K]], out: &mut [f32]) {
+    let (rows, cols) = (a.len(), b.len());
+    assert!(out.len() >= rows * cols);
+    // SAFETY: the three pointers cover rows×K, cols×K and rows×cols f32 (checked above), and
+    // the strides below stay inside them: dst row-major (rows, cols), lhs row-major (rows, K),
+    // rhs = bᵀ read from row-major b (column stride K, row stride 1).
+    unsafe {
+        gemm::gemm(
+            rows,
+            cols,
+            K,
+            out.as_mut_ptr(),
+            1,
+            cols as isize,
+            false,
+            a.as_ptr() as *const f32,
+            1,
+            K as isize,
+            b.as_ptr() as *const f32,
+            K as isize,
+            1,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
 /// For every row of `a`, the nearest row of `b` as (index, squared distance), and the same for
-/// every row of `b` against `a`: one exhaustive pass over all pairs (kd-trees lose to brute force
-/// in 33 dimensions), with `b` transposed so the inner loop runs over contiguous target values.
+/// every row of `b` against `a`: exhaustive (kd-trees lose to brute force in 33 dimensions), as
+/// ‖x‖² + ‖y‖² − 2⟨x, y⟩ with the inner products by blocked GEMM. Ties keep the lowest index.
 fn nearest_both_ways<const K: usize>(a: &[[f32; K]], b: &[[f32; K]]) -> (Nearest, Nearest) {
     let m = b.len();
-    let mut bt = vec![0f32; K * m];
-    for (j, row) in b.iter().enumerate() {
-        for k in 0..K {
-            bt[k * m + j] = row[k];
-        }
-    }
-    let bn: Vec<f32> = b.iter().map(|r| r.iter().map(|x| x * x).sum()).collect();
-    const CHUNK: usize = 64;
+    let norm = |r: &[f32; K]| r.iter().map(|x| x * x).sum::<f32>();
+    let bn: Vec<f32> = b.iter().map(norm).collect();
     let parts: Vec<(Nearest, Nearest)> = a
-        .par_chunks(CHUNK)
+        .par_chunks(ROWS)
         .enumerate()
         .map(|(c, rows)| {
-            let mut fwd = Vec::with_capacity(rows.len());
+            let mut fwd = vec![(u32::MAX, f32::INFINITY); rows.len()];
             let mut back = vec![(u32::MAX, f32::INFINITY); m];
-            let mut acc = vec![0f32; m];
-            for (r, q) in rows.iter().enumerate() {
-                let i = (c * CHUNK + r) as u32;
-                let qn: f32 = q.iter().map(|x| x * x).sum();
-                acc.copy_from_slice(&bn);
-                for k in 0..K {
-                    let f = -2.0 * q[k];
-                    for (x, y) in acc.iter_mut().zip(&bt[k * m..(k + 1) * m]) {
-                        *x += f * y;
+            let an: Vec<f32> = rows.iter().map(norm).collect();
+            let mut g = vec![0f32; ROWS * COLS];
+            for (cb, cols) in b.chunks(COLS).enumerate() {
+                let j0 = cb * COLS;
+                dot_block(rows, cols, &mut g);
+                for (r, best) in fwd.iter_mut().enumerate() {
+                    let i = (c * ROWS + r) as u32;
+                    let line = &g[r * cols.len()..(r + 1) * cols.len()];
+                    for (jj, (&dot, (&nb, back_j))) in line.iter().zip(bn[j0..].iter().zip(&mut back[j0..])).enumerate()
+                    {
+                        let d = (an[r] + nb - 2.0 * dot).max(0.0);
+                        if d < best.1 {
+                            *best = ((j0 + jj) as u32, d);
+                        }
+                        if d < back_j.1 {
+                            *back_j = (i, d);
+                        }
                     }
                 }
-                let mut best = (u32::MAX, f32::INFINITY);
-                for (j, &d) in acc.iter().enumerate() {
-                    let d = (d + qn).max(0.0);
-                    if d < best.1 {
-                        best = (j as u32, d);
-                    }
-                    if d < back[j].1 {
-                        back[j] = (i, d);
-                    }
-                }
-                fwd.push(best);
             }
             (fwd, back)
         })
@@ -109,6 +138,29 @@ pub fn match_features<const K: usize>(src: &[[f32; K]], tgt: &[[f32; K]], cfg: &
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The blocked GEMM search finds the same nearest rows as a plain double loop (distances to
+    /// 1e-4 relative), both ways, across several row and column blocks.
+    #[test]
+    fn nearest_both_ways_equals_the_plain_search() {
+        let mut s = 7u64;
+        let mut r = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 40) as f32) / (1u64 << 24) as f32
+        };
+        let a: Vec<[f32; 33]> = (0..300).map(|_| std::array::from_fn(|_| r())).collect();
+        let b: Vec<[f32; 33]> = (0..2500).map(|_| std::array::from_fn(|_| r())).collect();
+        let d = |x: &[f32; 33], y: &[f32; 33]| x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum::<f32>();
+        let (fwd, back) = nearest_both_ways(&a, &b);
+        for (i, &(j, dd)) in fwd.iter().enumerate() {
+            let best = b.iter().map(|y| d(&a[i], y)).fold(f32::INFINITY, f32::min);
+            assert!((d(&a[i], &b[j as usize]) - best).abs() <= 1e-4 * best && (dd - best).abs() <= 1e-4 * best);
+        }
+        for (j, &(i, _)) in back.iter().enumerate() {
+            let best = a.iter().map(|x| d(x, &b[j])).fold(f32::INFINITY, f32::min);
+            assert!((d(&a[i as usize], &b[j]) - best).abs() <= 1e-4 * best, "target {j}");
+        }
+    }
 
     #[test]
     fn mutual_matches_first_then_one_way_to_the_minimum() {

@@ -50,7 +50,9 @@ fn a_generated_sequence_is_reconstructed_and_a_stranger_is_named() {
     clouds.push(sgnet::read_cloud(s.join("data/pairs/bunny_045to000/src_xyz.ply")).unwrap());
     let reg = Registrar::builder().method(Method::Fpfh).build().unwrap();
     let rec = sgnet::reconstruct(&reg, &clouds, &ReconstructOptions::default(), |_, _| {}).unwrap();
-    assert_eq!(rec.edges.len(), 21, "every pair of 7 scans");
+    assert_eq!(rec.edges.iter().filter(|e| !e.scan_to_map).count(), 21, "every pair of 7 scans");
+    // the bunny, unlinked, was tried against the map of the others and stays unplaced
+    assert!(rec.map_attempts.iter().any(|m| m.scan == 6 && !m.moved), "{:?}", rec.map_attempts);
     assert_eq!(rec.unlinked, vec![6], "the bunny is named, not placed: {:?}", rec.edges);
     let a = poses[0].inverse();
     let voxel = rec.max_correspondence_distance / 1.5;

@@ -68,8 +68,8 @@ pub fn score_reconstruction(rec: &Reconstruction, truth: &[Rigid]) -> Reconstruc
         match (&e.status, ok) {
             (EdgeStatus::Kept, true) => tally.kept_true += 1,
             (EdgeStatus::Kept, false) => tally.kept_false += 1,
-            (EdgeStatus::Rejected, true) => tally.rejected_true += 1,
-            (EdgeStatus::Rejected, false) => tally.rejected_false += 1,
+            (EdgeStatus::Rejected | EdgeStatus::Outvoted(_), true) => tally.rejected_true += 1,
+            (EdgeStatus::Rejected | EdgeStatus::Outvoted(_), false) => tally.rejected_false += 1,
             (EdgeStatus::Failed(_), _) => tally.failed += 1,
         }
     }

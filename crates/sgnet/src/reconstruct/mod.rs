@@ -2,8 +2,12 @@
 //! [`Registrar`] (any `--method`, its shared confidence) → each verified pose with the 6×6
 //! information of its correspondences (Choi, Zhou & Koltun, CVPR 2015, §4; Open3D's
 //! `get_information_matrix_from_point_clouds`) → a robust pose graph ([`sgnet_posegraph`]) whose
-//! rejected edges are pruned → one cloud. Scans that no kept edge links to the first are named,
-//! never placed at random.
+//! rejected edges are pruned → scans that no cycle checks are registered once more against the
+//! map of the others ([`scan_to_map`]) → one cloud. Scans that no kept edge links to the anchor
+//! are named, never placed at random.
+
+mod scan_to_map;
+pub use scan_to_map::MapAttempt;
 
 use crate::registrar::{Method, Registrar, Status};
 use crate::{Error, Result};
@@ -30,11 +34,14 @@ pub struct ReconstructOptions {
     pub loop_candidates: usize,
     /// The scan whose frame is the map's.
     pub anchor: usize,
+    /// Register the scans that no cycle checks (and the unlinked ones) again against the map of
+    /// the others ([`scan_to_map`]).
+    pub scan_to_map: bool,
 }
 
 impl Default for ReconstructOptions {
     fn default() -> Self {
-        ReconstructOptions { window: 2, loop_candidates: 3, anchor: 0 }
+        ReconstructOptions { window: 2, loop_candidates: 3, anchor: 0, scan_to_map: true }
     }
 }
 
@@ -48,6 +55,9 @@ pub enum EdgeStatus {
     Rejected,
     /// The registration did not verify (or failed); never in the graph.
     Failed(String),
+    /// Verified, but a scan-to-map registration of one of its scans verifies better on the map
+    /// and contradicts it: taken out of the graph (why).
+    Outvoted(String),
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -67,6 +77,8 @@ pub struct ReconstructionEdge {
     /// A kept edge no cycle of kept edges checks: the scans beyond it hang on this one
     /// registration alone, so a wrong pose there cannot be voted out.
     pub bridge: bool,
+    /// The edge comes from a scan-to-map registration (its pose: the map pose of its source).
+    pub scan_to_map: bool,
     pub time_s: f64,
     /// The 6×6 information of a verified registration (and its correspondence distance): what
     /// puts the edge in the pose graph. `None` for failed ones.
@@ -79,6 +91,8 @@ pub struct ReconstructionTimings {
     pub candidates: f64,
     pub registration: f64,
     pub optimisation: f64,
+    /// The scan-to-map stage, its graph solves included.
+    pub scan_to_map: f64,
     pub total: f64,
 }
 
@@ -93,6 +107,8 @@ pub struct Reconstruction {
     pub anchor: usize,
     /// The graph's correspondence distance (the clouds' units).
     pub max_correspondence_distance: f64,
+    /// What the scan-to-map stage tried, scan by scan.
+    pub map_attempts: Vec<MapAttempt>,
     pub timings: ReconstructionTimings,
 }
 
@@ -173,6 +189,14 @@ fn descriptor(cloud: &[[f32; 3]]) -> Option<[f64; 33]> {
     (norm > 0.0).then(|| d.map(|x| x / norm))
 }
 
+/// The information of a verified edge `src → tgt` at `pose` and its correspondence distance, at
+/// the verification's resolution.
+fn information_of(src: &[[f32; 3]], tgt: &[[f32; 3]], pose: &Rigid) -> (nalgebra::Matrix6<f64>, f64) {
+    let voxel = voxel_for_points(src, tgt, INFO_POINTS).unwrap_or(1.0);
+    let dist = CORRESPONDENCE_VOXELS * voxel;
+    (edge_information(src, tgt, pose, voxel, dist), dist)
+}
+
 /// The information matrix of `src → tgt` at `pose`: the source points (at `voxel`) with a target
 /// point within `dist` after the pose, and how many there are.
 fn edge_information(src: &[[f32; 3]], tgt: &[[f32; 3]], pose: &Rigid, voxel: f64, dist: f64) -> nalgebra::Matrix6<f64> {
@@ -205,6 +229,12 @@ pub fn reconstruct(
     let edges = register_pairs(registrar, clouds, &pairs, progress)?;
     let registration = clock.elapsed().as_secs_f64();
     let mut rec = solve(n, options.anchor, edges)?;
+    if options.scan_to_map {
+        let o = registrar.options();
+        let (refined, attempts) = scan_to_map::refine(clouds, rec, o.min_confidence, o.normals)?;
+        rec = refined;
+        rec.map_attempts = attempts;
+    }
     rec.timings.candidates = candidates;
     rec.timings.registration = registration;
     rec.timings.total = t_all.elapsed().as_secs_f64();
@@ -232,9 +262,7 @@ pub fn register_pairs(
                     Status::Failed(why) => EdgeStatus::Failed(why.clone()),
                 };
                 if status == EdgeStatus::Kept {
-                    let voxel = voxel_for_points(&clouds[s], &clouds[t], INFO_POINTS).unwrap_or(1.0);
-                    let dist = CORRESPONDENCE_VOXELS * voxel;
-                    information = Some((edge_information(&clouds[s], &clouds[t], &r.transform, voxel, dist), dist));
+                    information = Some(information_of(&clouds[s], &clouds[t], &r.transform));
                 }
                 (status, r.transform, r.confidence, r.method)
             }
@@ -253,6 +281,7 @@ pub fn register_pairs(
             line_process: None,
             rms_displacement: None,
             bridge: false,
+            scan_to_map: false,
             time_s: c.elapsed().as_secs_f64(),
             information,
         });
@@ -307,11 +336,22 @@ pub fn solve(n: usize, anchor: usize, mut edges: Vec<ReconstructionEdge>) -> Res
     mark_bridges(n, &mut edges);
     let unlinked = (0..n).filter(|&k| poses[k].is_none()).collect();
     timings.total = t_all.elapsed().as_secs_f64();
-    Ok(Reconstruction { poses, edges, unlinked, anchor, max_correspondence_distance: dist, timings })
+    Ok(Reconstruction {
+        poses,
+        edges,
+        unlinked,
+        anchor,
+        max_correspondence_distance: dist,
+        map_attempts: Vec::new(),
+        timings,
+    })
 }
 
 /// Sets [`ReconstructionEdge::bridge`] on each kept edge whose scans no other kept edges join.
 fn mark_bridges(n: usize, edges: &mut [ReconstructionEdge]) {
+    for e in edges.iter_mut() {
+        e.bridge = false;
+    }
     let kept: Vec<usize> = (0..edges.len()).filter(|&i| edges[i].status == EdgeStatus::Kept).collect();
     for &i in &kept {
         let mut sets = Components::new(n);

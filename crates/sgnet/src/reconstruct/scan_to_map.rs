@@ -1,0 +1,277 @@
+//! Scan-to-map re-registration of weakly placed scans (issue 20). A scan that meets each other
+//! scan only at low overlap (3DLoMatch levels) may have no correct pairwise registration at all,
+//! and its one verified edge, a bridge that no cycle checks, can be wrong. Against the union of
+//! the scans already placed it overlaps far more surface than against any one of them, so it is
+//! registered once more against that map (as Choi, Zhou & Koltun's fragments are aligned to the
+//! growing model), with per-scan FPFH (each scan's own normal signs; FPFH is rotation invariant,
+//! so described scans are moved into the map unchanged) and SC²-PCR, then polished by ICP on the
+//! map. The map's verification of the new pose and of the current one decides. A new pose that
+//! wins becomes edges to the map's scans, verified pair by pair like any edge; the current
+//! edges it contradicts are outvoted; and the pose graph is solved again.
+
+use super::{information_of, solve, EdgeStatus, Reconstruction, ReconstructionEdge};
+use crate::registrar::{Method, Normals};
+use crate::verify::{Verification, Verifier, VERIFY_POINTS};
+use crate::Result;
+use sgnet_geom::stats::voxel_for_points;
+use sgnet_geom::{grid_subsample, Rigid, VoxelOrder};
+use sgnet_posegraph::Components;
+use sgnet_reg::{register_described, Described, GlobalConfig};
+use std::time::Instant;
+
+/// The stage describes each scan with twice the classical path's points: it runs on few scans,
+/// and a map holds many look-alike surfaces.
+const POINTS_PER_SCAN: usize = 2 * VERIFY_POINTS;
+/// The map's verification must prefer the new pose by this much confidence.
+const MARGIN: f64 = 0.02;
+/// Poses closer than this (degrees, and voxels of the stage) are one basin.
+const SAME_DEG: f64 = 5.0;
+const SAME_VOXELS: f64 = 5.0;
+/// A map pose becomes an edge to each map scan it overlaps at this fraction of the confidence bar.
+const EDGE_FLOOR: f64 = 0.5;
+
+/// What the stage did for one scan.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct MapAttempt {
+    pub scan: usize,
+    /// The map's verification of the scan's pose before the stage (polished), if it had one.
+    pub current_confidence: Option<f64>,
+    /// The map's verification of the scan-to-map registration (polished).
+    pub found_confidence: Option<f64>,
+    /// The scan's pose changed: new edges to the map, the contradicted ones outvoted.
+    pub moved: bool,
+    pub note: String,
+}
+
+/// The scans whose placement no cycle checks (the far end of a bridge from the anchor) and the
+/// unlinked ones, nearest to the anchor first.
+fn weak_scans(rec: &Reconstruction) -> Vec<usize> {
+    let n = rec.poses.len();
+    let kept: Vec<&ReconstructionEdge> = rec.edges.iter().filter(|e| e.status == EdgeStatus::Kept).collect();
+    let mut hops = vec![usize::MAX; n];
+    hops[rec.anchor] = 0;
+    let mut queue = std::collections::VecDeque::from([rec.anchor]);
+    while let Some(a) = queue.pop_front() {
+        for e in &kept {
+            let b = if e.target == a {
+                e.source
+            } else if e.source == a {
+                e.target
+            } else {
+                continue;
+            };
+            if hops[b] == usize::MAX {
+                hops[b] = hops[a] + 1;
+                queue.push_back(b);
+            }
+        }
+    }
+    let mut weak: Vec<usize> = kept
+        .iter()
+        .filter(|e| e.bridge)
+        .map(|e| if hops[e.target] > hops[e.source] { e.target } else { e.source })
+        .chain(rec.unlinked.iter().copied())
+        .collect();
+    weak.sort_by_key(|&k| (hops[k], k));
+    weak.dedup();
+    weak
+}
+
+/// The placed scans still linked to the anchor by kept edges that do not touch `k`.
+fn anchored_without(rec: &Reconstruction, k: usize) -> Vec<usize> {
+    let n = rec.poses.len();
+    let mut sets = Components::new(n);
+    for e in rec.edges.iter().filter(|e| e.status == EdgeStatus::Kept && e.target != k && e.source != k) {
+        sets.union(e.target, e.source);
+    }
+    let root = sets.find(rec.anchor);
+    (0..n).filter(|&j| j != k && rec.poses[j].is_some() && sets.find(j) == root).collect()
+}
+
+fn same_basin(a: &Rigid, b: &Rigid, voxel: f64) -> bool {
+    sgnet_eval::metrics::rre_deg(a, b) < SAME_DEG && (a.translation - b.translation).norm() < SAME_VOXELS * voxel
+}
+
+/// Runs the stage on `rec` (the edges registered with `min_confidence` as the bar, normals signed
+/// as `normals`): the reconstruction after it, and what it tried.
+pub(super) fn refine(
+    clouds: &[Vec<[f32; 3]>],
+    mut rec: Reconstruction,
+    min_confidence: f64,
+    normals: Normals,
+) -> Result<(Reconstruction, Vec<MapAttempt>)> {
+    let clock = Instant::now();
+    let weak = weak_scans(&rec);
+    let mut attempts = Vec::new();
+    if weak.is_empty() {
+        return Ok((rec, attempts));
+    }
+    let mut voxels: Vec<f64> = clouds.iter().filter_map(|c| voxel_for_points(c, c, POINTS_PER_SCAN)).collect();
+    voxels.sort_by(f64::total_cmp);
+    let Some(&voxel) = voxels.get(voxels.len() / 2) else { return Ok((rec, attempts)) };
+    let cfg = GlobalConfig { orientation: normals.orientation(), ..GlobalConfig::at_voxel(voxel) };
+    let mut described: Vec<Option<Option<Described>>> = vec![None; clouds.len()];
+    let mut describe = |j: usize| -> Option<Described> {
+        described[j].get_or_insert_with(|| Described::new(&clouds[j], &cfg, "scan").ok()).clone()
+    };
+    let gridded: Vec<Vec<[f32; 3]>> =
+        clouds.iter().map(|c| grid_subsample(c, voxel as f32, VoxelOrder::Sorted)).collect();
+    let mut optimisation = rec.timings.optimisation;
+    for k in weak {
+        let others = anchored_without(&rec, k);
+        if others.is_empty() {
+            continue;
+        }
+        let mut attempt =
+            MapAttempt { scan: k, current_confidence: None, found_confidence: None, moved: false, note: String::new() };
+        let map: Vec<[f32; 3]> =
+            others.iter().flat_map(|&j| rec.poses[j].expect("placed").apply_all(&gridded[j])).collect();
+        let verifier = Verifier::at_voxel(&clouds[k], &map, voxel);
+        let current = rec.poses[k].map(|x| verifier.polish(&x));
+        attempt.current_confidence = current.map(|c| c.1.confidence);
+        let mut target = Described::default();
+        for &j in &others {
+            if let Some(d) = describe(j) {
+                target.extend(&d.moved(&rec.poses[j].expect("placed")));
+            }
+        }
+        let found = describe(k)
+            .and_then(|s| register_described(&s, &target, &cfg).ok())
+            .map(|r| verifier.polish(&r.estimate.transform));
+        let Some((pose, found_v)) = found else {
+            attempt.note = "no scan-to-map registration (too few surface points)".into();
+            attempts.push(attempt);
+            continue;
+        };
+        attempt.found_confidence = Some(found_v.confidence);
+        if let Some((cur, cur_v)) = current {
+            if same_basin(&pose, &cur, voxel) {
+                attempt.note = "the map confirms its pose".into();
+                attempts.push(attempt);
+                continue;
+            }
+            if found_v.confidence <= cur_v.confidence + MARGIN {
+                attempt.note = "the map prefers its pose".into();
+                attempts.push(attempt);
+                continue;
+            }
+        }
+        let pairwise: Vec<(usize, Rigid, Verification)> = others
+            .iter()
+            .filter_map(|&j| {
+                let t = rec.poses[j].expect("placed").inverse().compose(&pose);
+                Verifier::new(&clouds[k], &clouds[j]).map(|v| (j, t, v.verify(&t)))
+            })
+            .collect();
+        let best = pairwise.iter().map(|p| p.2.confidence).fold(0.0, f64::max);
+        if best < min_confidence {
+            attempt.note = format!("the map pose verifies with no one scan (best {best:.3} < {min_confidence:.3})");
+            attempts.push(attempt);
+            continue;
+        }
+        // the edges that placed k among the map's scans and disagree with the map pose
+        let why = format!(
+            "the scan-to-map registration of scan {k} verifies better ({:.3} against {:.3} on the map) and disagrees",
+            found_v.confidence,
+            attempt.current_confidence.unwrap_or(0.0)
+        );
+        for e in rec.edges.iter_mut().filter(|e| e.status == EdgeStatus::Kept) {
+            let implied = if e.source == k && others.contains(&e.target) {
+                rec.poses[e.target].map(|x| x.compose(&e.transform))
+            } else if e.target == k && others.contains(&e.source) {
+                rec.poses[e.source].map(|x| x.compose(&e.transform.inverse()))
+            } else {
+                None
+            };
+            if implied.is_some_and(|x| !same_basin(&x, &pose, voxel)) {
+                e.status = EdgeStatus::Outvoted(why.clone());
+                e.information = None;
+                e.line_process = None;
+                e.rms_displacement = None;
+            }
+        }
+        for (j, t, v) in pairwise.into_iter().filter(|p| p.2.confidence >= EDGE_FLOOR * min_confidence) {
+            rec.edges.push(ReconstructionEdge {
+                target: j,
+                source: k,
+                transform: t,
+                confidence: v.confidence,
+                method: Method::Fpfh,
+                status: EdgeStatus::Kept,
+                line_process: None,
+                rms_displacement: None,
+                bridge: false,
+                scan_to_map: true,
+                time_s: 0.0,
+                information: Some(information_of(&clouds[k], &clouds[j], &t)),
+            });
+        }
+        let n = rec.poses.len();
+        let (anchor, timings) = (rec.anchor, rec.timings.clone());
+        rec = solve(n, anchor, std::mem::take(&mut rec.edges))?;
+        optimisation += rec.timings.optimisation;
+        rec.timings = timings;
+        attempt.moved = true;
+        attempt.note = format!("placed on the map (best pairwise check {best:.3})");
+        attempts.push(attempt);
+    }
+    rec.timings.optimisation = optimisation;
+    rec.timings.scan_to_map = clock.elapsed().as_secs_f64();
+    Ok((rec, attempts))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reconstruct::ReconstructionTimings;
+
+    fn edge(target: usize, source: usize, status: EdgeStatus, bridge: bool) -> ReconstructionEdge {
+        ReconstructionEdge {
+            target,
+            source,
+            transform: Rigid::identity(),
+            confidence: 0.5,
+            method: Method::Fpfh,
+            status,
+            line_process: None,
+            rms_displacement: None,
+            bridge,
+            scan_to_map: false,
+            time_s: 0.0,
+            information: None,
+        }
+    }
+
+    /// A triangle 0–1–2 with a chain 2–3–4 hanging off it, scan 5 unlinked: the weak scans are
+    /// the chain's far ends, nearest first, then the unlinked; the map for scan 3 leaves out 4,
+    /// which only 3 places.
+    #[test]
+    fn weak_scans_and_the_map_without_them() {
+        let kept = EdgeStatus::Kept;
+        let edges = vec![
+            edge(0, 1, kept.clone(), false),
+            edge(1, 2, kept.clone(), false),
+            edge(0, 2, kept.clone(), false),
+            edge(3, 2, kept.clone(), true),
+            edge(3, 4, kept.clone(), true),
+            edge(4, 5, EdgeStatus::Failed("no overlap".into()), false),
+            edge(1, 5, EdgeStatus::Rejected, false),
+        ];
+        let mut poses = vec![Some(Rigid::identity()); 5];
+        poses.push(None);
+        let rec = Reconstruction {
+            poses,
+            edges,
+            unlinked: vec![5],
+            anchor: 0,
+            max_correspondence_distance: 0.1,
+            map_attempts: Vec::new(),
+            timings: ReconstructionTimings::default(),
+        };
+        assert_eq!(weak_scans(&rec), vec![3, 4, 5]);
+        assert_eq!(anchored_without(&rec, 3), vec![0, 1, 2]);
+        assert_eq!(anchored_without(&rec, 4), vec![0, 1, 2, 3]);
+        assert_eq!(anchored_without(&rec, 5), vec![0, 1, 2, 3, 4]);
+        assert_eq!(anchored_without(&rec, 1), vec![0, 2, 3, 4], "0–2 still links them");
+    }
+}
