@@ -211,7 +211,7 @@ fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usiz
     for m in &rec.map_attempts {
         let c = |c: Option<f64>| c.map_or("-".to_string(), |c| format!("{c:.3}"));
         println!(
-            "scan-to-map {}: {} (map confidence now {}, found {})",
+            "scan-to-map {}: {} (confidence on the map: its pose {}, the map registration {})",
             name(m.scan),
             m.note,
             c(m.current_confidence),

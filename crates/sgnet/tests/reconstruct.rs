@@ -100,3 +100,42 @@ fn fewer_than_two_scans_is_an_error() {
     let one = vec![vec![[0.0f32, 0.0, 0.0]; 10]];
     assert!(sgnet::reconstruct(&reg, &one, &ReconstructOptions::default(), |_, _| {}).is_err());
 }
+
+/// Issue 20's 20-scan target, run by hand (`cargo test --release --test reconstruct -- --ignored`,
+/// ~1.5 min): 20 crops of a real fragment at random poses, every pair registered (190); all
+/// placed within 2 voxels ATE. Prints the pose graph's share of the time (target ≤ 5 %).
+#[test]
+#[ignore]
+fn twenty_scan_sequence() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let frag = sgnet::read_cloud(s.join("data/pairs/3dm_kitchen_6to5/tgt_xyz.ply")).unwrap();
+    let (clouds, poses) = sequence(&frag, 20, 1.6, 21);
+    let reg = Registrar::builder().method(Method::Fpfh).build().unwrap();
+    let rec = sgnet::reconstruct(&reg, &clouds, &ReconstructOptions::default(), |_, _| {}).unwrap();
+    assert!(rec.unlinked.is_empty(), "{:?}", rec.unlinked);
+    let a = poses[0].inverse();
+    let voxel = rec.max_correspondence_distance / 1.5;
+    let (mut sq, mut worst) = (0.0, 0.0f64);
+    for k in 0..20 {
+        let (p, g) = (rec.poses[k].unwrap(), a.compose(&poses[k]));
+        sq += (p.translation - g.translation).norm_squared();
+        worst = worst.max(rre(&p, &g));
+    }
+    let ate = (sq / 20.0).sqrt();
+    let t = &rec.timings;
+    let count = |f: fn(&EdgeStatus) -> bool| rec.edges.iter().filter(|e| f(&e.status)).count();
+    eprintln!(
+        "ATE {ate:.4} = {:.2} voxels, worst RRE {worst:.2}°; edges kept {} rejected {} failed {}; \
+         pose graph {:.3} s = {:.2} % of {:.1} s (registration {:.1} s, scan-to-map {:.2} s)",
+        ate / voxel,
+        count(|s| *s == EdgeStatus::Kept),
+        count(|s| matches!(s, EdgeStatus::Rejected | EdgeStatus::Outvoted(_))),
+        count(|s| matches!(s, EdgeStatus::Failed(_))),
+        t.optimisation,
+        100.0 * t.optimisation / t.total,
+        t.total,
+        t.registration,
+        t.scan_to_map
+    );
+    assert!(ate <= 2.0 * voxel, "ATE {ate} over 2 voxels ({voxel})");
+}
