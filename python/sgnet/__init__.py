@@ -103,7 +103,7 @@ def reconstruct(clouds: Any, **registrar: Any) -> dict:
     """Registers every pair of `clouds` ((N, 3) arrays; neighbours and loop candidates above 30
     scans), optimises a robust pose graph and returns {"poses": [4x4 array or None per scan, scan 0
     the map frame], "edges": [{target, source, transform, confidence, method, status, line_process,
-    bridge, scan_to_map, ...}], "unlinked": [scans nothing links], "scan_to_map": [what the
+    bridge, origin, ...}], "unlinked": [scans nothing links], "scan_to_map": [what the
     scan-to-map stage tried per weakly placed scan], "timings": {...}}. Keyword arguments go to
     `Registrar` (e.g. method="fpfh")."""
     return Registrar(**registrar).reconstruct(clouds)

@@ -4,7 +4,7 @@
 
 use crate::register_cmd::MethodArgs;
 use crate::CliError;
-use sgnet::reconstruct::{EdgeStatus, Reconstruction};
+use sgnet::reconstruct::{EdgeOrigin, EdgeStatus, Reconstruction};
 use sgnet::{ReconstructOptions, Rigid};
 use sgnet_io::metadata::{format_log, LogEntry};
 use sgnet_io::{read_point_cloud_with, write_atomic, write_ply, write_ply_rgb, ReadOptions};
@@ -189,7 +189,11 @@ fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usiz
             EdgeStatus::Failed(why) => format!("failed: {why}"),
             EdgeStatus::Outvoted(why) => format!("outvoted: {why}"),
         };
-        let status = if e.scan_to_map { format!("{status} (scan-to-map)") } else { status };
+        let status = match e.origin {
+            EdgeOrigin::Registered => status,
+            EdgeOrigin::GraphPose => format!("{status} (at the graph's pose)"),
+            EdgeOrigin::ScanToMap => format!("{status} (scan-to-map)"),
+        };
         let l = e.line_process.map_or("-".to_string(), |l| format!("{l:.2}"));
         println!(
             "{:<28} {:<28} {:<6} {:>6.3} {:>6}  {status}",

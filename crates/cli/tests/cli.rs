@@ -959,7 +959,7 @@ fn reconstruct_the_five_kitchen_fragments() {
     ]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-    let pairwise = v["edges"].as_array().unwrap().iter().filter(|e| e["scan_to_map"] == false).count();
+    let pairwise = v["edges"].as_array().unwrap().iter().filter(|e| e["origin"] != "scan_to_map").count();
     assert_eq!(pairwise, 10, "every pair of five");
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
     assert!(!sgnet::read_cloud(&map).unwrap().is_empty());
@@ -983,7 +983,7 @@ fn reconstruct_the_five_kitchen_fragments() {
         edges.iter().any(|e| e["target"] == 3 && e["source"] == 4 && e["status"].get("outvoted").is_some()),
         "the wrong 21–34 pose is outvoted: {edges:?}"
     );
-    assert!(edges.iter().filter(|e| e["scan_to_map"] == true && e["status"] == "kept").count() >= 2);
+    assert!(edges.iter().filter(|e| e["origin"] == "scan_to_map" && e["status"] == "kept").count() >= 2);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

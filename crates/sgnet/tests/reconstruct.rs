@@ -2,7 +2,7 @@
 //! of a real 3DMatch fragment, each independently subsampled and moved by a random pose.
 
 use nalgebra::Vector3;
-use sgnet::reconstruct::EdgeStatus;
+use sgnet::reconstruct::{EdgeOrigin, EdgeStatus};
 use sgnet::{Method, ReconstructOptions, Registrar, Rigid};
 
 struct Lcg(u64);
@@ -50,7 +50,7 @@ fn a_generated_sequence_is_reconstructed_and_a_stranger_is_named() {
     clouds.push(sgnet::read_cloud(s.join("data/pairs/bunny_045to000/src_xyz.ply")).unwrap());
     let reg = Registrar::builder().method(Method::Fpfh).build().unwrap();
     let rec = sgnet::reconstruct(&reg, &clouds, &ReconstructOptions::default(), |_, _| {}).unwrap();
-    assert_eq!(rec.edges.iter().filter(|e| !e.scan_to_map).count(), 21, "every pair of 7 scans");
+    assert_eq!(rec.edges.iter().filter(|e| e.origin != EdgeOrigin::ScanToMap).count(), 21, "every pair of 7 scans");
     // the bunny, unlinked, was tried against the map of the others and stays unplaced
     assert!(rec.map_attempts.iter().any(|m| m.scan == 6 && !m.moved), "{:?}", rec.map_attempts);
     assert_eq!(rec.unlinked, vec![6], "the bunny is named, not placed: {:?}", rec.edges);

@@ -10,6 +10,7 @@ mod scan_to_map;
 pub use scan_to_map::MapAttempt;
 
 use crate::registrar::{Method, Registrar, Status};
+use crate::verify::Verifier;
 use crate::{Error, Result};
 use sgnet_geom::fpfh::compute_fpfh;
 use sgnet_geom::stats::voxel_for_points;
@@ -34,7 +35,8 @@ pub struct ReconstructOptions {
     pub loop_candidates: usize,
     /// The scan whose frame is the map's.
     pub anchor: usize,
-    /// Register the scans that no cycle checks (and the unlinked ones) again against the map of
+    /// After the first solve, re-verify the failed pairs at the poses the graph implies, then
+    /// register the scans that no cycle checks (and the unlinked ones) again against the map of
     /// the others ([`scan_to_map`]).
     pub scan_to_map: bool,
 }
@@ -43,6 +45,19 @@ impl Default for ReconstructOptions {
     fn default() -> Self {
         ReconstructOptions { window: 2, loop_candidates: 3, anchor: 0, scan_to_map: true }
     }
+}
+
+/// Where an edge's pose comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EdgeOrigin {
+    /// The pair's own registration.
+    Registered,
+    /// A pair whose registration did not verify, re-verified at the pose the graph implies for it
+    /// (polished by ICP): a loop closure the first registration missed.
+    GraphPose,
+    /// The scan-to-map registration of its source (its pose: the source's map pose).
+    ScanToMap,
 }
 
 /// What became of one candidate pair.
@@ -77,8 +92,8 @@ pub struct ReconstructionEdge {
     /// A kept edge no cycle of kept edges checks: the scans beyond it hang on this one
     /// registration alone, so a wrong pose there cannot be voted out.
     pub bridge: bool,
-    /// The edge comes from a scan-to-map registration (its pose: the map pose of its source).
-    pub scan_to_map: bool,
+    /// Where the edge's pose comes from.
+    pub origin: EdgeOrigin,
     pub time_s: f64,
     /// The 6×6 information of a verified registration (and its correspondence distance): what
     /// puts the edge in the pose graph. `None` for failed ones.
@@ -229,8 +244,9 @@ pub fn reconstruct(
     let edges = register_pairs(registrar, clouds, &pairs, progress)?;
     let registration = clock.elapsed().as_secs_f64();
     let mut rec = solve(n, options.anchor, edges)?;
+    let o = registrar.options();
     if options.scan_to_map {
-        let o = registrar.options();
+        rec = scan_to_map::retry_at_graph_poses(clouds, rec, o.min_confidence)?;
         let (refined, attempts) = scan_to_map::refine(clouds, rec, o.min_confidence, o.normals)?;
         rec = refined;
         rec.map_attempts = attempts;
@@ -261,10 +277,19 @@ pub fn register_pairs(
                     Status::Ok => EdgeStatus::Kept,
                     Status::Failed(why) => EdgeStatus::Failed(why.clone()),
                 };
+                let (mut transform, mut confidence) = (r.transform, r.confidence);
                 if status == EdgeStatus::Kept {
-                    information = Some(information_of(&clouds[s], &clouds[t], &r.transform));
+                    // every verified pair ICP-refined before the graph (Choi et al.'s pipeline):
+                    // a raw SC² pose a degree or two off its optimum would read as a disagreement
+                    if let Some(v) = Verifier::new(&clouds[s], &clouds[t]) {
+                        let (pose, ver) = v.polish(&transform);
+                        if ver.confidence > confidence {
+                            (transform, confidence) = (pose, ver.confidence);
+                        }
+                    }
+                    information = Some(information_of(&clouds[s], &clouds[t], &transform));
                 }
-                (status, r.transform, r.confidence, r.method)
+                (status, transform, confidence, r.method)
             }
             Err(e @ (Error::InvalidInput(_) | Error::Classical(_) | Error::Pipeline(_) | Error::Pyramid(_))) => {
                 (EdgeStatus::Failed(e.to_string()), Rigid::identity(), 0.0, registrar.options().method)
@@ -281,7 +306,7 @@ pub fn register_pairs(
             line_process: None,
             rms_displacement: None,
             bridge: false,
-            scan_to_map: false,
+            origin: EdgeOrigin::Registered,
             time_s: c.elapsed().as_secs_f64(),
             information,
         });

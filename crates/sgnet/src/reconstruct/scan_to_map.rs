@@ -8,8 +8,13 @@
 //! map. The map's verification of the new pose and of the current one decides. A new pose that
 //! wins becomes edges to the map's scans, verified pair by pair like any edge; the current
 //! edges it contradicts are outvoted; and the pose graph is solved again.
+//!
+//! Before that, every pair whose own registration did not verify is verified once more at the
+//! pose the graph implies for it (X_t⁻¹·X_s, polished by ICP): where the first registration
+//! missed a loop closure that the others' poses now imply, the pair becomes a kept edge, and the
+//! scans it joins are checked by one more cycle.
 
-use super::{information_of, solve, EdgeStatus, Reconstruction, ReconstructionEdge};
+use super::{information_of, solve, EdgeOrigin, EdgeStatus, Reconstruction, ReconstructionEdge, ReconstructionTimings};
 use crate::registrar::{Method, Normals};
 use crate::verify::{Verification, Verifier, VERIFY_POINTS};
 use crate::Result;
@@ -41,6 +46,41 @@ pub struct MapAttempt {
     /// The scan's pose changed: new edges to the map, the contradicted ones outvoted.
     pub moved: bool,
     pub note: String,
+}
+
+/// Failed pairs with both scans placed, re-verified at the graph's implied pose (see the module
+/// doc): those at the bar become edges, and the graph is solved again if any did.
+pub(super) fn retry_at_graph_poses(
+    clouds: &[Vec<[f32; 3]>],
+    mut rec: Reconstruction,
+    min_confidence: f64,
+) -> Result<Reconstruction> {
+    let mut changed = false;
+    for e in rec.edges.iter_mut() {
+        // a failed registration that ran (an error or degenerate geometry leaves confidence 0)
+        if !matches!(e.status, EdgeStatus::Failed(_)) || e.confidence <= 0.0 {
+            continue;
+        }
+        let (Some(xt), Some(xs)) = (rec.poses[e.target], rec.poses[e.source]) else { continue };
+        let Some(verifier) = Verifier::new(&clouds[e.source], &clouds[e.target]) else { continue };
+        let (pose, v) = verifier.polish(&xt.inverse().compose(&xs));
+        if v.confidence >= min_confidence {
+            e.transform = pose;
+            e.confidence = v.confidence;
+            e.status = EdgeStatus::Kept;
+            e.origin = EdgeOrigin::GraphPose;
+            e.information = Some(information_of(&clouds[e.source], &clouds[e.target], &pose));
+            changed = true;
+        }
+    }
+    if !changed {
+        return Ok(rec);
+    }
+    let (n, anchor, timings) = (rec.poses.len(), rec.anchor, rec.timings.clone());
+    let optimisation = timings.optimisation;
+    rec = solve(n, anchor, std::mem::take(&mut rec.edges))?;
+    rec.timings = ReconstructionTimings { optimisation: optimisation + rec.timings.optimisation, ..timings };
+    Ok(rec)
 }
 
 /// The scans whose placement no cycle checks (the far end of a bridge from the anchor) and the
@@ -201,7 +241,7 @@ pub(super) fn refine(
                 line_process: None,
                 rms_displacement: None,
                 bridge: false,
-                scan_to_map: true,
+                origin: EdgeOrigin::ScanToMap,
                 time_s: 0.0,
                 information: Some(information_of(&clouds[k], &clouds[j], &t)),
             });
@@ -223,7 +263,6 @@ pub(super) fn refine(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reconstruct::ReconstructionTimings;
 
     fn edge(target: usize, source: usize, status: EdgeStatus, bridge: bool) -> ReconstructionEdge {
         ReconstructionEdge {
@@ -236,7 +275,7 @@ mod tests {
             line_process: None,
             rms_displacement: None,
             bridge,
-            scan_to_map: false,
+            origin: EdgeOrigin::Registered,
             time_s: 0.0,
             information: None,
         }
