@@ -6,7 +6,7 @@
 //! map of the others ([`scan_to_map`]) → one cloud. Scans that no kept edge links to the anchor
 //! are named, never placed at random.
 
-mod scan_to_map;
+pub mod scan_to_map;
 pub use scan_to_map::MapAttempt;
 
 use crate::registrar::{Method, Registrar, Status};
