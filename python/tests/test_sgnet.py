@@ -138,7 +138,8 @@ def test_reconstruct_three_kitchen_fragments():
     out = sgnet.reconstruct(clouds, method="fpfh")
     assert out["unlinked"] == []
     assert len(out["edges"]) == 3
-    assert all(e["status"] == "kept" for e in out["edges"])
+    assert all(e["status"] == "kept" and e["origin"] == "registered" for e in out["edges"])
+    assert out["scan_to_map"] == [], "a triangle of kept edges: every scan is checked by a cycle"
     # fragment 6 → 0 as the shared pair's ground truth
     gt = np.loadtxt(p / "3dm_kitchen_6to0_geotr" / "gt.txt")
     pose6 = out["poses"][2]

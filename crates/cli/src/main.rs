@@ -142,6 +142,12 @@ enum Command {
         /// [0, DEG] about a random axis (ground truth updated): pairs at any orientation.
         #[arg(long, default_value_t = 0.0)]
         rotation: f64,
+        /// Instead of pairs: one sequence of N scans of one scene from a moving sensor (indoor or
+        /// outdoor), written to OUT as scan_000.ply … and poses.log (exact: scan k into scan 0's
+        /// frame), ready for `sgnet reconstruct OUT` and `sgnet eval --reconstruct OUT`; each scan
+        /// overlaps the one before by at least --min-overlap.
+        #[arg(long)]
+        sequence: Option<usize>,
     },
     /// Evaluate on pairs folders: per-pair RRE/RTE/RMSE/success/time and the summary.
     Eval(eval_cmd::EvalArgs),
@@ -279,8 +285,11 @@ fn run(cli: Cli) -> Result<(), CliError> {
             println!("{}: {} (random initialisation, seed {seed})", out.display(), cfg.name);
             Ok(())
         }
-        Command::Synth { out, num, kind, scans, config, seed, min_overlap, max_overlap, rotation } => {
+        Command::Synth { out, num, kind, scans, config, seed, min_overlap, max_overlap, rotation, sequence } => {
             use sgnet_train::synth::{synth_pair, write_pair, SceneKind, SelfPairs};
+            if let Some(n) = sequence {
+                return write_sequence(&out, &kind, n, seed, min_overlap);
+            }
             if !(0.0..=180.0).contains(&rotation) {
                 return Err(CliError::Usage(format!("--rotation {rotation}: expected degrees in [0, 180]")));
             }
@@ -411,4 +420,39 @@ fn main() -> ExitCode {
             ExitCode::from(e.exit_code())
         }
     }
+}
+
+/// `sgnet synth --sequence N`: one generated sequence, its scans and exact poses in `out`.
+fn write_sequence(out: &std::path::Path, kind: &str, n: usize, seed: u64, min_overlap: f64) -> Result<(), CliError> {
+    use sgnet_train::synth::{synth_sequence, SceneKind};
+    let k = match kind {
+        "indoor" => SceneKind::Indoor,
+        "outdoor" => SceneKind::Outdoor,
+        _ => return Err(CliError::Usage(format!("--sequence with --kind {kind}: expected indoor or outdoor"))),
+    };
+    if n < 2 {
+        return Err(CliError::Usage(format!("--sequence {n}: a sequence needs at least two scans")));
+    }
+    if !(0.0..1.0).contains(&min_overlap) {
+        return Err(CliError::Usage(format!("--min-overlap {min_overlap}: expected a fraction in [0, 1)")));
+    }
+    let mut rng = sgnet_train::trainer::Rng(seed);
+    let (scans, poses) = (0..5).find_map(|_| synth_sequence(k, &mut rng, n, min_overlap)).ok_or_else(|| {
+        CliError::Usage(format!(
+            "no sequence of {n} scans with overlap ≥ {min_overlap} between neighbours in 5 scenes: lower --min-overlap"
+        ))
+    })?;
+    std::fs::create_dir_all(out).map_err(|e| CliError::Usage(format!("{}: {e}", out.display())))?;
+    for (i, s) in scans.iter().enumerate() {
+        sgnet_io::write_ply(out.join(format!("scan_{i:03}.ply")), s)?;
+    }
+    let entries: Vec<sgnet_io::metadata::LogEntry> = poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| sgnet_io::metadata::LogEntry { ref_id: i, src_id: i, num_fragments: n, transform: p.to_rows() })
+        .collect();
+    sgnet_io::write_atomic(&out.join("poses.log"), sgnet_io::metadata::format_log(&entries).as_bytes())?;
+    let points: usize = scans.iter().map(Vec::len).sum();
+    println!("{}: {n} {kind} scans ({points} points), poses.log (exact)", out.display());
+    Ok(())
 }

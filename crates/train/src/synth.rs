@@ -288,10 +288,22 @@ impl Scene {
 
     /// A fragment: `views` scans from nearby poses fused in the frame of the first pose.
     fn fragment(&self, pose: &Rigid, views: usize, voxel: f32, rng: &mut Rng) -> Vec<[f32; 3]> {
+        self.fragment_spread(pose, views, voxel, (0.15, 0.3), rng)
+    }
+
+    /// [`Self::fragment`] whose extra views move up to `spread` = (metres, radians of yaw).
+    fn fragment_spread(
+        &self,
+        pose: &Rigid,
+        views: usize,
+        voxel: f32,
+        spread: (f64, f64),
+        rng: &mut Rng,
+    ) -> Vec<[f32; 3]> {
         let inv = pose.inverse();
         let mut pts = Vec::new();
         for v in 0..views.max(1) {
-            let p = if v == 0 { *pose } else { self.nearby_pose(pose, 0.15, 0.3, rng) };
+            let p = if v == 0 { *pose } else { self.nearby_pose(pose, spread.0, spread.1, rng) };
             let local = p.apply_all(&self.scan(&p, rng)); // world
             pts.extend(inv.apply_all(&local));
         }
@@ -340,6 +352,50 @@ pub fn synth_pair(kind: SceneKind, rng: &mut Rng, min_overlap: f64, max_overlap:
         }
     }
     None
+}
+
+/// A sequence of `n` scans of one scene from a moving sensor (issue 20's generated
+/// reconstructions): each pose a step from the last (indoor: ≤ 0.4 m and 0.35 rad of yaw; outdoor:
+/// ≤ 4 m and 0.2 rad), retried until the new scan overlaps the previous one by at least
+/// `min_overlap`. Each scan is in its own sensor frame (indoor: fragments of 8 fused views within
+/// 0.3 m and 0.8 rad of its pose, at 2.5 cm; outdoor: single sweeps at 0.3 m); pose k maps scan k into scan 0's frame, exactly.
+/// `None` when a step finds no such overlap in 20 tries.
+pub fn synth_sequence(
+    kind: SceneKind,
+    rng: &mut Rng,
+    n: usize,
+    min_overlap: f64,
+) -> Option<(Vec<Vec<[f32; 3]>>, Vec<Rigid>)> {
+    let scene = match kind {
+        SceneKind::Indoor => Scene::indoor(rng),
+        SceneKind::Outdoor => Scene::outdoor(rng),
+    };
+    // indoor scans as 3DMatch's fragments: several depth frames of a short camera sweep fused
+    let (voxel, views, spread, radius, step, turn) = match kind {
+        SceneKind::Indoor => (0.025, 8, (0.3, 0.8), 0.05, 0.4, 0.35),
+        SceneKind::Outdoor => (0.3, 1, (0.0, 0.0), 0.3, 4.0, 0.2),
+    };
+    let first = (0..20).find_map(|_| {
+        let p = scene.random_pose(rng);
+        let pts = scene.fragment_spread(&p, views, voxel, spread, rng);
+        (pts.len() >= 500).then_some((p, pts))
+    })?;
+    let mut world = vec![first.0];
+    let mut scans = vec![first.1];
+    while scans.len() < n {
+        let last = *world.last().expect("one scan");
+        let next = (0..20).find_map(|_| {
+            let p = scene.nearby_pose(&last, step, turn, rng);
+            let pts = scene.fragment_spread(&p, views, voxel, spread, rng);
+            let t = last.inverse().compose(&p);
+            let prev = scans.last().expect("one scan");
+            (pts.len() >= 500 && overlap(&pts, prev, &t, radius as f32) >= min_overlap).then_some((p, pts))
+        })?;
+        world.push(next.0);
+        scans.push(next.1);
+    }
+    let to_first = world[0].inverse();
+    Some((scans, world.iter().map(|p| to_first.compose(p)).collect()))
 }
 
 /// Writes a pairs folder (the layout of shared/data/pairs): src_xyz.ply, tgt_xyz.ply, gt.txt
