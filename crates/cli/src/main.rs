@@ -437,11 +437,12 @@ fn write_sequence(out: &std::path::Path, kind: &str, n: usize, seed: u64, min_ov
         return Err(CliError::Usage(format!("--min-overlap {min_overlap}: expected a fraction in [0, 1)")));
     }
     let mut rng = sgnet_train::trainer::Rng(seed);
-    let (scans, poses) = (0..5).find_map(|_| synth_sequence(k, &mut rng, n, min_overlap)).ok_or_else(|| {
-        CliError::Usage(format!(
+    let sgnet_train::synth::Sequence { scans, poses } =
+        (0..5).find_map(|_| synth_sequence(k, &mut rng, n, min_overlap)).ok_or_else(|| {
+            CliError::Usage(format!(
             "no sequence of {n} scans with overlap ≥ {min_overlap} between neighbours in 5 scenes: lower --min-overlap"
         ))
-    })?;
+        })?;
     std::fs::create_dir_all(out).map_err(|e| CliError::Usage(format!("{}: {e}", out.display())))?;
     for (i, s) in scans.iter().enumerate() {
         sgnet_io::write_ply(out.join(format!("scan_{i:03}.ply")), s)?;

@@ -354,18 +354,19 @@ pub fn synth_pair(kind: SceneKind, rng: &mut Rng, min_overlap: f64, max_overlap:
     None
 }
 
+/// Scans of one scene and their exact poses (pose k maps scan k into scan 0's frame).
+pub struct Sequence {
+    pub scans: Vec<Vec<[f32; 3]>>,
+    pub poses: Vec<Rigid>,
+}
+
 /// A sequence of `n` scans of one scene from a moving sensor (issue 20's generated
 /// reconstructions): each pose a step from the last (indoor: ≤ 0.4 m and 0.35 rad of yaw; outdoor:
 /// ≤ 4 m and 0.2 rad), retried until the new scan overlaps the previous one by at least
 /// `min_overlap`. Each scan is in its own sensor frame (indoor: fragments of 8 fused views within
 /// 0.3 m and 0.8 rad of its pose, at 2.5 cm; outdoor: single sweeps at 0.3 m); pose k maps scan k into scan 0's frame, exactly.
 /// `None` when a step finds no such overlap in 20 tries.
-pub fn synth_sequence(
-    kind: SceneKind,
-    rng: &mut Rng,
-    n: usize,
-    min_overlap: f64,
-) -> Option<(Vec<Vec<[f32; 3]>>, Vec<Rigid>)> {
+pub fn synth_sequence(kind: SceneKind, rng: &mut Rng, n: usize, min_overlap: f64) -> Option<Sequence> {
     let scene = match kind {
         SceneKind::Indoor => Scene::indoor(rng),
         SceneKind::Outdoor => Scene::outdoor(rng),
@@ -395,7 +396,7 @@ pub fn synth_sequence(
         scans.push(next.1);
     }
     let to_first = world[0].inverse();
-    Some((scans, world.iter().map(|p| to_first.compose(p)).collect()))
+    Some(Sequence { scans, poses: world.iter().map(|p| to_first.compose(p)).collect() })
 }
 
 /// Writes a pairs folder (the layout of shared/data/pairs): src_xyz.ply, tgt_xyz.ply, gt.txt
