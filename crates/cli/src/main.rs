@@ -361,7 +361,13 @@ fn curve(logs: &[PathBuf], out: &std::path::Path, window: usize, minutes: bool) 
         let file = if l.is_dir() { l.join("log.jsonl") } else { l.clone() };
         let text =
             std::fs::read_to_string(&file).map_err(|source| sgnet_io::Error::Read { path: file.clone(), source })?;
-        let rows: Vec<serde_json::Value> = text.lines().filter_map(|x| serde_json::from_str(x).ok()).collect();
+        // the last entry per step, in step order: a run stopped between checkpoints (before
+        // resumes cleaned their logs) logged steps that its resumed run logged again
+        let mut by_step = std::collections::BTreeMap::new();
+        for (i, r) in text.lines().filter_map(|x| serde_json::from_str::<serde_json::Value>(x).ok()).enumerate() {
+            by_step.insert(r["iter"].as_u64().unwrap_or(i as u64), r);
+        }
+        let rows: Vec<serde_json::Value> = by_step.into_values().collect();
         if rows.is_empty() {
             return Err(CliError::Usage(format!("{}: no training steps in it", file.display())));
         }
