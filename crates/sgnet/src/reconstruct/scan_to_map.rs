@@ -34,6 +34,9 @@ const SAME_DEG: f64 = 5.0;
 const SAME_VOXELS: f64 = 5.0;
 /// A map pose becomes an edge to each map scan it overlaps at this fraction of the confidence bar.
 const EDGE_FLOOR: f64 = 0.5;
+/// Most described map points a scan is matched against (every s-th beyond): the exhaustive
+/// feature matching grows with the map, ~1 s per 40 k points on 2 cores.
+const MAX_MAP_POINTS: usize = 60_000;
 
 /// What the stage did for one scan.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -174,6 +177,11 @@ pub(super) fn refine(
             if let Some(d) = describe(j) {
                 target.extend(&d.moved(&rec.poses[j].expect("placed")));
             }
+        }
+        if target.points.len() > MAX_MAP_POINTS {
+            let step = target.points.len().div_ceil(MAX_MAP_POINTS);
+            target.points = target.points.into_iter().step_by(step).collect();
+            target.features = target.features.into_iter().step_by(step).collect();
         }
         let found = describe(k)
             .and_then(|s| register_described(&s, &target, &cfg).ok())
