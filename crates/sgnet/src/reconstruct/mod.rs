@@ -265,6 +265,7 @@ pub fn register_pairs(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Vec<ReconstructionEdge>> {
     let mut edges = Vec::with_capacity(pairs.len());
+    let polish = registrar.options().method != Method::Auto;
     for (done, &(t, s)) in pairs.iter().enumerate() {
         if t >= clouds.len() || s >= clouds.len() || t == s {
             return Err(Error::InvalidInput(format!("pair ({t}, {s}) of {} scans", clouds.len())));
@@ -280,8 +281,9 @@ pub fn register_pairs(
                 let (mut transform, mut confidence) = (r.transform, r.confidence);
                 if status == EdgeStatus::Kept {
                     // every verified pair ICP-refined before the graph (Choi et al.'s pipeline):
-                    // a raw SC² pose a degree or two off its optimum would read as a disagreement
-                    if let Some(v) = Verifier::new(&clouds[s], &clouds[t]) {
+                    // a raw SC² pose a degree or two off its optimum would read as a disagreement;
+                    // `auto` has already polished its kept pose with the same verifier
+                    if let Some(v) = polish.then(|| Verifier::new(&clouds[s], &clouds[t])).flatten() {
                         let (pose, ver) = v.polish(&transform);
                         if ver.confidence > confidence {
                             (transform, confidence) = (pose, ver.confidence);

@@ -76,14 +76,18 @@ pub(super) fn retry_at_graph_poses(
             changed = true;
         }
     }
-    if !changed {
-        return Ok(rec);
+    if changed {
+        rec = solve_again(rec)?;
     }
-    let (n, anchor, timings) = (rec.poses.len(), rec.anchor, rec.timings.clone());
-    let optimisation = timings.optimisation;
-    rec = solve(n, anchor, std::mem::take(&mut rec.edges))?;
-    rec.timings = ReconstructionTimings { optimisation: optimisation + rec.timings.optimisation, ..timings };
     Ok(rec)
+}
+
+/// The pose graph over `rec`'s edges once more, its time added to the optimisation's.
+fn solve_again(rec: Reconstruction) -> Result<Reconstruction> {
+    let timings = rec.timings;
+    let mut out = solve(rec.poses.len(), rec.anchor, rec.edges)?;
+    out.timings = ReconstructionTimings { optimisation: timings.optimisation + out.timings.optimisation, ..timings };
+    Ok(out)
 }
 
 /// The scans whose placement no cycle checks (the far end of a bridge from the anchor) and the
@@ -159,7 +163,6 @@ pub(super) fn refine(
     };
     let gridded: Vec<Vec<[f32; 3]>> =
         clouds.iter().map(|c| grid_subsample(c, voxel as f32, VoxelOrder::Sorted)).collect();
-    let mut optimisation = rec.timings.optimisation;
     for k in weak {
         let others = anchored_without(&rec, k);
         if others.is_empty() {
@@ -254,16 +257,11 @@ pub(super) fn refine(
                 information: Some(information_of(&clouds[k], &clouds[j], &t)),
             });
         }
-        let n = rec.poses.len();
-        let (anchor, timings) = (rec.anchor, rec.timings.clone());
-        rec = solve(n, anchor, std::mem::take(&mut rec.edges))?;
-        optimisation += rec.timings.optimisation;
-        rec.timings = timings;
+        rec = solve_again(rec)?;
         attempt.moved = true;
         attempt.note = format!("placed on the map (best pairwise check {best:.3})");
         attempts.push(attempt);
     }
-    rec.timings.optimisation = optimisation;
     rec.timings.scan_to_map = clock.elapsed().as_secs_f64();
     Ok((rec, attempts))
 }
