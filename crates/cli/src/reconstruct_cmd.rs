@@ -4,7 +4,7 @@
 
 use crate::register_cmd::MethodArgs;
 use crate::CliError;
-use sgnet::reconstruct::{EdgeOrigin, EdgeStatus, Reconstruction};
+use sgnet::reconstruct::{EdgeOrigin, EdgeStatus, MapAttempt, MapSource, Reconstruction};
 use sgnet::{ReconstructOptions, Rigid};
 use sgnet_io::metadata::{format_log, LogEntry};
 use sgnet_io::{read_point_cloud_with, write_atomic, write_ply, write_ply_rgb, ReadOptions};
@@ -212,8 +212,9 @@ fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usiz
         rec.edges.len(),
         out.display()
     );
-    for m in &rec.map_attempts {
-        let c = |c: Option<f64>| c.map_or("-".to_string(), |c| format!("{c:.3}"));
+    let c = |c: Option<f64>| c.map_or("-".to_string(), |c| format!("{c:.3}"));
+    let rivals: Vec<&MapAttempt> = rec.map_attempts.iter().filter(|m| m.source != MapSource::Registration).collect();
+    for m in rec.map_attempts.iter().filter(|m| m.source == MapSource::Registration) {
         println!(
             "scan-to-map {}: {} (confidence on the map: its pose {}, the map registration {})",
             name(m.scan),
@@ -221,6 +222,23 @@ fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usiz
             c(m.current_confidence),
             c(m.found_confidence)
         );
+    }
+    if !rivals.is_empty() {
+        let moved: Vec<&&MapAttempt> = rivals.iter().filter(|m| m.moved).collect();
+        println!(
+            "rival poses (of rejected edges, or following a moved scan) checked on the map: {}, {} moved",
+            rivals.len(),
+            moved.len()
+        );
+        for m in moved {
+            println!(
+                "scan-to-map {}: {} (confidence on the map: its pose {}, the rival {})",
+                name(m.scan),
+                m.note,
+                c(m.current_confidence),
+                c(m.found_confidence)
+            );
+        }
     }
     for &k in &rec.unlinked {
         println!("not linked (no verified edge reaches it): {}", name(k));

@@ -2,7 +2,7 @@
 //! of a real 3DMatch fragment, each independently subsampled and moved by a random pose.
 
 use nalgebra::Vector3;
-use sgnet::reconstruct::{EdgeOrigin, EdgeStatus};
+use sgnet::reconstruct::{EdgeOrigin, EdgeStatus, MapSource};
 use sgnet::{Method, ReconstructOptions, Registrar, Rigid};
 
 struct Lcg(u64);
@@ -92,6 +92,35 @@ fn a_generated_sequence_is_reconstructed_and_a_stranger_is_named() {
         let (dr, dt) = (rre(&a, &b), (a.translation - b.translation).norm());
         assert!(dr < 0.1 && dt < 0.1 * voxel, "scan {k} moved {dr}° {dt} with the planted edge");
     }
+
+    // a planted majority: four mutually consistent false edges put scan 5 a quarter turn off,
+    // outnumbering its true edges, so the graph follows them; the map of the others, checking
+    // the poses its rejected edges imply, puts it back and outvotes the four
+    let k = 5;
+    let wrong = rec.poses[k].unwrap().compose(&Rigid::from_axis_angle(Vector3::z(), 1.57, Vector3::new(0.3, 0.0, 0.0)));
+    let strongest =
+        rec.edges.iter().filter(|e| e.status == EdgeStatus::Kept).max_by(|a, b| a.confidence.total_cmp(&b.confidence));
+    let mut edges = rec.edges.clone();
+    for j in 0..4 {
+        let mut e = strongest.unwrap().clone();
+        (e.target, e.source, e.confidence) = (j, k, 0.95);
+        e.transform = rec.poses[j].unwrap().inverse().compose(&wrong);
+        edges.push(e);
+    }
+    let fooled = sgnet::reconstruct::solve(7, 0, edges).unwrap();
+    let off = rre(&fooled.poses[k].unwrap(), &rec.poses[k].unwrap());
+    assert!(off > 45.0, "the graph should follow the planted majority (scan {k} {off}° off)");
+    let o = reg.options();
+    let (fixed, attempts) =
+        sgnet::reconstruct::scan_to_map::refine(&clouds, fooled, o.min_confidence, o.normals).unwrap();
+    assert!(attempts.iter().any(|m| m.scan == k && m.moved && m.source == MapSource::RejectedEdge), "{attempts:?}");
+    for j in 0..6 {
+        let (a, b) = (fixed.poses[j].unwrap(), rec.poses[j].unwrap());
+        let (dr, dt) = (rre(&a, &b), (a.translation - b.translation).norm());
+        assert!(dr < 1.0 && dt < voxel, "scan {j} is {dr}° {dt} from its pose without the planted edges");
+    }
+    let planted = &fixed.edges[rec.edges.len()..rec.edges.len() + 4];
+    assert!(planted.iter().all(|e| matches!(e.status, EdgeStatus::Outvoted(_))), "{planted:?}");
 }
 
 #[test]

@@ -7,7 +7,7 @@
 //! are named, never placed at random.
 
 pub mod scan_to_map;
-pub use scan_to_map::MapAttempt;
+pub use scan_to_map::{MapAttempt, MapSource};
 
 use crate::registrar::{Method, Registrar, Status};
 use crate::verify::Verifier;

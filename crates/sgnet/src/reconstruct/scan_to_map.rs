@@ -9,6 +9,10 @@
 //! wins becomes edges to the map's scans, verified pair by pair like any edge; the current
 //! edges it contradicts are outvoted; and the pose graph is solved again.
 //!
+//! A scan that many edges place can be wrong as well, where the scene repeats (a box room
+//! matches itself turned by 90°, and the wrong edges agree with each other): the poses its
+//! rejected edges imply are rivals to its graph pose, decided on the map in the same way.
+//!
 //! Before that, every pair whose own registration did not verify is verified once more at the
 //! pose the graph implies for it (X_t⁻¹·X_s, polished by ICP): where the first registration
 //! missed a loop closure that the others' poses now imply, the pair becomes a kept edge, and the
@@ -42,6 +46,11 @@ const MAX_MAP_POINTS: usize = 60_000;
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct MapAttempt {
     pub scan: usize,
+    /// Where the new pose came from.
+    pub source: MapSource,
+    /// The scan's pose before the stage (polished on the map), if it had one.
+    #[serde(skip)]
+    pub current: Option<Rigid>,
     /// The map's verification of the scan's pose before the stage (polished), if it had one.
     pub current_confidence: Option<f64>,
     /// The map's verification of the scan-to-map registration (polished).
@@ -139,9 +148,59 @@ fn same_basin(a: &Rigid, b: &Rigid, voxel: f64) -> bool {
     sgnet_eval::metrics::rre_deg(a, b) < SAME_DEG && (a.translation - b.translation).norm() < SAME_VOXELS * voxel
 }
 
+/// Where a scan-to-map attempt's new pose came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MapSource {
+    /// FPFH + SC² of the scan against the map (weakly placed and unlinked scans).
+    Registration,
+    /// The pose a rejected edge implies for the scan (a rival to its graph pose).
+    RejectedEdge,
+}
+
+/// The poses `k`'s rejected edges imply for it (X_t·T or X_s·T⁻¹), one per basin other than its
+/// graph pose, whose rejected edges' confidences add up to at least [`RIVAL_SHARE`] of its kept
+/// edges' (the rest are stray wrong registrations the graph outvoted), best supported first, at
+/// most `most`.
+fn rival_poses(rec: &Reconstruction, k: usize, voxel: f64, most: usize) -> Vec<Rigid> {
+    let Some(xk) = rec.poses[k] else { return Vec::new() };
+    let implied = |e: &ReconstructionEdge| {
+        if e.source == k {
+            rec.poses[e.target].map(|x| x.compose(&e.transform))
+        } else if e.target == k {
+            rec.poses[e.source].map(|x| x.compose(&e.transform.inverse()))
+        } else {
+            None
+        }
+    };
+    let kept: f64 =
+        rec.edges.iter().filter(|e| e.status == EdgeStatus::Kept && implied(e).is_some()).map(|e| e.confidence).sum();
+    // (support, pose of the most confident edge) per basin
+    let mut basins: Vec<(f64, f64, Rigid)> = Vec::new();
+    for e in rec.edges.iter().filter(|e| e.status == EdgeStatus::Rejected) {
+        let Some(x) = implied(e) else { continue };
+        if same_basin(&x, &xk, voxel) {
+            continue;
+        }
+        match basins.iter_mut().find(|b| same_basin(&b.2, &x, voxel)) {
+            Some(b) => {
+                b.0 += e.confidence;
+                if e.confidence > b.1 {
+                    (b.1, b.2) = (e.confidence, x);
+                }
+            }
+            None => basins.push((e.confidence, e.confidence, x)),
+        }
+    }
+    basins.retain(|b| b.0 >= RIVAL_SHARE * kept);
+    basins.sort_by(|a, b| b.0.total_cmp(&a.0));
+    basins.into_iter().take(most).map(|b| b.2).collect()
+}
+
 /// Runs the stage on `rec` (the edges registered with `min_confidence` as the bar, normals signed
-/// as `normals`): the reconstruction after it, and what it tried.
-pub(super) fn refine(
+/// as `normals`): the reconstruction after it, and what it tried. [`crate::reconstruct()`] runs it
+/// after the first solve unless [`ReconstructOptions::scan_to_map`](super::ReconstructOptions) is off.
+pub fn refine(
     clouds: &[Vec<[f32; 3]>],
     mut rec: Reconstruction,
     min_confidence: f64,
@@ -150,9 +209,6 @@ pub(super) fn refine(
     let clock = Instant::now();
     let weak = weak_scans(&rec);
     let mut attempts = Vec::new();
-    if weak.is_empty() {
-        return Ok((rec, attempts));
-    }
     let mut voxels: Vec<f64> = clouds.iter().filter_map(|c| voxel_for_points(c, c, POINTS_PER_SCAN)).collect();
     voxels.sort_by(f64::total_cmp);
     let Some(&voxel) = voxels.get(voxels.len() / 2) else { return Ok((rec, attempts)) };
@@ -163,18 +219,13 @@ pub(super) fn refine(
     };
     let gridded: Vec<Vec<[f32; 3]>> =
         clouds.iter().map(|c| grid_subsample(c, voxel as f32, VoxelOrder::Sorted)).collect();
-    for k in weak {
+    let stage = Stage { clouds, gridded: &gridded, voxel, min_confidence };
+    for &k in &weak {
         let others = anchored_without(&rec, k);
         if others.is_empty() {
             continue;
         }
-        let mut attempt =
-            MapAttempt { scan: k, current_confidence: None, found_confidence: None, moved: false, note: String::new() };
-        let map: Vec<[f32; 3]> =
-            others.iter().flat_map(|&j| rec.poses[j].expect("placed").apply_all(&gridded[j])).collect();
-        let verifier = Verifier::at_voxel(&clouds[k], &map, voxel);
-        let current = rec.poses[k].map(|x| verifier.polish(&x));
-        attempt.current_confidence = current.map(|c| c.1.confidence);
+        let (verifier, mut attempt) = stage.on_map(&rec, k, &others, MapSource::Registration);
         let mut target = Described::default();
         for &j in &others {
             if let Some(d) = describe(j) {
@@ -189,59 +240,138 @@ pub(super) fn refine(
         let found = describe(k)
             .and_then(|s| register_described(&s, &target, &cfg).ok())
             .map(|r| verifier.polish(&r.estimate.transform));
-        let Some((pose, found_v)) = found else {
+        let Some(found) = found else {
             attempt.note = "no scan-to-map registration (too few surface points)".into();
             attempts.push(attempt);
             continue;
         };
+        rec = stage.decide(rec, &others, found, &mut attempt)?;
+        attempts.push(attempt);
+    }
+    // a scan the graph placed where most of its edges agree can still be wrong where the rooms
+    // repeat (a box room matches itself turned by 90°): the poses its rejected edges imply are
+    // rivals, and the map decides between them as between a registration and the graph pose
+    let rivalled: Vec<usize> = (0..clouds.len()).filter(|&k| k != rec.anchor && !weak.contains(&k)).collect();
+    for k in rivalled {
+        let rivals = rival_poses(&rec, k, voxel, MAX_RIVALS);
+        let others = anchored_without(&rec, k);
+        if rivals.is_empty() || others.is_empty() {
+            continue;
+        }
+        let (verifier, mut attempt) = stage.on_map(&rec, k, &others, MapSource::RejectedEdge);
+        let found = rivals
+            .iter()
+            .map(|r| verifier.polish(r))
+            .max_by(|a, b| a.1.confidence.total_cmp(&b.1.confidence))
+            .expect("one rival");
+        rec = stage.decide(rec, &others, found, &mut attempt)?;
+        attempts.push(attempt);
+    }
+    rec.timings.scan_to_map = clock.elapsed().as_secs_f64();
+    Ok((rec, attempts))
+}
+
+/// Most rival poses of one scan checked on the map.
+const MAX_RIVALS: usize = 2;
+/// A rival basin's rejected edges must add up to this share of the scan's kept edges'
+/// confidence (on generated rooms: 0.36–1.0 where a scan was off, mostly < 0.3 elsewhere).
+const RIVAL_SHARE: f64 = 0.3;
+
+/// What every attempt of the stage shares: the clouds, gridded at the stage's voxel, and the bar.
+struct Stage<'a> {
+    clouds: &'a [Vec<[f32; 3]>],
+    gridded: &'a [Vec<[f32; 3]>],
+    voxel: f64,
+    min_confidence: f64,
+}
+
+impl Stage<'_> {
+    /// The verifier of scan `k` against the map of `others` at their poses, and the attempt with
+    /// the map's verification of `k`'s current pose (polished).
+    fn on_map(&self, rec: &Reconstruction, k: usize, others: &[usize], source: MapSource) -> (Verifier, MapAttempt) {
+        let map: Vec<[f32; 3]> =
+            others.iter().flat_map(|&j| rec.poses[j].expect("placed").apply_all(&self.gridded[j])).collect();
+        let verifier = Verifier::at_voxel(&self.clouds[k], &map, self.voxel);
+        let current = rec.poses[k].map(|x| verifier.polish(&x));
+        let attempt = MapAttempt {
+            scan: k,
+            source,
+            current: current.map(|c| c.0),
+            current_confidence: current.map(|c| c.1.confidence),
+            found_confidence: None,
+            moved: false,
+            note: String::new(),
+        };
+        (verifier, attempt)
+    }
+
+    /// Moves scan `attempt.scan` to `found` (a pose on the map of `others` and the map's
+    /// verification of it) where the map prefers it to the current pose by [`MARGIN`], it lies
+    /// in another basin and one scan of the map verifies it at the bar: the kept edges that
+    /// disagree are outvoted, the pose becomes edges to the map's scans (a verified edge that
+    /// agrees already is used instead), and the graph is solved again.
+    fn decide(
+        &self,
+        mut rec: Reconstruction,
+        others: &[usize],
+        (pose, found_v): (Rigid, Verification),
+        attempt: &mut MapAttempt,
+    ) -> Result<Reconstruction> {
+        let (k, voxel, min_confidence) = (attempt.scan, self.voxel, self.min_confidence);
         attempt.found_confidence = Some(found_v.confidence);
-        if let Some((cur, cur_v)) = current {
+        if let (Some(cur), Some(cur_c)) = (attempt.current, attempt.current_confidence) {
             if same_basin(&pose, &cur, voxel) {
                 attempt.note = "the map confirms its pose".into();
-                attempts.push(attempt);
-                continue;
+                return Ok(rec);
             }
-            if found_v.confidence <= cur_v.confidence + MARGIN {
+            if found_v.confidence <= cur_c + MARGIN {
                 attempt.note = "the map prefers its pose".into();
-                attempts.push(attempt);
-                continue;
+                return Ok(rec);
             }
         }
         let pairwise: Vec<(usize, Rigid, Verification)> = others
             .iter()
             .filter_map(|&j| {
                 let t = rec.poses[j].expect("placed").inverse().compose(&pose);
-                Verifier::new(&clouds[k], &clouds[j]).map(|v| (j, t, v.verify(&t)))
+                Verifier::new(&self.clouds[k], &self.clouds[j]).map(|v| (j, t, v.verify(&t)))
             })
             .collect();
         let best = pairwise.iter().map(|p| p.2.confidence).fold(0.0, f64::max);
         if best < min_confidence {
             attempt.note = format!("the map pose verifies with no one scan (best {best:.3} < {min_confidence:.3})");
-            attempts.push(attempt);
-            continue;
+            return Ok(rec);
         }
-        // the edges that placed k among the map's scans and disagree with the map pose
         let why = format!(
-            "the scan-to-map registration of scan {k} verifies better ({:.3} against {:.3} on the map) and disagrees",
+            "scan {k} verifies better on the map at a pose this edge contradicts ({:.3} against {:.3})",
             found_v.confidence,
             attempt.current_confidence.unwrap_or(0.0)
         );
-        for e in rec.edges.iter_mut().filter(|e| e.status == EdgeStatus::Kept) {
+        // each edge between k and a map scan, by whether the pose it implies for k agrees
+        let mut agreeing = Vec::new();
+        for e in rec.edges.iter_mut() {
             let implied = if e.source == k && others.contains(&e.target) {
-                rec.poses[e.target].map(|x| x.compose(&e.transform))
+                rec.poses[e.target].map(|x| (e.target, x.compose(&e.transform)))
             } else if e.target == k && others.contains(&e.source) {
-                rec.poses[e.source].map(|x| x.compose(&e.transform.inverse()))
+                rec.poses[e.source].map(|x| (e.source, x.compose(&e.transform.inverse())))
             } else {
                 None
             };
-            if implied.is_some_and(|x| !same_basin(&x, &pose, voxel)) {
+            let Some((j, x)) = implied else { continue };
+            if same_basin(&x, &pose, voxel) {
+                if e.information.is_some() {
+                    agreeing.push(j);
+                }
+            } else if e.status == EdgeStatus::Kept {
                 e.status = EdgeStatus::Outvoted(why.clone());
                 e.information = None;
                 e.line_process = None;
                 e.rms_displacement = None;
             }
         }
-        for (j, t, v) in pairwise.into_iter().filter(|p| p.2.confidence >= EDGE_FLOOR * min_confidence) {
+        for (j, t, v) in pairwise {
+            if v.confidence < EDGE_FLOOR * min_confidence || agreeing.contains(&j) {
+                continue;
+            }
             rec.edges.push(ReconstructionEdge {
                 target: j,
                 source: k,
@@ -254,16 +384,13 @@ pub(super) fn refine(
                 bridge: false,
                 origin: EdgeOrigin::ScanToMap,
                 time_s: 0.0,
-                information: Some(information_of(&clouds[k], &clouds[j], &t)),
+                information: Some(information_of(&self.clouds[k], &self.clouds[j], &t)),
             });
         }
-        rec = solve_again(rec)?;
         attempt.moved = true;
         attempt.note = format!("placed on the map (best pairwise check {best:.3})");
-        attempts.push(attempt);
+        solve_again(rec)
     }
-    rec.timings.scan_to_map = clock.elapsed().as_secs_f64();
-    Ok((rec, attempts))
 }
 
 #[cfg(test)]
@@ -318,5 +445,43 @@ mod tests {
         assert_eq!(anchored_without(&rec, 4), vec![0, 1, 2, 3]);
         assert_eq!(anchored_without(&rec, 5), vec![0, 1, 2, 3, 4]);
         assert_eq!(anchored_without(&rec, 1), vec![0, 2, 3, 4], "0–2 still links them");
+    }
+
+    /// Scan 3 is placed at the identity by kept edges (confidence 0.5 each, 1.0 in all); rejected
+    /// edges imply a quarter turn for it (0.2 + 0.2 from scans 0 and 1, one basin) and a half
+    /// turn (0.2 from scan 2): only the quarter turn has the support to be a rival.
+    #[test]
+    fn rival_poses_need_support() {
+        use nalgebra::Vector3;
+        let quarter = Rigid::from_axis_angle(Vector3::z(), std::f64::consts::FRAC_PI_2, Vector3::zeros());
+        let half = Rigid::from_axis_angle(Vector3::z(), std::f64::consts::PI, Vector3::zeros());
+        let rejected = |t: usize, s: usize, x: Rigid, c: f64| ReconstructionEdge {
+            transform: x,
+            confidence: c,
+            ..edge(t, s, EdgeStatus::Rejected, false)
+        };
+        let edges = vec![
+            edge(0, 1, EdgeStatus::Kept, false),
+            edge(1, 2, EdgeStatus::Kept, false),
+            edge(0, 3, EdgeStatus::Kept, false),
+            edge(2, 3, EdgeStatus::Kept, false),
+            rejected(0, 3, quarter, 0.2),
+            // scan 3 as the target: the edge maps 1 into 3, so it implies X₁·T⁻¹ for 3
+            rejected(3, 1, quarter.inverse(), 0.2),
+            rejected(2, 3, half, 0.2),
+        ];
+        let rec = Reconstruction {
+            poses: vec![Some(Rigid::identity()); 4],
+            edges,
+            unlinked: Vec::new(),
+            anchor: 0,
+            max_correspondence_distance: 0.1,
+            map_attempts: Vec::new(),
+            timings: ReconstructionTimings::default(),
+        };
+        let rivals = rival_poses(&rec, 3, 0.05, MAX_RIVALS);
+        assert_eq!(rivals.len(), 1, "{rivals:?}");
+        assert!(sgnet_eval::metrics::rre_deg(&rivals[0], &quarter) < 1e-6);
+        assert!(rival_poses(&rec, 1, 0.05, MAX_RIVALS).is_empty(), "scan 1's one rejected edge: 0.2 of 1.0");
     }
 }
