@@ -12,7 +12,8 @@
 # goes through the function-preserving input adaptation, GeoTransformer::adapt_inputs_from_ones)
 # or a run folder (copied into every arm, which continues it with --resume: the same weights,
 # Adam moments and schedule). Every arm trains on the self-pairs of the 29 held-in shared scans
-# plus assets/train-scans at relative rotations up to 180°; EXTRA-FLAGS are what one arm adds.
+# plus assets/train-scans at relative rotations up to 180°; EXTRA-FLAGS are what one arm adds;
+# AUGMENT_ROTATION (default 0) and LR (the base rate, default 5e-4) apply to every arm.
 # Runs go to runs/ab/ARM (git-ignored); each arm's steps, PIR, loss and validations after the
 # start are summarised at the end. Needs data/val20 (runs/README.md) and ../shared/data/train-scans.
 set -euo pipefail
@@ -39,7 +40,7 @@ for arm in "$@"; do
   # shellcheck disable=SC2086
   RAYON_NUM_THREADS=1 timeout --signal=INT "${MINUTES}m" nice -n 10 "$SGNET" train --config "$config" \
     "${from[@]}" --self-pairs $SCANS assets/train-scans --self-rotation 180 \
-    --augment-rotation "${AUGMENT_ROTATION:-0}" --epoch-len 100 --val data/val20 --lr 5e-4 --decay-every 5 \
+    --augment-rotation "${AUGMENT_ROTATION:-0}" --epoch-len 100 --val data/val20 --lr "${LR:-5e-4}" --decay-every 5 \
     --max-iters 100000 --workers 1 --seed 7361 --out "$out" $extra >"$out/stdout.txt" 2>&1 &
   pids+=($!)
   echo "$name: $out ($config${extra:+, $extra})"
