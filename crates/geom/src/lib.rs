@@ -28,7 +28,7 @@ pub mod stats;
 pub use features::{fpfh_inputs, local_shape_features, SHAPE_FEATURES};
 pub use fpfh::{compute_fpfh, Fpfh, FPFH_DIM};
 pub use grid::{grid_subsample, grid_subsample_stacked, VoxelOrder};
-pub use neighbors::{radius_search, squared_distance, CloudIndex, NeighborMatrix};
+pub use neighbors::{radius_search, squared_distance, CloudIndex, NeighborMatrix, RadiusIndex};
 pub use normals::{estimate_normals, has_normal, HybridSearch, Orientation};
 pub use procrustes::weighted_procrustes;
 pub use pyramid::{build_pyramid, calibrate_neighbor_limits, Pyramid, PyramidConfig, PyramidError, StepTimes};

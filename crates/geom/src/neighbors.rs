@@ -149,6 +149,19 @@ impl<'a> RadiusIndex<'a> {
         self.visit_within(q, r2, |d, j| out.push((d, j)));
     }
 
+    /// Index and squared distance of the nearest point with d² < r2 (ties: lowest index), r2 at
+    /// most the build radius squared: what [`CloudIndex::nearest`] finds where it is that near,
+    /// at the cost of a radius search (a far query looks at 27 cells, not down a tree).
+    pub fn nearest_within(&self, q: &[f32; 3], r2: f32) -> Option<(u32, f32)> {
+        let mut best: Option<(u32, f32)> = None;
+        self.visit_within(q, r2, |d, j| {
+            if best.is_none_or(|(bj, bd)| d < bd || (d == bd && j < bj)) {
+                best = Some((j, d));
+            }
+        });
+        best
+    }
+
     /// Hits as sortable keys: d² ≥ 0, so its f32 bits order like the value; (d², index) order
     /// is the order of `bits << 32 | index`.
     fn within_keys(&self, q: &[f32; 3], r2: f32, out: &mut Vec<u64>) {
@@ -348,5 +361,35 @@ mod tests {
         assert_eq!(m.row(3), &[3, 4, 4]); // src cloud only, global index
         let m = radius_search(&all, &[3, 1], &all, &[3, 1], 1.0, 1);
         assert_eq!(m.cols, 1);
+    }
+
+    /// The nearest point within r by the radius search is the kd-tree's nearest wherever that is
+    /// nearer than r, and nothing elsewhere; a tie goes to the lower index.
+    #[test]
+    fn nearest_within_matches_the_tree() {
+        let mut s = 7u64;
+        let mut r = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 40) as f32) / (1u64 << 24) as f32
+        };
+        let pts: Vec<[f32; 3]> = (0..3000).map(|_| [r(), r(), 0.2 * r()]).collect();
+        let (tree, grid) = (CloudIndex::new(&pts), RadiusIndex::new(&pts, 0.05));
+        let mut found = 0;
+        for _ in 0..2000 {
+            let q = [1.4 * r() - 0.2, 1.4 * r() - 0.2, 0.6 * r() - 0.2];
+            let (j, d) = tree.nearest(&q).unwrap();
+            match grid.nearest_within(&q, 0.05 * 0.05) {
+                Some((k, e)) => {
+                    found += 1;
+                    assert!(d < 0.0025 && e == squared_distance(&q, &pts[k as usize]) && (k == j || e == d), "{q:?}");
+                }
+                None => assert!(d >= 0.0025 * (1.0 - 1e-5), "{q:?}: the tree has {d}"),
+            }
+        }
+        assert!(found > 200 && found < 2000, "{found} of 2000 queries have a point within r");
+        let twins = [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]];
+        let g = RadiusIndex::new(&twins, 0.5);
+        assert_eq!(g.nearest_within(&[0.1, 0.0, 0.0], 0.25), Some((0, squared_distance(&[0.1, 0.0, 0.0], &twins[0]))));
+        assert_eq!(g.nearest_within(&[0.5, 0.0, 0.0], 0.2), None);
     }
 }

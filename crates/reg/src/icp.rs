@@ -4,7 +4,7 @@
 
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use rayon::prelude::*;
-use sgnet_geom::{estimate_normals, CloudIndex, HybridSearch, Orientation, Rigid};
+use sgnet_geom::{estimate_normals, HybridSearch, Orientation, RadiusIndex, Rigid};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct IcpConfig {
@@ -58,8 +58,25 @@ pub fn icp_point_to_plane(
     if src.len() < 6 || tgt.len() < 6 {
         return Err(IcpError::TooFewPoints { src: src.len(), tgt: tgt.len() });
     }
-    let index = CloudIndex::new(tgt);
     let normals = estimate_normals(tgt, &HybridSearch::new(f64::INFINITY, cfg.normal_neighbors), Orientation::None);
+    icp_point_to_plane_with_normals(src, tgt, &normals, init, cfg)
+}
+
+/// [`icp_point_to_plane`] with the target's normals given (`tgt_normals[i]` of `tgt[i]`; signs
+/// do not matter), for a target refined against many times; `cfg.normal_neighbors` is unused.
+pub fn icp_point_to_plane_with_normals(
+    src: &[[f32; 3]],
+    tgt: &[[f32; 3]],
+    tgt_normals: &[[f32; 3]],
+    init: &Rigid,
+    cfg: &IcpConfig,
+) -> Result<IcpResult, IcpError> {
+    if src.len() < 6 || tgt.len() < 6 || tgt_normals.len() != tgt.len() {
+        return Err(IcpError::TooFewPoints { src: src.len(), tgt: tgt.len().min(tgt_normals.len()) });
+    }
+    let normals = tgt_normals;
+    // correspondences only within the distance: a radius search, fast for the far points
+    let index = RadiusIndex::new(tgt, cfg.max_correspondence_distance);
     let r2 = cfg.max_correspondence_distance * cfg.max_correspondence_distance;
     let mut t = *init;
     let mut converged = false;
@@ -76,10 +93,7 @@ pub fn icp_point_to_plane(
                     .iter()
                     .filter_map(|p| {
                         let q = t.apply(p);
-                        let (j, d2) = index.nearest(&q)?;
-                        if d2 >= r2 {
-                            return None;
-                        }
+                        let (j, _) = index.nearest_within(&q, r2)?;
                         let s = Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64);
                         let g = tgt[j as usize];
                         let n = normals[j as usize];

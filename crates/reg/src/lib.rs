@@ -20,7 +20,7 @@ pub mod verify;
 pub use global::{
     register_described, register_fpfh_sc2, Described, GlobalConfig, GlobalError, GlobalResult, GlobalTimings,
 };
-pub use icp::{icp_point_to_plane, IcpConfig, IcpError, IcpResult};
+pub use icp::{icp_point_to_plane, icp_point_to_plane_with_normals, IcpConfig, IcpError, IcpResult};
 pub use lgr::{local_to_global_registration, LgrConfig, LgrOutput, PatchPairs};
 pub use matching::{match_features, FeatureMatch, MatchConfig};
 pub use sc2::{Sc2Config, Sc2Pcr};
