@@ -970,14 +970,13 @@ fn reconstruct_the_five_kitchen_fragments() {
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     let scans = v["evaluation"]["scans"].as_array().unwrap();
-    // every fragment within 5° and 0.25 m. 34 meets each other fragment only at 3DLoMatch
-    // overlaps and its one verified pairwise pose (with 21) is wrong: the scan-to-map stage places
-    // it against the other four. 21, two edges from the anchor, lands 0.23 m off: the benchmark's
-    // poses are themselves 1–2° from these fragments' geometry (ICP started at them moves
-    // 0.8–1.9°), about 0.1–0.15 m at 21's distance from fragment 0's origin
+    // issue 20's target: every fragment within 5° and 0.2 m. 34 meets each other fragment only
+    // at 3DLoMatch overlaps and its one verified pairwise pose (with 21) is wrong: the
+    // scan-to-map stage places it against the other four. 21 (0.17 m), two edges from the
+    // anchor, needs every edge's fine ICP: with the verification's polish alone it is 0.23 m off
     for s in scans {
         let (r, t) = (s["rre_deg"].as_f64().unwrap(), s["rte"].as_f64().unwrap());
-        assert!(r < 5.0 && t < 0.25, "fragment {}: {r}° {t} m", s["index"]);
+        assert!(r < 5.0 && t < 0.2, "fragment {}: {r}° {t} m", s["index"]);
     }
     let edges = v["edges"].as_array().unwrap();
     assert!(

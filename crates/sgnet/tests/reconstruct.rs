@@ -111,8 +111,13 @@ fn a_generated_sequence_is_reconstructed_and_a_stranger_is_named() {
     let off = rre(&fooled.poses[k].unwrap(), &rec.poses[k].unwrap());
     assert!(off > 45.0, "the graph should follow the planted majority (scan {k} {off}° off)");
     let o = reg.options();
-    let (fixed, attempts) =
-        sgnet::reconstruct::scan_to_map::refine(&clouds, fooled, o.min_confidence, o.normals).unwrap();
+    let (fixed, attempts) = sgnet::reconstruct::scan_to_map::refine(
+        &sgnet::reconstruct::FineScans::new(&clouds),
+        fooled,
+        o.min_confidence,
+        o.normals,
+    )
+    .unwrap();
     assert!(attempts.iter().any(|m| m.scan == k && m.moved && m.source == MapSource::RejectedEdge), "{attempts:?}");
     for j in 0..6 {
         let (a, b) = (fixed.poses[j].unwrap(), rec.poses[j].unwrap());

@@ -18,7 +18,7 @@
 //! missed a loop closure that the others' poses now imply, the pair becomes a kept edge, and the
 //! scans it joins are checked by one more cycle.
 
-use super::{information_of, solve, EdgeOrigin, EdgeStatus, Reconstruction, ReconstructionEdge, ReconstructionTimings};
+use super::{solve, EdgeOrigin, EdgeStatus, FineScans, Reconstruction, ReconstructionEdge, ReconstructionTimings};
 use crate::registrar::{Method, Normals};
 use crate::verify::{Verification, Verifier, VERIFY_POINTS};
 use crate::Result;
@@ -63,10 +63,11 @@ pub struct MapAttempt {
 /// Failed pairs with both scans placed, re-verified at the graph's implied pose (see the module
 /// doc): those at the bar become edges, and the graph is solved again if any did.
 pub(super) fn retry_at_graph_poses(
-    clouds: &[Vec<[f32; 3]>],
+    fine: &FineScans,
     mut rec: Reconstruction,
     min_confidence: f64,
 ) -> Result<Reconstruction> {
+    let clouds = fine.clouds();
     let mut changed = false;
     for e in rec.edges.iter_mut() {
         // a failed registration that ran (an error or degenerate geometry leaves confidence 0)
@@ -77,11 +78,12 @@ pub(super) fn retry_at_graph_poses(
         let Some(verifier) = Verifier::new(&clouds[e.source], &clouds[e.target]) else { continue };
         let (pose, v) = verifier.polish(&xt.inverse().compose(&xs));
         if v.confidence >= min_confidence {
+            let (pose, info) = fine.finish(e.source, e.target, &pose);
             e.transform = pose;
             e.confidence = v.confidence;
             e.status = EdgeStatus::Kept;
             e.origin = EdgeOrigin::GraphPose;
-            e.information = Some(information_of(&clouds[e.source], &clouds[e.target], &pose));
+            e.information = Some(info);
             changed = true;
         }
     }
@@ -201,11 +203,12 @@ fn rival_poses(rec: &Reconstruction, k: usize, voxel: f64, most: usize) -> Vec<R
 /// as `normals`): the reconstruction after it, and what it tried. [`crate::reconstruct()`] runs it
 /// after the first solve unless [`ReconstructOptions::scan_to_map`](super::ReconstructOptions) is off.
 pub fn refine(
-    clouds: &[Vec<[f32; 3]>],
+    fine: &FineScans,
     mut rec: Reconstruction,
     min_confidence: f64,
     normals: Normals,
 ) -> Result<(Reconstruction, Vec<MapAttempt>)> {
+    let clouds = fine.clouds();
     let clock = Instant::now();
     let weak = weak_scans(&rec);
     let mut attempts = Vec::new();
@@ -219,7 +222,7 @@ pub fn refine(
     };
     let gridded: Vec<Vec<[f32; 3]>> =
         clouds.iter().map(|c| grid_subsample(c, voxel as f32, VoxelOrder::Sorted)).collect();
-    let stage = Stage { clouds, gridded: &gridded, voxel, min_confidence };
+    let stage = Stage { clouds, fine, gridded: &gridded, voxel, min_confidence };
     for &k in &weak {
         let others = anchored_without(&rec, k);
         if others.is_empty() {
@@ -280,6 +283,7 @@ const RIVAL_SHARE: f64 = 0.3;
 /// What every attempt of the stage shares: the clouds, gridded at the stage's voxel, and the bar.
 struct Stage<'a> {
     clouds: &'a [Vec<[f32; 3]>],
+    fine: &'a FineScans<'a>,
     gridded: &'a [Vec<[f32; 3]>],
     voxel: f64,
     min_confidence: f64,
@@ -372,6 +376,7 @@ impl Stage<'_> {
             if v.confidence < EDGE_FLOOR * min_confidence || agreeing.contains(&j) {
                 continue;
             }
+            let (t, information) = self.fine.finish(k, j, &t);
             rec.edges.push(ReconstructionEdge {
                 target: j,
                 source: k,
@@ -384,7 +389,7 @@ impl Stage<'_> {
                 bridge: false,
                 origin: EdgeOrigin::ScanToMap,
                 time_s: 0.0,
-                information: Some(information_of(&self.clouds[k], &self.clouds[j], &t)),
+                information: Some(information),
             });
         }
         attempt.moved = true;
