@@ -36,8 +36,11 @@ const MARGIN: f64 = 0.02;
 /// Poses closer than this (degrees, and voxels of the stage) are one basin.
 const SAME_DEG: f64 = 5.0;
 const SAME_VOXELS: f64 = 5.0;
-/// A map pose becomes an edge to each map scan it overlaps at this fraction of the confidence bar.
+/// A map pose becomes an edge to each map scan it overlaps at this fraction of the confidence bar,
+/// to the most confident [`MAX_MAP_EDGES`] of them (counting the verified edges that agree): a
+/// few edges pin a scan in the graph, and each one costs a fine ICP.
 const EDGE_FLOOR: f64 = 0.5;
+const MAX_MAP_EDGES: usize = 6;
 /// Most described map points a scan is matched against (every s-th beyond): the exhaustive
 /// feature matching grows with the map, ~1 s per 40 k points on 2 cores.
 const MAX_MAP_POINTS: usize = 60_000;
@@ -372,10 +375,13 @@ impl Stage<'_> {
                 e.rms_displacement = None;
             }
         }
-        for (j, t, v) in pairwise {
-            if v.confidence < EDGE_FLOOR * min_confidence || agreeing.contains(&j) {
-                continue;
-            }
+        let mut new_edges: Vec<(usize, Rigid, Verification)> = pairwise
+            .into_iter()
+            .filter(|(j, _, v)| v.confidence >= EDGE_FLOOR * min_confidence && !agreeing.contains(j))
+            .collect();
+        new_edges.sort_by(|a, b| b.2.confidence.total_cmp(&a.2.confidence));
+        new_edges.truncate(MAX_MAP_EDGES.saturating_sub(agreeing.len()).max(1));
+        for (j, t, v) in new_edges {
             let (t, information) = self.fine.finish(k, j, &t);
             rec.edges.push(ReconstructionEdge {
                 target: j,
