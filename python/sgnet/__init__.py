@@ -103,8 +103,10 @@ def reconstruct(clouds: Any, **registrar: Any) -> dict:
     """Registers every pair of `clouds` ((N, 3) arrays; neighbours and loop candidates above 30
     scans), optimises a robust pose graph and returns {"poses": [4x4 array or None per scan, scan 0
     the map frame], "edges": [{target, source, transform, confidence, method, status, line_process,
-    bridge, origin, ...}], "unlinked": [scans nothing links], "scan_to_map": [what the
-    scan-to-map stage tried per weakly placed scan], "timings": {...}}. Keyword arguments go to
+    bridge, origin, ...}], "unlinked": [scans nothing links], "scan_to_map": [{scan, source
+    ("registration" for a weakly placed scan registered against the map, "rejected_edge" for a
+    rival pose its rejected edges imply), current_confidence, found_confidence, moved, note}],
+    "timings": {...}}. Keyword arguments go to
     `Registrar` (e.g. method="fpfh")."""
     return Registrar(**registrar).reconstruct(clouds)
 
