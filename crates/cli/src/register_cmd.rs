@@ -176,7 +176,8 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
                 r.num_superpoint_correspondences
             );
         } else {
-            println!("correspondences  {} FPFH inliers", r.src_corr_points.len());
+            let inliers = r.corr_scores.iter().filter(|&&c| c > 0.0).count();
+            println!("correspondences  {} FPFH matches, {inliers} SC² inliers", r.src_corr_points.len());
         }
         println!("confidence       {:.3}", r.confidence);
         if let Some(why) = r.status.reason() {

@@ -269,6 +269,8 @@ pub struct RegistrationResult {
     /// Dense correspondences: source points and the target points they match.
     pub src_corr_points: Vec<[f32; 3]>,
     pub tgt_corr_points: Vec<[f32; 3]>,
+    /// The network's confidence per correspondence; for the classical path 1 for SC²'s inliers, 0
+    /// for the other mutual FPFH matches.
     pub corr_scores: Vec<f32>,
     pub num_superpoint_correspondences: usize,
     /// The factor both clouds were multiplied by before the network.

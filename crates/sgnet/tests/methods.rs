@@ -71,6 +71,20 @@ fn fpfh_finds_a_half_turn_and_the_confidence_rejects_a_wrong_pose() {
     };
     let mean_off = src.iter().map(off).sum::<f32>() / src.len() as f32;
     assert!(mean_off < 0.05, "the source lands {mean_off} from where the truth puts it");
+    // the correspondences are every mutual FPFH match, SC²'s inliers scored 1; most inliers are
+    // right under the truth
+    let n = r.src_corr_points.len();
+    assert!(n == r.tgt_corr_points.len() && n == r.corr_scores.len());
+    let inliers: Vec<usize> = (0..n).filter(|&i| r.corr_scores[i] == 1.0).collect();
+    assert!(inliers.len() >= 3 && inliers.len() < n, "{} inliers of {n} matches", inliers.len());
+    assert!(r.corr_scores.iter().all(|&c| c == 0.0 || c == 1.0));
+    assert!((inliers.len() as f64 / n as f64 - r.inlier_ratio).abs() < 1e-9);
+    let d = |i: &usize| {
+        let (g, t) = (gt.apply(&r.src_corr_points[*i]), r.tgt_corr_points[*i]);
+        ((g[0] - t[0]).powi(2) + (g[1] - t[1]).powi(2) + (g[2] - t[2]).powi(2)).sqrt()
+    };
+    let right = inliers.iter().filter(|i| d(i) < 0.2).count();
+    assert!(2 * right > inliers.len(), "{right} of {} inliers right under the truth", inliers.len());
     let verifier = sgnet::verify::Verifier::new(&src, &tgt).unwrap();
     let wrong = gt.compose(&Rigid::from_axis_angle(Vector3::z(), 0.6, Vector3::new(0.3, 0.0, 0.0)));
     let v = verifier.verify(&wrong);
