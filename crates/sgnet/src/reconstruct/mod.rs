@@ -33,7 +33,7 @@ const FINE_POINTS: usize = 4 * INFO_POINTS;
 const FINE_MAX_DEG: f64 = 2.0;
 const FINE_MAX_VOXELS: f64 = 1.0;
 
-/// Every scan at [`FINE_POINTS`] with its normals, made when an edge first needs it: the last
+/// Every scan at 20,000 points (`FINE_POINTS`) with its normals, made when an edge first needs it: the last
 /// ICP of each edge before it enters the graph. The verification polishes at 5,000 points with
 /// correspondences up to 2 voxels, which leaves real fragments 1–3° off their closest fit; point-
 /// to-plane ICP at 4× the points and 1 voxel (as Open3D's multi-scale ICP ends finer than it
