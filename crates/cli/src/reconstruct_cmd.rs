@@ -213,7 +213,7 @@ fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usiz
         out.display()
     );
     let c = |c: Option<f64>| c.map_or("-".to_string(), |c| format!("{c:.3}"));
-    let rivals: Vec<&MapAttempt> = rec.map_attempts.iter().filter(|m| m.source != MapSource::Registration).collect();
+    let rivals: Vec<&MapAttempt> = rec.map_attempts.iter().filter(|m| m.source == MapSource::RejectedEdge).collect();
     for m in rec.map_attempts.iter().filter(|m| m.source == MapSource::Registration) {
         println!(
             "scan-to-map {}: {} (confidence on the map: its pose {}, the map registration {})",
@@ -225,11 +225,7 @@ fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usiz
     }
     if !rivals.is_empty() {
         let moved: Vec<&&MapAttempt> = rivals.iter().filter(|m| m.moved).collect();
-        println!(
-            "rival poses (of rejected edges, or following a moved scan) checked on the map: {}, {} moved",
-            rivals.len(),
-            moved.len()
-        );
+        println!("rival poses of rejected edges checked on the map: {} scans, {} moved", rivals.len(), moved.len());
         for m in moved {
             println!(
                 "scan-to-map {}: {} (confidence on the map: its pose {}, the rival {})",

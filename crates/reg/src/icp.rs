@@ -62,19 +62,18 @@ pub fn icp_point_to_plane(
     icp_point_to_plane_with_normals(src, tgt, &normals, init, cfg)
 }
 
-/// [`icp_point_to_plane`] with the target's normals given (`tgt_normals[i]` of `tgt[i]`; signs
+/// [`icp_point_to_plane`] with the target's normals given (`normals[i]` of `tgt[i]`; signs
 /// do not matter), for a target refined against many times; `cfg.normal_neighbors` is unused.
 pub fn icp_point_to_plane_with_normals(
     src: &[[f32; 3]],
     tgt: &[[f32; 3]],
-    tgt_normals: &[[f32; 3]],
+    normals: &[[f32; 3]],
     init: &Rigid,
     cfg: &IcpConfig,
 ) -> Result<IcpResult, IcpError> {
-    if src.len() < 6 || tgt.len() < 6 || tgt_normals.len() != tgt.len() {
-        return Err(IcpError::TooFewPoints { src: src.len(), tgt: tgt.len().min(tgt_normals.len()) });
+    if src.len() < 6 || tgt.len() < 6 || normals.len() != tgt.len() {
+        return Err(IcpError::TooFewPoints { src: src.len(), tgt: tgt.len().min(normals.len()) });
     }
-    let normals = tgt_normals;
     // correspondences only within the distance: a radius search, fast for the far points
     let index = RadiusIndex::new(tgt, cfg.max_correspondence_distance);
     let r2 = cfg.max_correspondence_distance * cfg.max_correspondence_distance;

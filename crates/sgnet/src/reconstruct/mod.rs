@@ -76,8 +76,13 @@ impl<'a> FineScans<'a> {
     /// `pose` (scan `s` → scan `t`) refined by the fine ICP, or as it was where that fails or
     /// would move it further than a refinement may.
     pub fn polish(&self, s: usize, t: usize, pose: &Rigid) -> Rigid {
+        self.polish_within(s, t, pose, voxel_for_points(&self.clouds[s], &self.clouds[t], INFO_POINTS))
+    }
+
+    /// [`FineScans::polish`] with the pair's verification voxel given (the guard's unit).
+    fn polish_within(&self, s: usize, t: usize, pose: &Rigid, coarse: Option<f64>) -> Rigid {
         let (Some(src), Some(tgt)) = (self.scan(s), self.scan(t)) else { return *pose };
-        let coarse = voxel_for_points(&self.clouds[s], &self.clouds[t], INFO_POINTS).unwrap_or(f64::INFINITY);
+        let coarse = coarse.unwrap_or(f64::INFINITY);
         let cfg = sgnet_reg::IcpConfig {
             max_correspondence_distance: src.voxel.max(tgt.voxel) as f32,
             max_iterations: 30,
@@ -96,8 +101,11 @@ impl<'a> FineScans<'a> {
 
     /// [`FineScans::polish`], then the edge's information matrix at the refined pose.
     pub(crate) fn finish(&self, s: usize, t: usize, pose: &Rigid) -> (Rigid, (nalgebra::Matrix6<f64>, f64)) {
-        let pose = self.polish(s, t, pose);
-        (pose, information_of(&self.clouds[s], &self.clouds[t], &pose))
+        // one voxel for the guard and the information: both at the verification's resolution
+        let (src, tgt) = (&self.clouds[s], &self.clouds[t]);
+        let voxel = voxel_for_points(src, tgt, INFO_POINTS);
+        let pose = self.polish_within(s, t, pose, voxel);
+        (pose, information_at(src, tgt, &pose, voxel.unwrap_or(1.0)))
     }
 }
 
@@ -279,9 +287,8 @@ fn descriptor(cloud: &[[f32; 3]]) -> Option<[f64; 33]> {
 }
 
 /// The information of a verified edge `src → tgt` at `pose` and its correspondence distance, at
-/// the verification's resolution.
-fn information_of(src: &[[f32; 3]], tgt: &[[f32; 3]], pose: &Rigid) -> (nalgebra::Matrix6<f64>, f64) {
-    let voxel = voxel_for_points(src, tgt, INFO_POINTS).unwrap_or(1.0);
+/// `voxel` (the verification's resolution).
+fn information_at(src: &[[f32; 3]], tgt: &[[f32; 3]], pose: &Rigid, voxel: f64) -> (nalgebra::Matrix6<f64>, f64) {
     let dist = CORRESPONDENCE_VOXELS * voxel;
     (edge_information(src, tgt, pose, voxel, dist), dist)
 }

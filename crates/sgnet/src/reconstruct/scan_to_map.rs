@@ -163,27 +163,34 @@ pub enum MapSource {
     RejectedEdge,
 }
 
+/// The other scan of edge `e` and the pose `e` implies for its scan `k` (X_t·T where `k` is the
+/// source, X_s·T⁻¹ where it is the target), if `k` is one of its scans and the other is placed.
+fn implied_pose(rec: &Reconstruction, e: &ReconstructionEdge, k: usize) -> Option<(usize, Rigid)> {
+    if e.source == k {
+        rec.poses[e.target].map(|x| (e.target, x.compose(&e.transform)))
+    } else if e.target == k {
+        rec.poses[e.source].map(|x| (e.source, x.compose(&e.transform.inverse())))
+    } else {
+        None
+    }
+}
+
 /// The poses `k`'s rejected edges imply for it (X_t·T or X_s·T⁻¹), one per basin other than its
 /// graph pose, whose rejected edges' confidences add up to at least [`RIVAL_SHARE`] of its kept
 /// edges' (the rest are stray wrong registrations the graph outvoted), best supported first, at
 /// most `most`.
 fn rival_poses(rec: &Reconstruction, k: usize, voxel: f64, most: usize) -> Vec<Rigid> {
     let Some(xk) = rec.poses[k] else { return Vec::new() };
-    let implied = |e: &ReconstructionEdge| {
-        if e.source == k {
-            rec.poses[e.target].map(|x| x.compose(&e.transform))
-        } else if e.target == k {
-            rec.poses[e.source].map(|x| x.compose(&e.transform.inverse()))
-        } else {
-            None
-        }
-    };
-    let kept: f64 =
-        rec.edges.iter().filter(|e| e.status == EdgeStatus::Kept && implied(e).is_some()).map(|e| e.confidence).sum();
+    let kept: f64 = rec
+        .edges
+        .iter()
+        .filter(|e| e.status == EdgeStatus::Kept && implied_pose(rec, e, k).is_some())
+        .map(|e| e.confidence)
+        .sum();
     // (support, pose of the most confident edge) per basin
     let mut basins: Vec<(f64, f64, Rigid)> = Vec::new();
     for e in rec.edges.iter().filter(|e| e.status == EdgeStatus::Rejected) {
-        let Some(x) = implied(e) else { continue };
+        let Some((_, x)) = implied_pose(rec, e, k) else { continue };
         if same_basin(&x, &xk, voxel) {
             continue;
         }
@@ -260,8 +267,11 @@ pub fn refine(
     let rivalled: Vec<usize> = (0..clouds.len()).filter(|&k| k != rec.anchor && !weak.contains(&k)).collect();
     for k in rivalled {
         let rivals = rival_poses(&rec, k, voxel, MAX_RIVALS);
+        if rivals.is_empty() {
+            continue;
+        }
         let others = anchored_without(&rec, k);
-        if rivals.is_empty() || others.is_empty() {
+        if others.is_empty() {
             continue;
         }
         let (verifier, mut attempt) = stage.on_map(&rec, k, &others, MapSource::RejectedEdge);
@@ -355,15 +365,11 @@ impl Stage<'_> {
         );
         // each edge between k and a map scan, by whether the pose it implies for k agrees
         let mut agreeing = Vec::new();
-        for e in rec.edges.iter_mut() {
-            let implied = if e.source == k && others.contains(&e.target) {
-                rec.poses[e.target].map(|x| (e.target, x.compose(&e.transform)))
-            } else if e.target == k && others.contains(&e.source) {
-                rec.poses[e.source].map(|x| (e.source, x.compose(&e.transform.inverse())))
-            } else {
-                None
+        for i in 0..rec.edges.len() {
+            let Some((j, x)) = implied_pose(&rec, &rec.edges[i], k).filter(|(j, _)| others.contains(j)) else {
+                continue;
             };
-            let Some((j, x)) = implied else { continue };
+            let e = &mut rec.edges[i];
             if same_basin(&x, &pose, voxel) {
                 if e.information.is_some() {
                     agreeing.push(j);
