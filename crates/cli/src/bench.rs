@@ -107,12 +107,21 @@ pub fn peak_rss_mb() -> Option<f64> {
 /// shared/ref/README.md: the PyTorch reference, full-size 3DMatch config, 2 threads.
 const REFERENCE_INFER_S: f64 = 7.43;
 
-/// `sgnet bench [--config C]`: the full network with random weights (fixed seed) on the benchmark pair (`bench_pair`).
-pub fn network(config: &str, runs: usize, json: bool, backend: &str) -> Result<(), CliError> {
-    let cfg = sgnet_model::config::ModelConfig::load(config)?;
+/// `sgnet bench [--config C | --weights W]`: the full network with random weights (fixed seed),
+/// or trained ones, on the benchmark pair (`bench_pair`).
+pub fn network(config: &str, weights: Option<&Path>, runs: usize, json: bool, backend: &str) -> Result<(), CliError> {
     let device = sgnet::device::device(backend)?;
     device.seed(7351);
-    let model = sgnet_model::geotr::GeoTransformer::new(&cfg, &device);
+    let (model, cfg) = match weights {
+        Some(w) => {
+            let l = sgnet::weights::load_model(Some(w), None, &device)?;
+            (l.model, l.config)
+        }
+        None => {
+            let cfg = sgnet_model::config::ModelConfig::load(config)?;
+            (sgnet_model::geotr::GeoTransformer::new(&cfg, &device), cfg)
+        }
+    };
     let (ref_, src) = bench_pair().0;
     let v0 = cfg.backbone.init_voxel_size;
     let (ref_, src) = (sgnet::pipeline::prepare_cloud(&ref_, v0), sgnet::pipeline::prepare_cloud(&src, v0));
@@ -139,6 +148,7 @@ pub fn network(config: &str, runs: usize, json: bool, backend: &str) -> Result<(
             stages.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect();
         let v = serde_json::json!({
             "config": cfg.name,
+            "weights": weights.map(|w| w.display().to_string()),
             "backend": backend,
             "device_memory_mb": gpu,
             "total_s": total,
@@ -152,8 +162,9 @@ pub fn network(config: &str, runs: usize, json: bool, backend: &str) -> Result<(
         println!("{v}");
     } else {
         println!(
-            "network benchmark: config {}, backend {backend}, random weights, benchmark pair ({} + {} points), median of {}:",
+            "network benchmark: config {}, backend {backend}, {}, benchmark pair ({} + {} points), median of {}:",
             cfg.name,
+            weights.map_or("random weights".to_string(), |w| format!("weights {}", w.display())),
             ref_.len(),
             src.len(),
             runs.max(1)

@@ -88,6 +88,10 @@ enum Command {
         /// flex (CPU, default), wgpu or cuda when compiled in.
         #[arg(long, default_value = "flex")]
         backend: String,
+        /// Time these trained weights (with their own configuration) instead of random ones:
+        /// trained values can cost what random ones do not (e.g. subnormal floats).
+        #[arg(long, conflicts_with_all = ["config", "components"])]
+        weights: Option<PathBuf>,
     },
     /// Register SRC onto TGT: prints the 4×4 transform mapping SRC into TGT's frame.
     Register(register_cmd::RegisterArgs),
@@ -266,8 +270,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Bench { what: Some(BenchWhat::Train { config, runs, json, backend, replicas }), .. } => {
             bench::train(&config, runs, json, &backend, replicas)
         }
-        Command::Bench { what: None, config, runs, json, components: false, backend } => {
-            bench::network(&config, runs, json, &backend)
+        Command::Bench { what: None, config, runs, json, components: false, backend, weights } => {
+            bench::network(&config, weights.as_deref(), runs, json, &backend)
         }
         Command::Bench { what: None, config, runs, json, components: true, .. } => {
             let config = if config == "3dmatch" { "sgnet-3dmatch".to_string() } else { config };

@@ -222,6 +222,14 @@ fn network_bench_json() {
         assert!(v["stages"][k].as_f64().is_some(), "{k}");
     }
     assert!(v["peak_rss_mb"].as_f64().unwrap() > 0.0);
+    // trained weights, with the configuration they carry
+    let w = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
+    let (code, out, err) = sgnet(&["bench", "--weights", w.to_str().unwrap(), "--json", "--runs", "1"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["config"], "sgnet-small");
+    assert!(v["weights"].as_str().unwrap().ends_with("sgnet-small.safetensors"));
+    assert!(v["total_s"].as_f64().unwrap() > 0.0);
 }
 
 /// SPEC §2.4: calibrating on real 3DMatch pairs lands on the released limits [38, 36, 36, 38]

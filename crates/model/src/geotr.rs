@@ -141,14 +141,17 @@ impl GeoTransformer {
     /// Loads an official `.pth.tar`, a safetensors file with official keys, or our `.bpk`, strictly.
     pub fn load(cfg: &ModelConfig, path: &Path, device: &Device) -> Result<Self, WeightsError> {
         let mut m = GeoTransformer::new(cfg, device);
-        if weights::checkpoint_kind(path) == Some(weights::CheckpointKind::Burnpack) {
-            weights::load_into(&mut m, path, None, &cfg.name)?;
-            return Ok(m);
-        }
         weights::load_into(&mut m, path, None, &cfg.name)?;
-        let alpha = read_alpha(path)?;
-        m.optimal_transport.set_alpha(alpha, device);
-        Ok(m)
+        if weights::checkpoint_kind(path) != Some(weights::CheckpointKind::Burnpack) {
+            let alpha = read_alpha(path)?;
+            m.optimal_transport.set_alpha(alpha, device);
+        }
+        Ok(m.flush_subnormals())
+    }
+
+    /// The same network with subnormal parameter values set to zero ([`crate::nn::FlushSubnormals`]).
+    pub fn flush_subnormals(self) -> Self {
+        self.map(&mut crate::nn::FlushSubnormals)
     }
 
     /// SGN mode warm-started from a GEO-mode checkpoint of the same backbone and transformer

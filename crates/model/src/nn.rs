@@ -121,3 +121,47 @@ pub fn gather_padded(x: Tensor<2>, index: Tensor<1, Int>) -> Tensor<2> {
 pub fn to_vec<const D: usize>(x: Tensor<D>) -> Vec<f32> {
     x.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor")
 }
+
+/// Sets every parameter value below f32's smallest normal (1.2e-38) in magnitude to zero.
+/// Weights whose gradient stays under the weight-decay pull decay geometrically through Adam into
+/// the subnormal range, where each multiply takes a microcode assist on x86: a trained HOTR ran
+/// 7× slower than a fresh one (0.87 s against 0.12 s). Such values contribute nothing at f32
+/// precision, so zero is the same function.
+pub struct FlushSubnormals;
+
+impl burn::module::ModuleMapper for FlushSubnormals {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        param.map(|t| {
+            let grad = t.is_require_grad();
+            let tiny = t.clone().abs().lower_elem(f32::MIN_POSITIVE);
+            // detached after the fill: a parameter must be a leaf of the autodiff graph
+            let t = t.mask_fill(tiny, 0.0).detach();
+            if grad {
+                t.require_grad()
+            } else {
+                t
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::module::Module;
+
+    #[test]
+    fn subnormal_parameters_become_zero_and_stay_trainable() {
+        let device = Device::flex().autodiff();
+        let mut lin = LinearConfig::new(2, 2).init(&device);
+        let w = [1e-40f32, 0.5, -1e-39, -f32::MIN_POSITIVE];
+        lin.weight = Param::from_tensor(float_tensor(w.to_vec(), [2, 2], &device));
+        let lin = lin.map(&mut FlushSubnormals);
+        assert_eq!(to_vec(lin.weight.val()), vec![0.0, 0.5, 0.0, -f32::MIN_POSITIVE]);
+        // still a leaf that takes gradients
+        let x = float_tensor(vec![1.0, 2.0], [1, 2], &device);
+        let grads = lin.forward(x).sum().backward();
+        let g = lin.weight.grad(&grads).map(to_vec).expect("a gradient for the flushed weight");
+        assert_eq!(g, vec![1.0, 1.0, 2.0, 2.0]);
+    }
+}

@@ -228,7 +228,7 @@ pub fn train_step(
     device: &Device,
 ) -> (GeoTransformer, f64, f64, f64) {
     let (grads, c, f, pir) = pair_gradients(&model, mcfg, sample, pyr, seed, circle, device);
-    (optim.step(lr, model, grads), c, f, pir)
+    (optim.step(lr, model, grads).flush_subnormals(), c, f, pir)
 }
 
 /// Share of the predicted node correspondences that are GT-overlapping node pairs.
@@ -472,7 +472,7 @@ pub fn train_with<D: PairSource + ?Sized>(
                 skipped = 0;
                 let pairs: Vec<_> = ready.iter().map(|(_, sample, seed, pyr)| (sample, pyr, *seed)).collect();
                 let (grads, losses) = replicas.gradients(&model, mcfg, &pairs, &cfg.circle);
-                model = optim.step(lr, model, grads);
+                model = optim.step(lr, model, grads).flush_subnormals();
                 let (step_s, wall) = (t.elapsed().as_secs_f64(), last.elapsed().as_secs_f64());
                 last = Instant::now();
                 for ((it, sample, _, _), (c, f, pir)) in ready.iter().zip(losses) {
