@@ -242,9 +242,20 @@ impl GeoTransformer {
         let mut times = StageTimes::default();
         let t = Instant::now();
         let feats = input_features(cfg, pyramid, device);
-        let (e11, stages) = self.backbone.encode(feats, &bt);
+        // AUG (SPEC §12.3) needs only the points: it runs beside the encoder, on the cores its
+        // kernels leave idle (inference; a training pyramid brings it computed ahead)
+        let ((e11, stages), (salient, aug_s)) = rayon::join(
+            || {
+                let out = self.backbone.encode(feats, &bt);
+                let _ = to_vec(out.1[s - 1].clone().slice([0..1, 0..1])); // sync for honest timing
+                out
+            },
+            || {
+                let t = Instant::now();
+                (salient_nodes(cfg, pyramid), t.elapsed().as_secs_f64())
+            },
+        );
         let feats_c = stages[s - 1].clone();
-        let _ = to_vec(feats_c.clone().slice([0..1, 0..1])); // sync for honest timing
         times.backbone = t.elapsed().as_secs_f64();
 
         let [nr_c, ns_c] = pyramid.lengths[s - 1];
@@ -253,13 +264,13 @@ impl GeoTransformer {
         let pf = &pyramid.points[1];
         let (ref_f, src_f) = (&pf[..nr_f], &pf[nr_f..nr_f + ns_f]);
 
-        // AUG (SPEC §12.3): snap superpoints onto ISS keypoints of the dense clouds
-        let t = Instant::now();
-        let (ref_nodes, src_nodes, ref_gamma, src_gamma) = match salient_nodes(cfg, pyramid) {
+        // AUG: superpoints snapped onto ISS keypoints of the dense clouds (its own time, overlapped
+        // with the backbone's)
+        let (ref_nodes, src_nodes, ref_gamma, src_gamma) = match salient {
             Some([a, b]) => (a.nodes, b.nodes, Some(a.gamma), Some(b.gamma)),
             None => (pc[..nr_c].to_vec(), pc[nr_c..nr_c + ns_c].to_vec(), None, None),
         };
-        times.aug = t.elapsed().as_secs_f64();
+        times.aug = aug_s;
         let k = cfg.matching.num_points_in_patch;
         let ref_partition = point_to_node_partition(ref_f, &ref_nodes, k);
         let src_partition = point_to_node_partition(src_f, &src_nodes, k);
