@@ -76,6 +76,11 @@ pub struct TrainArgs {
     /// Clip each parameter's gradient to this norm (GeoTransformer: no clipping).
     #[arg(long)]
     pub grad_clip: Option<f32>,
+    /// Adam's L2 weight decay (GeoTransformer: 1e-6). Through Adam's normalisation it pulls a
+    /// parameter whose loss gradient is smaller still to zero at about the learning rate per step;
+    /// the run reports parameters that ended all zero.
+    #[arg(long, default_value_t = 1e-6)]
+    pub weight_decay: f64,
     /// Data threads preparing pairs ahead of the model.
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
@@ -184,6 +189,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         seed: a.seed,
         max_iters: a.max_iters.unwrap_or(source.len()),
         grad_clip: a.grad_clip,
+        weight_decay: a.weight_decay,
         workers: a.workers,
         pairs_per_step: a.pairs_per_step.unwrap_or(0),
         ..Default::default()
@@ -261,6 +267,17 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         println!(
             "iter {} epoch {} loss {:.4} (coarse {:.4}, fine {:.4}) PIR {:.3} lr {:.2e} {:.2} it/s",
             l.iter, l.epoch, l.loss, l.c_loss, l.f_loss, l.pir, l.lr, l.it_per_s
+        );
+    }
+    // a report only: the run itself is done
+    let last = sgnet_model::geotr::GeoTransformer::load(&cfg, &a.out.join("model.bpk"), &burn::prelude::Device::flex());
+    let zeros = last.map(|m| sgnet_model::nn::zero_parameters(&m)).unwrap_or_default();
+    if !zeros.is_empty() {
+        println!(
+            "{} parameter tensors are all zero, out of the network for good (their loss gradients stayed below the \
+             weight decay's pull; --weight-decay 0 from weights where they are not yet zero keeps them): {}",
+            zeros.len(),
+            zeros.join(", ")
         );
     }
     Ok(())

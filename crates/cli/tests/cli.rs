@@ -352,6 +352,26 @@ fn synth_then_train() {
     ]);
     assert_eq!(code, 1);
     assert!(err.contains("scale") && err.contains("kitti"), "{err}");
+    // one step from the bundled SGN weights: the run names the parameters weight decay has zeroed
+    // (HOTR's angle embedding)
+    let w = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
+    let (code, out, err) = sgnet(&[
+        "train",
+        "--config",
+        "sgnet-small",
+        "--init",
+        w.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--max-iters",
+        "1",
+        "--weight-decay",
+        "0",
+        "--out",
+        dir.join("r3").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("all zero") && out.contains("hotr.angle_proj.0.weight"), "{out}");
 }
 
 /// `sgnet eval --pairs … --oracle`: the ground truth as prediction gives RR 100% on all six pairs;

@@ -145,6 +145,33 @@ impl burn::module::ModuleMapper for FlushSubnormals {
     }
 }
 
+/// Names of the float parameters (module paths, e.g. `hotr.l_self.weight`) whose values are all
+/// exactly zero: after [`FlushSubnormals`], parameters that weight decay has driven out of the
+/// network (a zero weight with a zero partner gets no gradient back).
+pub fn zero_parameters<M: burn::module::Module>(m: &M) -> Vec<String> {
+    struct Zeros {
+        path: Vec<String>,
+        names: Vec<String>,
+    }
+    impl burn::module::ModuleVisitor for Zeros {
+        fn enter_module(&mut self, name: &str, _container: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _name: &str, _container: &str) {
+            self.path.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let v = to_vec(param.val());
+            if !v.is_empty() && v.iter().all(|x| *x == 0.0) {
+                self.names.push(self.path.join("."));
+            }
+        }
+    }
+    let mut z = Zeros { path: Vec::new(), names: Vec::new() };
+    m.visit(&mut z);
+    z.names
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -156,8 +183,12 @@ mod tests {
         let mut lin = LinearConfig::new(2, 2).init(&device);
         let w = [1e-40f32, 0.5, -1e-39, -f32::MIN_POSITIVE];
         lin.weight = Param::from_tensor(float_tensor(w.to_vec(), [2, 2], &device));
-        let lin = lin.map(&mut FlushSubnormals);
+        let mut lin = lin.map(&mut FlushSubnormals);
         assert_eq!(to_vec(lin.weight.val()), vec![0.0, 0.5, 0.0, -f32::MIN_POSITIVE]);
+        assert!(zero_parameters(&lin).is_empty());
+        let bias = lin.bias.take().unwrap();
+        lin.bias = Some(Param::from_tensor(bias.val().zeros_like()));
+        assert_eq!(zero_parameters(&lin), vec!["bias".to_string()]);
         // still a leaf that takes gradients
         let x = float_tensor(vec![1.0, 2.0], [1, 2], &device);
         let grads = lin.forward(x).sum().backward();
