@@ -255,7 +255,7 @@ pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError>
             "{}",
             serde_json::json!({
                 "config": cfg.name, "components": comp, "sgn_total_s": s.total, "geo_total_s": g.total,
-                "added_s": extra, "added_ratio": extra / g.total, "peak_rss_mb": rss,
+                "added_s": extra, "added_ratio": extra / g.total, "total_ratio": s.total / g.total, "peak_rss_mb": rss,
             })
         );
     } else {
@@ -268,9 +268,11 @@ pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError>
             println!("  {k:<14} {:8.1} ms", v * 1e3);
         }
         println!(
-            "  total SGN {:.3} s, GEO {:.3} s: AUG+HOTR+HSE add {:.0}%",
+            "  total SGN {:.3} s, GEO {:.3} s ({:.2}×): AUG+HOTR+HSE take {:.0}% of GEO's time (AUG runs beside \
+             the backbone)",
             s.total,
             g.total,
+            s.total / g.total,
             100.0 * extra / g.total
         );
         if let Some(r) = rss {

@@ -232,6 +232,19 @@ fn network_bench_json() {
     assert!(v["total_s"].as_f64().unwrap() > 0.0);
 }
 
+/// `sgnet bench --components`: SGN mode's module times against GEO mode on the same pair.
+#[test]
+fn components_bench_json() {
+    let (code, out, err) = sgnet(&["bench", "--components", "--config", "sgnet-small", "--json", "--runs", "1"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    for k in ["AUG", "HOTR", "HSE", "attention", "decoder", "backbone"] {
+        assert!(v["components"][k].as_f64().unwrap() > 0.0, "{k}: {v}");
+    }
+    let (s, g) = (v["sgn_total_s"].as_f64().unwrap(), v["geo_total_s"].as_f64().unwrap());
+    assert!((v["total_ratio"].as_f64().unwrap() - s / g).abs() < 1e-9);
+}
+
 /// SPEC §2.4: calibrating on real 3DMatch pairs lands on the released limits [38, 36, 36, 38]
 /// (the coarsest level sees only ~700 rows per pair, far from the 2,000-row stopping rule).
 #[test]
