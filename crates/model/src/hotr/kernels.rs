@@ -26,7 +26,7 @@ const ATAN_POLY: [f32; 8] = [
 ];
 
 /// atan2(y, x) for y ≥ 0 (the upper half plane, where every vector angle lies): octant reduction
-/// and [`ATAN_POLY`], without libm's call (the triangle angles of HOTR are millions per pass).
+/// and `ATAN_POLY`, without libm's call (the triangle angles of HOTR are millions per pass).
 /// Within 5e-7 rad (two f32 steps at π) of `f32::atan2`; 0 at the origin.
 #[inline(always)]
 pub fn atan2_upper(y: f32, x: f32) -> f32 {

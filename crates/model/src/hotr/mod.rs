@@ -2,7 +2,7 @@
 //! superpoint correspondences, anchors the K farthest tokens, and the positional input of a token
 //! pair is the max over anchors of triangle-angle embeddings. The angle table is interpolated on
 //! the host (with the winning rows gathered in the graph when training); the host kernels are in
-//! [`kernels`].
+//! `kernels`.
 
 use crate::nn::{float_tensor, int_tensor, to_vec};
 use crate::transformer::{Positional, SinusoidalEmbedding, TransformerLayer};
@@ -130,7 +130,7 @@ impl HighOrderTransformer {
 
     /// Training form of the positional inputs, the same values as [`Self::positional_inputs_host`]
     /// with gradients to W_k: the winning (row, weight) of every (i, k, channel, j) is found on the
-    /// host ([`TrainKernel`]), and the two table rows are gathered and interpolated in the graph,
+    /// host (`TrainKernel`), and the two table rows are gathered and interpolated in the graph,
     /// already in the transposed (N, k·d, N) layout. Two gathers per cloud from the stacked
     /// tables; Σ_k is a sum over the k axis and the Δ of the three kinds is one difference.
     pub fn positional_inputs_graph(
