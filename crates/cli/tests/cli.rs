@@ -2,6 +2,11 @@
 
 use std::process::Command;
 
+/// The bundled sgnet-small weights of this checkout (assets/weights).
+fn bundled_weights() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors")
+}
+
 fn sgnet(args: &[&str]) -> (i32, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_sgnet")).args(args).output().expect("run sgnet");
     (
@@ -89,7 +94,7 @@ fn demo_registers_the_bundled_pair_and_draws_it() {
     let _ = std::fs::remove_dir_all(&dir);
     // without --weights: the bundled weights, or a clear "not in this checkout" (exit 3)
     let (code, out, err) = sgnet(&["demo", "--out", dir.join("a").to_str().unwrap()]);
-    if std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors").exists() {
+    if bundled_weights().exists() {
         assert_eq!(code, 0, "{err}");
         assert!(out.contains("RRE"), "{out}");
     } else {
@@ -176,7 +181,7 @@ fn register_errors_are_clear() {
     let (src, tgt) = (src.to_str().unwrap(), tgt.to_str().unwrap());
     // without --weights: the bundled weights, or a usage error naming --weights
     let (code, out, err) = sgnet(&["register", src, tgt, "--json"]);
-    if std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors").exists() {
+    if bundled_weights().exists() {
         assert_eq!(code, 0, "{err}");
         let v: serde_json::Value = serde_json::from_str(&out).unwrap();
         assert!(v["transform"].is_array(), "{out}");
@@ -223,7 +228,7 @@ fn network_bench_json() {
     }
     assert!(v["peak_rss_mb"].as_f64().unwrap() > 0.0);
     // trained weights, with the configuration they carry
-    let w = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
+    let w = bundled_weights();
     let (code, out, err) = sgnet(&["bench", "--weights", w.to_str().unwrap(), "--json", "--runs", "1"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
@@ -367,7 +372,7 @@ fn synth_then_train() {
     assert!(err.contains("scale") && err.contains("kitti"), "{err}");
     // one step from the bundled SGN weights: the run names the parameters weight decay has zeroed
     // (HOTR's angle embedding)
-    let w = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
+    let w = bundled_weights();
     let (code, out, err) = sgnet(&[
         "train",
         "--config",
@@ -603,7 +608,7 @@ fn eval_ablation_rows() {
 #[test]
 fn eval_defaults_to_the_bundled_weights() {
     let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
-    let bundled = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
+    let bundled = bundled_weights();
     if !bundled.exists() {
         return;
     }
