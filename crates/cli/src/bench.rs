@@ -13,6 +13,8 @@ use sgnet::evaluate::{load_pair, Pair};
 
 /// The pair the reference was timed on (shared/ref/README.md): a 3DMatch test pair.
 const REFERENCE_PAIR: &str = "data/pairs/3dm_kitchen_6to0_geotr";
+/// How `bench_pair` names that pair.
+const REFERENCE_LABEL: &str = "3dm_kitchen_6to0";
 
 /// The benchmark pair with its ground truth: the 3DMatch pair of the reference's timings when
 /// ../shared (or $SGNET_SHARED) holds it, else a synthetic indoor pair of the same kind (fixed
@@ -20,7 +22,7 @@ const REFERENCE_PAIR: &str = "data/pairs/3dm_kitchen_6to0_geotr";
 pub fn bench_pair() -> (Pair, sgnet_geom::Rigid, String) {
     if let Some(dir) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")).map(|s| s.join(REFERENCE_PAIR)) {
         if let (Ok(pair), Ok(gt)) = (load_pair(&dir), sgnet_io::read_transform(dir.join("gt.txt"))) {
-            return (pair, sgnet_geom::Rigid::from_rows(&gt), "3dm_kitchen_6to0 (the reference's pair)".into());
+            return (pair, sgnet_geom::Rigid::from_rows(&gt), format!("{REFERENCE_LABEL} (the reference's pair)"));
         }
     }
     let mut rng = sgnet_train::trainer::Rng(7351);
@@ -40,9 +42,14 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 pub fn prep(pair: Option<&Path>, runs: usize, json: bool) -> Result<(), CliError> {
-    let (ref_, src) = match pair {
-        Some(d) => load_pair(d)?,
-        None => bench_pair().0,
+    // which pair was timed, said in the output: the reference's pair exists only beside ../shared
+    let ((ref_, src), label, is_reference) = match pair {
+        Some(d) => (load_pair(d)?, d.display().to_string(), false),
+        None => {
+            let (p, _, label) = bench_pair();
+            let is_reference = label.starts_with(REFERENCE_LABEL);
+            (p, label, is_reference)
+        }
     };
     let cfg = PyramidConfig::threedmatch();
     let runs = runs.max(1);
@@ -72,13 +79,16 @@ pub fn prep(pair: Option<&Path>, runs: usize, json: bool) -> Result<(), CliError
             "runs": runs,
             "threads": threads,
             "points_per_level": counts,
+            "pair": label,
+            "reference_pair": is_reference,
+            "input_points": [ref_.len(), src.len()],
             "reference_s": REFERENCE_PREP_S,
             "ratio_to_reference": total / REFERENCE_PREP_S,
         });
         println!("{v}");
     } else {
         println!(
-            "pyramid (3DMatch config, 4 levels, limits {:?}) on {} + {} points, {threads} threads, median of {runs}:",
+            "pyramid (3DMatch config, 4 levels, limits {:?}) on {label}, {} + {} points, {threads} threads, median of {runs}:",
             cfg.neighbor_limits,
             ref_.len(),
             src.len()

@@ -85,7 +85,21 @@ fn bench_prep_json_reports_total_and_steps() {
     for k in ["subsample_s", "neighbors_s", "subsampling_s", "upsampling_s"] {
         assert!(v["steps"][k].as_f64().is_some(), "{k}");
     }
-    assert_eq!(v["points_per_level"], serde_json::json!([34930, 9222, 2571, 710]));
+    // the pyramid of whichever pair was timed: the reference's 3DMatch pair beside ../shared, else
+    // the fixed-seed synthetic pair; both are deterministic
+    let levels: Vec<u64> = v["points_per_level"].as_array().unwrap().iter().map(|x| x.as_u64().unwrap()).collect();
+    let input: u64 = v["input_points"].as_array().unwrap().iter().map(|x| x.as_u64().unwrap()).sum();
+    assert_eq!(levels.len(), 4, "{v}");
+    assert!(levels[0] <= input && levels.windows(2).all(|w| w[1] < w[0]), "{v}");
+    let shared = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")).is_some();
+    assert_eq!(v["reference_pair"].as_bool(), Some(shared), "{v}");
+    if shared {
+        assert!(v["pair"].as_str().unwrap().starts_with("3dm_kitchen_6to0"), "{v}");
+        assert_eq!(levels, [34930, 9222, 2571, 710]);
+    } else {
+        assert!(v["pair"].as_str().unwrap().starts_with("synthetic indoor"), "{v}");
+        assert_eq!(levels, [12265, 3229, 853, 237]);
+    }
 }
 
 #[test]
