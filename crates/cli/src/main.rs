@@ -368,7 +368,9 @@ fn curve(logs: &[PathBuf], out: &std::path::Path, window: usize, minutes: bool) 
         // the last entry per step, in step order: a run stopped between checkpoints (before
         // resumes cleaned their logs) logged steps that its resumed run logged again
         let mut by_step = std::collections::BTreeMap::new();
-        for (i, r) in text.lines().filter_map(|x| serde_json::from_str::<serde_json::Value>(x).ok()).enumerate() {
+        // steps only: the epochs' parameter-health lines share their step numbers
+        let steps = text.lines().filter_map(|x| serde_json::from_str::<serde_json::Value>(x).ok());
+        for (i, r) in steps.filter(|r| r.get("loss").is_some()).enumerate() {
             by_step.insert(r["iter"].as_u64().unwrap_or(i as u64), r);
         }
         let rows: Vec<serde_json::Value> = by_step.into_values().collect();

@@ -76,11 +76,18 @@ pub struct TrainArgs {
     /// Clip each parameter's gradient to this norm (GeoTransformer: no clipping).
     #[arg(long)]
     pub grad_clip: Option<f32>,
-    /// Adam's L2 weight decay (GeoTransformer: 1e-6). Through Adam's normalisation it pulls a
-    /// parameter whose loss gradient is smaller still to zero at about the learning rate per step;
-    /// the run reports parameters that ended all zero.
+    /// Weight decay λ (GeoTransformer: 1e-6, coupled). Coupled, through Adam's normalisation it
+    /// pulls a parameter whose loss gradient is smaller still to zero at about the learning rate
+    /// per step; log.jsonl's health lines and a warning name such groups every epoch.
     #[arg(long, default_value_t = 1e-6)]
     pub weight_decay: f64,
+    /// coupled (L2 inside Adam, GeoTransformer's) or decoupled (AdamW, Loshchilov & Hutter 2019:
+    /// the decay cannot starve a path whose loss gradient is small).
+    #[arg(long, default_value = "coupled", value_parser = ["coupled", "decoupled"])]
+    pub decay: String,
+    /// End with success even when parameter tensors ended all zero (they are named either way).
+    #[arg(long)]
+    pub allow_dead: bool,
     /// Data threads preparing pairs ahead of the model.
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
@@ -190,6 +197,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         max_iters: a.max_iters.unwrap_or(source.len()),
         grad_clip: a.grad_clip,
         weight_decay: a.weight_decay,
+        decay_mode: sgnet_train::health::DecayMode::parse(&a.decay).unwrap_or(sgnet_train::health::DecayMode::Coupled),
         workers: a.workers,
         pairs_per_step: a.pairs_per_step.unwrap_or(0),
         ..Default::default()
@@ -269,16 +277,10 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
             l.iter, l.epoch, l.loss, l.c_loss, l.f_loss, l.pir, l.lr, l.it_per_s
         );
     }
-    // a report only: the run itself is done
-    let last = sgnet_model::geotr::GeoTransformer::load(&cfg, &a.out.join("model.bpk"), &burn::prelude::Device::flex());
-    let zeros = last.map(|m| sgnet_model::nn::zero_parameters(&m)).unwrap_or_default();
-    if !zeros.is_empty() {
-        println!(
-            "{} parameter tensors are all zero, out of the network for good (their loss gradients stayed below the \
-             weight decay's pull; --weight-decay 0 from weights where they are not yet zero keeps them): {}",
-            zeros.len(),
-            zeros.join(", ")
-        );
+    // the run itself is done and kept; weights that lost tensors for good are an error unless allowed
+    let dead = sgnet_train::trainer::check_dead_parameters(&cfg, &a.out, a.allow_dead)?;
+    if !dead.is_empty() {
+        println!("{} parameter tensors are all zero (allowed by --allow-dead): {}", dead.len(), dead.join(", "));
     }
     Ok(())
 }

@@ -357,7 +357,9 @@ fn synth_then_train() {
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("iter 2"), "{out}");
-    assert_eq!(std::fs::read_to_string(run.join("log.jsonl")).unwrap().lines().count(), 2);
+    let log = std::fs::read_to_string(run.join("log.jsonl")).unwrap();
+    assert_eq!(log.lines().filter(|l| l.contains("\"loss\"")).count(), 2, "two steps");
+    assert_eq!(log.lines().filter(|l| l.contains("\"health\"")).count(), 1, "one epoch's parameter health");
     // the run's training curve as a PNG; a log without steps is an error
     let png = dir.join("curve.png");
     let (code, _, err) = sgnet(&["curve", run.to_str().unwrap(), "--x", "minutes", "--out", png.to_str().unwrap()]);
@@ -384,24 +386,40 @@ fn synth_then_train() {
     ]);
     assert_eq!(code, 1);
     assert!(err.contains("scale") && err.contains("kitti"), "{err}");
-    // one step from the bundled SGN weights: the run names the parameters weight decay has zeroed
-    // (HOTR's angle embedding)
+    // one step from the bundled SGN weights: the run ends in an error that names the parameters
+    // weight decay has zeroed (HOTR's angle embedding), its files kept; --allow-dead accepts them
     let w = bundled_weights();
-    let (code, out, err) = sgnet(&[
-        "train",
-        "--config",
-        "sgnet-small",
-        "--init",
-        w.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--max-iters",
-        "1",
-        "--weight-decay",
-        "0",
-        "--out",
-        dir.join("r3").to_str().unwrap(),
-    ]);
+    let r3 = dir.join("r3");
+    let args = |extra: &[&str]| {
+        let mut v = vec!["train", "--config", "sgnet-small", "--init", w.to_str().unwrap()];
+        v.extend(["--data", data.to_str().unwrap(), "--max-iters", "1", "--weight-decay", "0"]);
+        v.extend(["--out", r3.to_str().unwrap()]);
+        v.extend(extra.iter().copied());
+        v.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let run = |extra: &[&str]| {
+        let a = args(extra);
+        sgnet(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let (code, _, err) = run(&[]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("all zero") && err.contains("hotr.angle_proj.0.weight") && err.contains("--allow-dead"),
+        "{err}"
+    );
+    assert!(r3.join("model.bpk").exists(), "the run is kept");
+    // the step's parameter health: the dead group with its zero norm, a live one with its gradient
+    let log = std::fs::read_to_string(r3.join("log.jsonl")).unwrap();
+    let health: serde_json::Value = log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["health"].is_array())
+        .unwrap();
+    let group = |n: &str| health["health"].as_array().unwrap().iter().find(|g| g["group"] == n).cloned().unwrap();
+    assert_eq!(group("hotr.angle_proj.0")["w_norm"].as_f64(), Some(0.0), "{health}");
+    assert!(group("hotr.in_proj")["grad_norm"].as_f64().unwrap() > 0.0, "{health}");
+    // resumed at its end (no step to take) with --allow-dead: success, the tensors still named
+    let (code, out, err) = run(&["--resume", "--allow-dead"]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("all zero") && out.contains("hotr.angle_proj.0.weight"), "{out}");
 }
@@ -793,6 +811,7 @@ fn train_synth_on_the_fly_with_validation() {
     let log = std::fs::read_to_string(run.join("log.jsonl")).unwrap();
     let names: Vec<String> = log
         .lines()
+        .filter(|l| l.contains("\"loss\""))
         .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["pair"].as_str().unwrap().to_string())
         .collect();
     assert_eq!(names.len(), 4);
@@ -867,7 +886,10 @@ fn train_on_self_pairs_of_a_real_scan() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("iter 2"), "{out}");
     let log = std::fs::read_to_string(dir.join("log.jsonl")).unwrap();
-    assert!(log.lines().all(|l| l.contains("\"pair\":\"self_3dm_kitchen_6to5_")), "{log}");
+    assert!(
+        log.lines().filter(|l| l.contains("\"loss\"")).all(|l| l.contains("\"pair\":\"self_3dm_kitchen_6to5_")),
+        "{log}"
+    );
 }
 
 /// `sgnet downsample`: one centroid per voxel, written as PLY; bad arguments are usage errors

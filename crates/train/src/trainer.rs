@@ -1,13 +1,17 @@
-//! The training loop (SPEC §13): Adam (ε 1e-8, coupled L2 weight decay 1e-6), lr 1e-4 × 0.95 per
-//! epoch (KITTI: every 4), one pair per step, augmentation as GeoTransformer (SPEC §1.1 indoor,
-//! §1.2 outdoor), pairs loaded/augmented/collated by worker threads ahead of the model, JSONL log,
+//! The training loop (SPEC §13): Adam (ε 1e-8, coupled L2 weight decay 1e-6; decoupled AdamW as an
+//! option), lr 1e-4 × 0.95 per epoch (KITTI: every 4), one pair per step, augmentation as
+//! GeoTransformer (SPEC §1.1 indoor, §1.2 outdoor), pairs loaded/augmented/collated by worker
+//! threads ahead of the model, JSONL log with each epoch's parameter health ([`crate::health`]),
 //! burnpack checkpoints of model and optimizer each epoch, validation RR and the best checkpoint.
 
+use crate::health::{DecayMode, Health};
 use crate::losses::{coarse_matching_loss, fine_matching_loss, CircleLossConfig};
 use crate::replicas::Replicas;
+pub use crate::run::RunDir;
+use crate::run::{check_decay_mode, drop_entries_after, EpochEnd};
 use burn::optim::decay::WeightDecayConfig;
 use burn::optim::grad_clipping::GradientClippingConfig;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use sgnet_geom::{build_pyramid, Rigid};
 
@@ -39,6 +43,25 @@ pub enum TrainError {
     Scale { pair: String, nodes: usize, max: usize, voxel: f64 },
     #[error("pair {pair}: {source}")]
     Pyramid { pair: String, source: sgnet_geom::PyramidError },
+    #[error(
+        "{} parameter tensor(s) ended all zero, out of the network for good: {}; the run is kept in {}. \
+         Their loss gradients stayed below the weight decay's pull (the health lines of log.jsonl name \
+         them by epoch): train with --decay decoupled or a smaller --weight-decay, from weights where \
+         they are alive, or pass --allow-dead to accept them",
+        names.len(), names.join(", "), run.display()
+    )]
+    DeadParameters { run: PathBuf, names: Vec<String> },
+}
+
+/// The run's saved weights, checked for tensors that ended all zero (an error naming them
+/// unless `allow`; with `allow`, their names).
+pub fn check_dead_parameters(mcfg: &ModelConfig, run: &Path, allow: bool) -> Result<Vec<String>, TrainError> {
+    let model = GeoTransformer::load(mcfg, &RunDir(run.to_path_buf()).model(), &Device::flex())?;
+    let names = sgnet_model::nn::zero_parameters(&model);
+    if names.is_empty() || allow {
+        return Ok(names);
+    }
+    Err(TrainError::DeadParameters { run: run.to_path_buf(), names })
 }
 
 /// Above this many superpoints per cloud the N²·d embedding and its gradient do not fit in memory.
@@ -50,6 +73,8 @@ pub struct TrainConfig {
     pub lr_decay: f64,
     pub decay_every_epochs: usize,
     pub weight_decay: f64,
+    /// Coupled L2 (GeoTransformer's Adam, the default) or decoupled (AdamW).
+    pub decay_mode: DecayMode,
     pub augment: Augment,
     pub seed: u64,
     pub max_iters: usize,
@@ -69,6 +94,7 @@ impl Default for TrainConfig {
             lr_decay: 0.95,
             decay_every_epochs: 1,
             weight_decay: 1e-6,
+            decay_mode: DecayMode::Coupled,
             augment: Augment::indoor(),
             seed: 7351,
             max_iters: usize::MAX,
@@ -101,12 +127,21 @@ pub struct StepLog {
     pub step_s: f64,
 }
 
+/// The optimizer of `cfg`: Adam with coupled L2, or AdamW (same ε and betas).
 pub fn adam(cfg: &TrainConfig) -> ModuleOptimizer {
-    AdamConfig::new()
-        .with_epsilon(1e-8)
-        .with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32)))
-        .with_grad_clipping(cfg.grad_clip.map(GradientClippingConfig::Norm))
-        .init()
+    let clip = cfg.grad_clip.map(GradientClippingConfig::Norm);
+    match cfg.decay_mode {
+        DecayMode::Coupled => AdamConfig::new()
+            .with_epsilon(1e-8)
+            .with_weight_decay(Some(WeightDecayConfig::new(cfg.weight_decay as f32)))
+            .with_grad_clipping(clip)
+            .init(),
+        DecayMode::Decoupled => AdamWConfig::new()
+            .with_epsilon(1e-8)
+            .with_weight_decay(cfg.weight_decay as f32)
+            .with_grad_clipping(clip)
+            .init(),
+    }
 }
 
 /// The collated batch of a training pair, or why the pair does not fit the configuration.
@@ -241,24 +276,6 @@ pub fn patch_inlier_ratio(out: &sgnet_model::geotr::GeoOutput) -> f64 {
     hits as f64 / nc.ref_indices.len().max(1) as f64
 }
 
-/// Where a run keeps its state.
-pub struct RunDir(pub PathBuf);
-
-impl RunDir {
-    pub fn model(&self) -> PathBuf {
-        self.0.join("model.bpk")
-    }
-    pub fn optim(&self) -> PathBuf {
-        self.0.join("optim.bpk")
-    }
-    pub fn state(&self) -> PathBuf {
-        self.0.join("state.json")
-    }
-    pub fn log(&self) -> PathBuf {
-        self.0.join("log.jsonl")
-    }
-}
-
 /// Trains for `cfg.max_iters` steps over `data` (cycling epochs), resuming from `out` when it
 /// holds a previous run. Returns the log of this call's steps.
 /// The result of one validation pass (registration recall over the validation pairs).
@@ -321,23 +338,6 @@ pub fn train<D: PairSource + ?Sized>(
     train_with(mcfg, data, out, cfg, resume, init, &Replicas::threads(&Device::flex(), 1), &mut TrainHooks::default())
 }
 
-/// Rewrites a JSON-lines log without its entries past step `iter` (atomically; untouched when
-/// it has none).
-fn drop_entries_after(path: &Path, iter: usize) -> Result<(), TrainError> {
-    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
-    let past = |l: &str| {
-        serde_json::from_str::<serde_json::Value>(l)
-            .ok()
-            .and_then(|v| v["iter"].as_u64())
-            .is_some_and(|i| i as usize > iter)
-    };
-    if !text.lines().any(past) {
-        return Ok(());
-    }
-    let kept: String = text.lines().filter(|l| !past(l)).flat_map(|l| [l, "\n"]).collect();
-    Ok(sgnet_io::write_atomic(path, kept.as_bytes())?)
-}
-
 /// The loop. Checkpoints (model, optimizer, state) are written atomically at every epoch end and
 /// at the last step; `best.bpk` keeps the weights of the best validation RR. Each optimizer step
 /// takes `pairs_per_step` pairs, at least one per replica (one: GeoTransformer's batch of one); the model and optimizer live
@@ -362,12 +362,15 @@ pub fn train_with<D: PairSource + ?Sized>(
     device.seed(cfg.seed);
     let ck = |msg: String| TrainError::Checkpoint { path: out.to_path_buf(), msg };
     let mut best: Option<f64> = None;
+    let mut w0 = None;
     let (mut model, mut optim, start) = if resume && run.state().exists() {
         let st: serde_json::Value = serde_json::from_slice(&std::fs::read(run.state()).map_err(|e| ck(e.to_string()))?)
             .map_err(|e| ck(e.to_string()))?;
+        check_decay_mode(&st, cfg).map_err(ck)?;
         let model = GeoTransformer::load(mcfg, &run.model(), &device)?;
         let optim = adam(cfg).load(run.optim()).map_err(|e| ck(format!("optimizer state: {e}")))?;
         best = st["best_val_rr"].as_f64();
+        w0 = serde_json::from_value(st["w0_norms"].clone()).ok();
         (model, optim, st["iter"].as_u64().unwrap_or(0) as usize)
     } else {
         let model = match init {
@@ -417,6 +420,9 @@ pub fn train_with<D: PairSource + ?Sized>(
             drop_entries_after(&path, start)?;
         }
     }
+    // ‖w₀‖ per group: the weights this run started from (kept in state.json across resumes)
+    let w0 = w0.unwrap_or_else(|| Health::norms(&model));
+    let mut health = Health::new(cfg.decay_mode, cfg.weight_decay, w0.clone());
     let mut log = Vec::new();
     let mut logf =
         std::fs::OpenOptions::new().create(true).append(true).open(run.log()).map_err(|e| ck(e.to_string()))?;
@@ -472,6 +478,7 @@ pub fn train_with<D: PairSource + ?Sized>(
                 skipped = 0;
                 let pairs: Vec<_> = ready.iter().map(|(_, sample, seed, pyr)| (sample, pyr, *seed)).collect();
                 let (grads, losses) = replicas.gradients(&model, mcfg, &pairs, &cfg.circle);
+                health.observe(&model, &grads);
                 model = optim.step(lr, model, grads).flush_subnormals();
                 let (step_s, wall) = (t.elapsed().as_secs_f64(), last.elapsed().as_secs_f64());
                 last = Instant::now();
@@ -501,29 +508,19 @@ pub fn train_with<D: PairSource + ?Sized>(
             let iter = end;
             // an epoch boundary inside this step's pairs, or the last step
             if (end - batch + 1..=end).any(|it| it % data.len() == 0) || iter == target {
-                // temp file + rename: an interrupted save never leaves a truncated checkpoint
-                let (tm, to) = (run.0.join("model.tmp.bpk"), run.0.join("optim.tmp.bpk"));
-                model.save(mcfg, &tm)?;
-                optim.save(&to).map_err(|e| ck(format!("optimizer state: {e}")))?;
-                std::fs::rename(&tm, run.model()).map_err(|e| ck(e.to_string()))?;
-                std::fs::rename(&to, run.optim()).map_err(|e| ck(e.to_string()))?;
-                if let Some(v) = hooks.validate.as_ref() {
-                    let val = v(&run.model()).map_err(|e| ck(format!("validation: {e}")))?;
-                    let line = serde_json::json!({ "iter": iter, "epoch": epoch, "validation": val });
-                    let mut vf = std::fs::OpenOptions::new()
-                        .create(true)
-                        .append(true)
-                        .open(run.0.join("val.jsonl"))
-                        .map_err(|e| ck(e.to_string()))?;
-                    writeln!(vf, "{line}").map_err(|e| ck(e.to_string()))?;
-                    if best.is_none_or(|b| val.registration_recall > b) {
-                        best = Some(val.registration_recall);
-                        let bytes = std::fs::read(run.model()).map_err(|e| ck(e.to_string()))?;
-                        sgnet_io::write_atomic(&run.0.join("best.bpk"), &bytes)?;
+                if health.steps() > 0 {
+                    let rows = health.report(&model);
+                    let line = serde_json::json!({
+                        "iter": iter, "epoch": epoch, "decay": cfg.decay_mode.name(),
+                        "weight_decay": cfg.weight_decay, "health": rows,
+                    });
+                    writeln!(logf, "{line}").map_err(|e| ck(e.to_string()))?;
+                    if let Some(w) = crate::health::starvation_warning(epoch, &rows, cfg.decay_mode) {
+                        eprintln!("{w}");
                     }
                 }
-                let st = serde_json::json!({ "iter": iter, "best_val_rr": best });
-                sgnet_io::write_atomic(&run.state(), st.to_string().as_bytes())?;
+                let ends = EpochEnd { run: &run, mcfg, cfg, iter, epoch, w0: &w0 };
+                ends.checkpoint(&model, &optim, hooks.validate.as_ref(), &mut best)?;
             }
         }
         Ok(())

@@ -52,6 +52,7 @@ fn loss_falls_and_resume_is_exact() {
     let iters: Vec<u64> = std::fs::read_to_string(&split_log)
         .unwrap()
         .lines()
+        .filter(|l| l.contains("\"loss\""))
         .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["iter"].as_u64().unwrap())
         .collect();
     assert_eq!(iters, (1..=12).collect::<Vec<u64>>(), "each step logged once, the stale one dropped");
