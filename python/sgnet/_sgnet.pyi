@@ -31,6 +31,14 @@ class RegistrationResult:
     def scale(self) -> float: ...
     @property
     def num_superpoint_correspondences(self) -> int: ...
+    def to_html(
+        self,
+        path: Union[str, "os.PathLike[str]"],
+        truth: Optional[npt.NDArray[np.float64]] = ...,
+        points: int = ...,
+        title: Optional[str] = ...,
+    ) -> None: ...
+    def _repr_html_(self) -> str: ...
 
 class Registrar:
     """The extension class behind sgnet.Registrar (arrays already checked)."""

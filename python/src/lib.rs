@@ -25,14 +25,18 @@ fn bundled_path() -> PyResult<PathBuf> {
     let path = dir.join("sgnet-small.safetensors");
     if std::fs::metadata(&path).map(|m| m.len() as usize).ok() != Some(BUNDLED.len()) {
         std::fs::create_dir_all(&dir).map_err(|e| PyOSError::new_err(format!("{}: {e}", dir.display())))?;
-        write_bundled(&path)?;
+        write_atomic(&path, BUNDLED)?;
     }
     Ok(path)
 }
 
-fn write_bundled(path: &std::path::Path) -> PyResult<()> {
+/// Points of a notebook's page (`_repr_html_`): the page lives inside the notebook file.
+const NOTEBOOK_POINTS: usize = 100_000;
+
+/// Writes `bytes` to `path` atomically (a temporary file renamed).
+fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> PyResult<()> {
     let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-    std::fs::write(&tmp, BUNDLED)
+    std::fs::write(&tmp, bytes)
         .and_then(|_| std::fs::rename(&tmp, path))
         .map_err(|e| PyOSError::new_err(format!("{}: {e}", path.display())))
 }
@@ -81,6 +85,41 @@ fn to_array<'py>(py: Python<'py>, pts: &[[f32; 3]]) -> Bound<'py, PyArray2<f64>>
 #[pyclass(frozen, module = "sgnet._sgnet")]
 struct RegistrationResult {
     inner: sgnet::RegistrationResult,
+    /// What its page needs: the clouds as registered, the estimator's inlier radius and the bar.
+    page: PageInputs,
+}
+
+struct PageInputs {
+    src: Vec<[f32; 3]>,
+    tgt: Vec<[f32; 3]>,
+    inlier_radius: f64,
+    min_confidence: f64,
+}
+
+impl RegistrationResult {
+    fn page_html(&self, truth: Option<PyReadonlyArray2<'_, f64>>, points: usize, title: Option<String>) -> PyResult<String> {
+        let p = &self.page;
+        let mut view = sgnet::page::RegistrationView {
+            title: title.unwrap_or_else(|| "registration".into()),
+            source: &p.src,
+            target: &p.tgt,
+            result: &self.inner,
+            inlier_radius: p.inlier_radius,
+            min_confidence: p.min_confidence,
+            truth: None,
+            notes: Vec::new(),
+        };
+        if let Some(t) = truth {
+            let v = t.as_array();
+            if v.shape() != [4, 4] {
+                return Err(PyValueError::new_err(format!("truth: expected a 4×4 matrix, got shape {:?}", v.shape())));
+            }
+            let rows: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| v[[i, j]]));
+            view.truth = Some(sgnet::Rigid::from_rows(&rows).orthonormalized());
+        }
+        let (html, _) = view.page(points).and_then(|page| page.html()).map_err(to_py)?;
+        Ok(html)
+    }
 }
 
 #[pymethods]
@@ -163,6 +202,24 @@ impl RegistrationResult {
     fn num_superpoint_correspondences(&self) -> usize {
         self.inner.num_superpoint_correspondences
     }
+    /// Writes an interactive page of this registration to `path` (one self-contained HTML file
+    /// that opens offline): target and source, before / after (and truth when `truth`, a 4×4
+    /// matrix, is given), the correspondences, every candidate's score; at most `points` points.
+    #[pyo3(signature = (path, truth=None, points=sgnet::page::DEFAULT_POINTS, title=None))]
+    fn to_html(
+        &self,
+        path: PathBuf,
+        truth: Option<PyReadonlyArray2<'_, f64>>,
+        points: usize,
+        title: Option<String>,
+    ) -> PyResult<()> {
+        let html = self.page_html(truth, points, title)?;
+        write_atomic(&path, html.as_bytes())
+    }
+    /// The page in a notebook (an iframe; 100,000 points at most).
+    fn _repr_html_(&self) -> PyResult<String> {
+        Ok(sgnet::page::iframe(&self.page_html(None, NOTEBOOK_POINTS, None)?, 560))
+    }
     fn __repr__(&self) -> String {
         format!(
             "RegistrationResult(status={:?}, method={:?}, confidence={:.3}, correspondences={})",
@@ -240,7 +297,10 @@ impl Registrar {
     ) -> PyResult<RegistrationResult> {
         let (s, t) = (points(&src, "src")?, points(&tgt, "tgt")?);
         let inner = py.detach(|| self.inner.register(&s, &t)).map_err(to_py)?;
-        Ok(RegistrationResult { inner })
+        let view = sgnet::page::RegistrationView::new(&self.inner, &s, &t, &inner);
+        let (inlier_radius, min_confidence) = (view.inlier_radius, view.min_confidence);
+        let page = PageInputs { src: s, tgt: t, inlier_radius, min_confidence };
+        Ok(RegistrationResult { inner, page })
     }
 
     /// Reconstructs a map from `clouds` (a list of (N, 3) float64 arrays, scan 0 the map frame):

@@ -1,6 +1,7 @@
 //! `sgnet demo`: registers the bundled pair (assets/demo: two scans of a figurine from CGAL's
 //! data, CC0) with the default method and the bundled weights, prints RRE/RTE against its ground
-//! truth, which method won, the time, and writes before/after pictures.
+//! truth, which method won, the time, and writes before/after pictures and an interactive page
+//! (`view.html`, with the ground truth as a third state).
 
 use crate::pictures::{draw_scene, Scene};
 use crate::CliError;
@@ -17,12 +18,16 @@ pub struct DemoArgs {
     /// Configuration of the weights (default: the checkpoint's own).
     #[arg(long)]
     pub config: Option<String>,
-    /// Folder for before.png and after.png.
+    /// Folder for before.png, after.png and view.html.
     #[arg(long, default_value = "demo-output")]
     pub out: PathBuf,
-    /// Correspondence lines drawn (a random subset when there are more).
+    /// Correspondence lines drawn in the PNGs: up to this many of the estimator's inliers and as
+    /// many of the other matches (dimmed), evenly sampled.
     #[arg(long, default_value_t = 150)]
     pub lines: usize,
+    /// Points view.html keeps over both clouds.
+    #[arg(long, default_value_t = sgnet::page::DEFAULT_POINTS)]
+    pub html_points: usize,
     /// `icp`: point-to-plane ICP after the global step.
     #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
     pub refine: String,
@@ -60,27 +65,33 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     let (rre, rte) = (rre_deg(&r.transform, &gt), rte_m(&r.transform, &gt));
     let rmse = sgnet_eval::point_rmse(&src, &r.transform, &gt);
     let ok = kind.success(rre, rte, rmse);
-    // correspondences: inlier when the GT maps the source point within τ of its target point
-    let radius = 2.0 * r.verification.overlap.tau as f32;
-    let step = (r.tgt_corr_points.len() / a.lines.max(1)).max(1);
-    let corr: Vec<([f32; 3], [f32; 3], bool)> = r
-        .tgt_corr_points
+    // the lines the pose rests on (the estimator's inliers) and a dimmed sample of the rest
+    let mut view = sgnet::page::RegistrationView::new(&reg, &src, &tgt, &r);
+    view.title = format!("sgnet demo: {}", dir.file_name().unwrap_or_default().to_string_lossy());
+    view.truth = Some(gt.clone());
+    let mask = sgnet::page::estimator_inliers(&r, view.inlier_radius);
+    let (ins, outs): (Vec<usize>, Vec<usize>) = (0..mask.len()).partition(|&i| mask[i]);
+    let under_gt = ins
         .iter()
-        .zip(&r.src_corr_points)
-        .step_by(step)
-        .map(|(t, s)| {
-            let g = gt.apply(s);
-            let d = ((g[0] - t[0]).powi(2) + (g[1] - t[1]).powi(2) + (g[2] - t[2]).powi(2)).sqrt();
-            (*t, *s, d < radius)
+        .filter(|&&i| {
+            let (g, t) = (gt.apply(&r.src_corr_points[i]), r.tgt_corr_points[i]);
+            (0..3).map(|d| (g[d] - t[d]).powi(2)).sum::<f32>().sqrt() < view.inlier_radius as f32
         })
-        .collect();
-    let inliers = corr.iter().filter(|c| c.2).count();
+        .count();
+    let pick = |idx: &[usize], inlier: bool| -> Vec<([f32; 3], [f32; 3], bool)> {
+        sgnet::page::registration::even_sample(idx, a.lines)
+            .into_iter()
+            .map(|i| (r.tgt_corr_points[i], r.src_corr_points[i], inlier))
+            .collect()
+    };
+    let corr: Vec<_> = pick(&outs, false).into_iter().chain(pick(&ins, true)).collect();
+    let drawn_in = corr.iter().filter(|c| c.2).count();
     std::fs::create_dir_all(&a.out).map_err(|e| CliError::Usage(format!("{}: {e}", a.out.display())))?;
-    let (before, after) = (a.out.join("before.png"), a.out.join("after.png"));
+    let (before, after, html) = (a.out.join("before.png"), a.out.join("after.png"), a.out.join("view.html"));
     draw_scene(
         &before,
         &Scene {
-            title: "before: target (orange), source (blue), matches (green inlier / red outlier)",
+            title: "before: target (orange), source (blue); green: the estimator's inliers, grey: other matches",
             target: &tgt,
             source: &src,
             lines: &corr,
@@ -97,6 +108,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
             lines: &moved_lines,
         },
     )?;
+    let stats = view.page(a.html_points)?.write(&html)?;
     println!("demo pair   {} ({} points → {} points; {})", dir.display(), src.len(), tgt.len(), kind.name());
     println!("weights     {} ({})", reg.weights_path().display(), reg.config().name);
     for c in &r.candidates {
@@ -113,11 +125,21 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         if ok { format!("success ({rule})") } else { format!("registration FAILED (needs {rule})") }
     );
     println!(
-        "correspondences {} ({inliers}/{} drawn are inliers under the ground truth)",
+        "correspondences {}: {} inliers of the estimator ({under_gt} of them within {:.4} of their target under the \
+         ground truth); drawn {drawn_in} inliers, {} others",
         r.tgt_corr_points.len(),
-        corr.len()
+        ins.len(),
+        view.inlier_radius,
+        corr.len() - drawn_in
     );
     println!("time        {time:.2} s (load + register)");
     println!("pictures    {} {}", before.display(), after.display());
+    println!(
+        "page        {} ({} of {} points, {:.1} MB; open it in a browser)",
+        html.display(),
+        stats.points_shown,
+        stats.points_total,
+        stats.bytes as f64 / 1e6
+    );
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! `sgnet eval`: arguments in, tables/JSON/CSV/Markdown/PNG out; the evaluation itself is
 //! `sgnet::evaluate` (SPEC §9; the ablation rows of SPEC §12.9; noise sweeps).
 
+use crate::progress::Bar;
 use crate::CliError;
 use sgnet::evaluate::{
     ablation, benchmark_3dmatch, benchmark_kitti, confidence_report, evaluate_pairs, noise_sweep,
@@ -75,48 +76,19 @@ pub struct EvalArgs {
     /// the network's pose verifies), sgnet (the paper's pipeline), fpfh (FPFH + SC²).
     #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "auto", value_parser = ["auto", "sgnet", "fpfh"])]
     pub method: Vec<String>,
+    /// A report folder: index.html with the per-method table, each pair's row (failures first)
+    /// linking to its interactive registration page (before / after / truth) under pairs/.
+    #[arg(long)]
+    pub html: Option<PathBuf>,
+    /// Points each pair's page keeps over both clouds.
+    #[arg(long, default_value_t = sgnet::page::DEFAULT_POINTS)]
+    pub html_points: usize,
     /// The estimator on the network's correspondences: lgr (the paper's) or sc2.
     #[arg(long, value_parser = ["lgr", "sc2"], default_value = "lgr")]
     pub estimator: String,
     /// Sign of the classical path's normals: centroid (any pose), origin (sensor at the origin), none.
     #[arg(long, value_parser = ["centroid", "origin", "none"], default_value = "centroid")]
     pub normals: String,
-}
-
-/// A progress bar on stderr (hidden when stderr is not a terminal, e.g. under CI or --json pipes).
-pub fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::new(len as u64);
-    let style =
-        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta} {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-            .progress_chars("=> ");
-    bar.set_style(style);
-    bar.set_prefix(what.to_string());
-    bar
-}
-
-/// The library's progress reports drawn as a bar.
-pub struct Bar(pub indicatif::ProgressBar);
-
-impl Bar {
-    pub fn new() -> Self {
-        Bar(progress(0, ""))
-    }
-}
-
-impl Progress for Bar {
-    fn start(&mut self, len: usize, what: &str) {
-        self.0.reset();
-        self.0.set_length(len as u64);
-        self.0.set_prefix(what.to_string());
-    }
-    fn advance(&mut self, done: usize, msg: &str) {
-        self.0.set_position(done as u64);
-        self.0.set_message(msg.to_string());
-    }
-    fn finish(&mut self) {
-        self.0.finish_and_clear();
-    }
 }
 
 /// The registrar of --weights/--config/--scale/--refine (bundled weights and the checkpoint's
@@ -202,15 +174,38 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         bar.finish();
         return print_pairs(&a, &[("oracle".into(), results, timings)]);
     };
+    if let Some(dir) = &a.html {
+        // before the (long) run, not after it
+        std::fs::create_dir_all(dir.join("pairs")).map_err(|e| CliError::Usage(format!("{}: {e}", dir.display())))?;
+    }
     let mut rows = Vec::new();
+    let mut pages = Vec::new();
     for (method, r) in per_method(&a, base)? {
-        let mut bar = Bar::new();
+        let mut bar = crate::html_cmd::EvalPages {
+            bar: Bar::new(),
+            dir: a.html.clone().unwrap_or_default(),
+            method: method.as_str().to_string(),
+            reg: &r,
+            budget: a.html_points,
+            written: Vec::new(),
+            error: None,
+            enabled: a.html.is_some(),
+        };
         bar.start(a.pairs.len(), method.as_str());
         let (results, timings) = evaluate_pairs(Some(&r), &a.pairs, &opts, &mut bar)?;
         bar.finish();
+        if let Some(e) = bar.error {
+            return Err(e);
+        }
+        pages.push((method.as_str().to_string(), results.clone(), bar.written));
         rows.push((method.as_str().to_string(), results, timings));
     }
-    print_pairs(&a, &rows)
+    print_pairs(&a, &rows)?;
+    if let Some(dir) = &a.html {
+        let index = crate::html_cmd::write_index(dir, &pages, &[])?;
+        eprintln!("report {}", index.display());
+    }
+    Ok(())
 }
 
 /// The pairs table of each method (terminal, Markdown, CSV, JSON).

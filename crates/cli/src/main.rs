@@ -22,8 +22,10 @@ fn keep_freed_pages() {
 mod bench;
 mod demo;
 mod eval_cmd;
+mod html_cmd;
 mod info;
 mod pictures;
+mod progress;
 mod pseudo_cmd;
 mod reconstruct_cmd;
 mod register_cmd;
@@ -181,8 +183,11 @@ enum Command {
         #[arg(long, value_parser = ["step", "minutes"], default_value = "step")]
         x: String,
     },
-    /// Register the bundled demo pair and show the result (RRE/RTE, time, before/after PNGs).
+    /// Register the bundled demo pair and show the result (RRE/RTE, time, before/after PNGs and
+    /// an interactive page).
     Demo(demo::DemoArgs),
+    /// Clouds on one interactive HTML page (three.js, offline): a quick look before registering.
+    View(html_cmd::ViewArgs),
 }
 
 #[derive(Subcommand)]
@@ -343,6 +348,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             Ok(())
         }
         Command::Eval(args) => eval_cmd::run(args),
+        Command::View(args) => html_cmd::run_view(args),
         Command::Train(args) => train_cmd::run(args),
         Command::Demo(args) => demo::run(args),
         Command::Curve { logs, out, window, x } => curve(&logs, &out, window.max(1), x == "minutes"),

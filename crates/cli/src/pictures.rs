@@ -36,12 +36,12 @@ const SRC_RGB: (u8, u8, u8) = (40, 110, 230);
 const TGT_RGB: (u8, u8, u8) = (240, 160, 30);
 
 /// One picture: top (x–y) and side (x–z) views of target and source, with correspondence lines
-/// (green: within `inlier_radius` under the ground truth, red: not).
+/// (green: what the pose rests on, the estimator's inliers; light grey: other matches).
 pub struct Scene<'a> {
     pub title: &'a str,
     pub target: &'a [[f32; 3]],
     pub source: &'a [[f32; 3]],
-    /// (target point, source point as drawn, inlier)
+    /// (target point, source point as drawn, inlier); inliers are drawn last, on top
     pub lines: &'a [([f32; 3], [f32; 3], bool)],
 }
 
@@ -83,7 +83,7 @@ pub fn draw_scene(path: &std::path::Path, s: &Scene) -> Result<(), CliError> {
             chart.draw_series(s.target.iter().map(|p| Pixel::new(px(p), RGBColor(tr, tg, tb))))?;
             chart.draw_series(s.source.iter().map(|p| Pixel::new(px(p), RGBColor(sr, sg, sb))))?;
             chart.draw_series(s.lines.iter().map(|(t, q, ok)| {
-                let c = if *ok { RGBColor(20, 170, 60) } else { RGBColor(220, 30, 30) };
+                let c = if *ok { RGBColor(20, 170, 60) } else { RGBColor(200, 200, 200) };
                 PathElement::new(vec![px(t), px(q)], c.stroke_width(1))
             }))?;
         }

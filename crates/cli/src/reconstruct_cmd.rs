@@ -5,6 +5,7 @@
 use crate::register_cmd::MethodArgs;
 use crate::CliError;
 use sgnet::reconstruct::{EdgeOrigin, EdgeStatus, MapAttempt, MapSource, Reconstruction};
+use sgnet::page::scan_colour;
 use sgnet::{ReconstructOptions, Rigid};
 use sgnet_io::metadata::{format_log, LogEntry};
 use sgnet_io::{read_point_cloud_with, write_atomic, write_ply, write_ply_rgb, ReadOptions};
@@ -46,6 +47,12 @@ pub struct ReconstructArgs {
     /// against the map of the others).
     #[arg(long)]
     pub no_scan_to_map: bool,
+    /// An interactive page of the map: scans coloured (show / hide each), the pose graph.
+    #[arg(long)]
+    pub html: Option<PathBuf>,
+    /// Points the page keeps over all scans (voxel-decimated beyond).
+    #[arg(long, default_value_t = sgnet::page::DEFAULT_POINTS)]
+    pub html_points: usize,
     #[command(flatten)]
     pub m: MethodArgs,
 }
@@ -79,27 +86,12 @@ pub fn scan_files(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, CliError> {
     Ok(out)
 }
 
-/// A distinct colour per scan (golden-ratio hues).
-pub fn scan_colour(k: usize) -> [u8; 3] {
-    let h = (k as f64 * 0.618_033_988_75).fract() * 6.0;
-    let x = 1.0 - (h % 2.0 - 1.0).abs();
-    let (r, g, b) = match h as usize {
-        0 => (1.0, x, 0.0),
-        1 => (x, 1.0, 0.0),
-        2 => (0.0, 1.0, x),
-        3 => (0.0, x, 1.0),
-        4 => (x, 0.0, 1.0),
-        _ => (1.0, 0.0, x),
-    };
-    [r, g, b].map(|v: f64| (40.0 + 180.0 * v) as u8)
-}
-
 pub fn run(a: ReconstructArgs) -> Result<(), CliError> {
     if let Some(v) = a.voxel.filter(|v| !(v.is_finite() && *v > 0.0)) {
         return Err(CliError::Usage(format!("--voxel {v}: expected a positive size in the scans' units")));
     }
     // output folders checked before the (long) run, not after it
-    for out in std::iter::once(&a.out).chain(&a.poses).chain(&a.png) {
+    for out in std::iter::once(&a.out).chain(&a.poses).chain(&a.png).chain(&a.html) {
         if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
             return Err(CliError::Usage(format!("{}: the folder {} does not exist", out.display(), dir.display())));
         }
@@ -120,7 +112,7 @@ pub fn run(a: ReconstructArgs) -> Result<(), CliError> {
     if !a.json {
         eprintln!("{} scans, {pairs} candidate pairs", files.len());
     }
-    let bar = crate::eval_cmd::progress(pairs, "edges");
+    let bar = crate::progress::progress(pairs, "edges");
     let rec = sgnet::reconstruct(&reg, &clouds, &options, |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     if rec.unlinked.len() + 1 == files.len() {
@@ -143,6 +135,12 @@ pub fn run(a: ReconstructArgs) -> Result<(), CliError> {
     }
     if let Some(p) = &a.png {
         draw_map(p, &rec, &clouds)?;
+    }
+    if let Some(p) = &a.html {
+        let names: Vec<String> = (0..files.len()).map(name).collect();
+        let title = format!("sgnet reconstruct: {} scans", files.len());
+        let stats = sgnet::page::map_page(&title, &rec, &clouds, &names, a.html_points)?.write(p)?;
+        crate::html_cmd::report("page", p, &stats);
     }
     if a.json {
         println!("{}", json(&rec, &files, points.len(), voxel));
@@ -348,7 +346,7 @@ pub fn run_eval(reg: &sgnet::Registrar, dir: &Path, json_out: bool) -> Result<()
     let clouds =
         files.iter().map(|f| sgnet_io::read_point_cloud(f).map(|c| c.points)).collect::<Result<Vec<_>, _>>()?;
     let options = ReconstructOptions::default();
-    let bar = crate::eval_cmd::progress(sgnet::reconstruct::candidate_pairs(&clouds, &options).len(), "edges");
+    let bar = crate::progress::progress(sgnet::reconstruct::candidate_pairs(&clouds, &options).len(), "edges");
     let rec = sgnet::reconstruct(reg, &clouds, &options, |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     let report = sgnet::evaluate::score_reconstruction(&rec, &truth);

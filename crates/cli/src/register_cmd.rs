@@ -35,6 +35,12 @@ pub struct RegisterArgs {
     /// Refine the result: `icp` runs point-to-plane ICP from the kept pose.
     #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
     pub refine: String,
+    /// Write an interactive page of the registration (before / after, correspondences, scores).
+    #[arg(long)]
+    pub html: Option<PathBuf>,
+    /// Points the page keeps over both clouds (voxel-decimated beyond).
+    #[arg(long, default_value_t = sgnet::page::DEFAULT_POINTS)]
+    pub html_points: usize,
     #[command(flatten)]
     pub m: MethodArgs,
 }
@@ -129,6 +135,11 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     }
     if let Some(p) = &a.aligned {
         write_ply(p, &r.transform.apply_all(&src))?;
+    }
+    if let Some(p) = &a.html {
+        let title = format!("{} → {}", a.src.display(), a.tgt.display());
+        let stats = crate::html_cmd::write_registration(p, &title, &reg, (&src, &tgt), &r, None, a.html_points)?;
+        crate::html_cmd::report("page", p, &stats);
     }
     let v0 = cfg.backbone.init_voxel_size;
     if a.json {

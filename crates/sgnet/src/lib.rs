@@ -31,12 +31,14 @@
 //! ```
 //!
 //! [`evaluate`] scores pairs folders and the official benchmarks; [`pipeline`] holds the stages
-//! for callers that bring their own preprocessing.
+//! for callers that bring their own preprocessing; [`page`] writes the interactive HTML views
+//! (registration, evaluation report, map, clouds) that the command line and Python share.
 
 mod classical;
 pub mod device;
 mod error;
 pub mod evaluate;
+pub mod page;
 pub mod pipeline;
 pub mod pseudo;
 pub mod reconstruct;

@@ -29,6 +29,9 @@ pub trait Progress {
     /// `done` items finished; `msg` names the last one.
     fn advance(&mut self, _done: usize, _msg: &str) {}
     fn finish(&mut self) {}
+    /// A pair of [`evaluate_pairs`] registered: its clouds (the source as registered, rotated
+    /// when asked), the result and the truth (e.g. to write its page).
+    fn registered(&mut self, _name: &str, _src: &[[f32; 3]], _tgt: &[[f32; 3]], _r: &RegistrationResult, _gt: &Rigid) {}
 }
 
 impl Progress for () {}
@@ -202,6 +205,7 @@ pub fn evaluate_pairs(
                 let mut rng = sgnet_train::trainer::step_rng(opts.seed, n);
                 match register_pair(m, &tgt, &src, opts.noise, &mut rng) {
                     Ok(r) => {
+                        progress.registered(&name, &src, &tgt, &r, &gt);
                         timings.push(r.timings.clone());
                         verification = Some(r.verification);
                         (Some(r.transform), Some(r.confidence), Some(r.status.as_str()), Some(r.method.as_str()))
