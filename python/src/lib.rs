@@ -97,7 +97,12 @@ struct PageInputs {
 }
 
 impl RegistrationResult {
-    fn page_html(&self, truth: Option<PyReadonlyArray2<'_, f64>>, points: usize, title: Option<String>) -> PyResult<String> {
+    fn page_html(
+        &self,
+        truth: Option<PyReadonlyArray2<'_, f64>>,
+        points: usize,
+        title: Option<String>,
+    ) -> PyResult<String> {
         let p = &self.page;
         let mut view = sgnet::page::RegistrationView {
             title: title.unwrap_or_else(|| "registration".into()),

@@ -4,6 +4,7 @@ Reads the shared reference data (../shared, or $SGNET_SHARED); skips without it 
 SGNET_REQUIRE_SHARED=1 (CI).
 """
 
+import json
 import os
 import pathlib
 
@@ -148,3 +149,25 @@ def test_reconstruct_three_kitchen_fragments():
     assert np.linalg.norm(pose6[:3, 3] - gt[:3, 3]) < 0.2
     with pytest.raises(ValueError):
         sgnet.reconstruct([clouds[0]], method="fpfh")
+
+
+def test_a_result_writes_its_page(tmp_path):
+    demo = ROOT / "assets/demo"
+    src, tgt = sgnet.read_cloud(demo / "src_xyz.ply"), sgnet.read_cloud(demo / "tgt_xyz.ply")
+    res = sgnet.Registrar(method="fpfh").register(src, tgt)
+    page = tmp_path / "view.html"
+    res.to_html(page, truth=np.loadtxt(demo / "gt.txt"), points=5000, title="demo <pair>")
+    html = page.read_text()
+    # self-contained: three.js inlined, the data in the page, the truth state offered
+    assert '"three":"data:text/javascript;base64,' in html and "<script src" not in html
+    assert "demo &lt;pair&gt;" in html
+    data = json.loads(html.split('id="sgnet-data">', 1)[1].split("</script>", 1)[0])
+    assert data["states"] == ["before", "after", "truth"] and data["kind"] == "registration"
+    assert 0 < data["shown"] <= 5000 and data["total"] == len(src) + len(tgt)
+    frame = res._repr_html_()
+    assert frame.startswith("<iframe srcdoc=") and "&lt;script type=&quot;importmap&quot;&gt;" in frame
+    with pytest.raises(ValueError, match="budget"):
+        res.to_html(tmp_path / "none.html", points=0)
+    with pytest.raises(ValueError, match="4×4"):
+        res.to_html(tmp_path / "bad.html", truth=np.eye(3))
+    assert not (tmp_path / "none.html").exists() and not (tmp_path / "bad.html").exists()

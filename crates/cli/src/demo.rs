@@ -67,8 +67,8 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     let ok = kind.success(rre, rte, rmse);
     // the lines the pose rests on (the estimator's inliers) and a dimmed sample of the rest
     let mut view = sgnet::page::RegistrationView::new(&reg, &src, &tgt, &r);
-    view.title = format!("sgnet demo: {}", dir.file_name().unwrap_or_default().to_string_lossy());
-    view.truth = Some(gt.clone());
+    view.title = "sgnet demo: the bundled pair".into();
+    view.truth = Some(gt);
     let mask = sgnet::page::estimator_inliers(&r, view.inlier_radius);
     let (ins, outs): (Vec<usize>, Vec<usize>) = (0..mask.len()).partition(|&i| mask[i]);
     let under_gt = ins

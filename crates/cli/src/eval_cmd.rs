@@ -172,6 +172,9 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         bar.start(a.pairs.len(), "oracle");
         let (results, timings) = evaluate_pairs(None, &a.pairs, &opts, &mut bar)?;
         bar.finish();
+        if let Some(dir) = &a.html {
+            crate::html_cmd::write_plots_index(dir, &[("oracle".into(), results.clone(), Vec::new())], &[])?;
+        }
         return print_pairs(&a, &[("oracle".into(), results, timings)]);
     };
     if let Some(dir) = &a.html {
@@ -363,8 +366,11 @@ fn run_noise(a: &EvalArgs, reg: Option<&Registrar>, levels: &[f64], label: &str)
         sgnet::Error::InvalidInput(m) => CliError::Usage(format!("--{m}")),
         e => e.into(),
     })?;
-    let plot = a.plot.clone().unwrap_or_else(|| PathBuf::from("noise.png"));
+    let plot = crate::html_cmd::plot_path(a.plot.as_ref(), a.html.as_ref(), "noise.png")?;
     crate::pictures::plot_noise(&plot, &rows, label)?;
+    if let Some(dir) = &a.html {
+        crate::html_cmd::write_plots_index(dir, &[], std::slice::from_ref(&plot))?;
+    }
     if a.json {
         let j: Vec<_> = rows.iter().map(|(s, sm)| serde_json::json!({ "sigma": s, "summary": sm })).collect();
         println!("{}", serde_json::json!({ "noise": j, "plot": plot }));
@@ -386,8 +392,12 @@ fn run_rotate(a: &EvalArgs, regs: &[(Method, Registrar)], angles: &[f64]) -> Res
     };
     let mut json = Vec::new();
     let mut curves = Vec::new();
+    let mut tables = Vec::new();
     for (method, reg) in regs {
         let rows = rotation_sweep(Some(reg), &a.pairs, angles, a.seed, &mut Bar::new()).map_err(usage)?;
+        for r in &rows {
+            tables.push((format!("{method} at {}°", r.angle_deg), r.pairs.clone(), Vec::new()));
+        }
         let negatives = non_overlapping_pairs(reg, &a.pairs, a.seed)?;
         let all: Vec<&PairResult> = rows.iter().flat_map(|r| &r.pairs).chain(&negatives).collect();
         let conf = confidence_report(&all, reg.options().min_confidence);
@@ -426,8 +436,9 @@ fn run_rotate(a: &EvalArgs, regs: &[(Method, Registrar)], angles: &[f64]) -> Res
             conf.false_positive_rate
         );
     }
-    let plot = a.plot.clone().unwrap_or_else(|| PathBuf::from("rotation.png"));
+    let plot = crate::html_cmd::plot_path(a.plot.as_ref(), a.html.as_ref(), "rotation.png")?;
     let label = regs.first().map(|(_, r)| r.config().name.clone()).unwrap_or_default();
+    let mut plots = Vec::new();
     for (i, (method, pts)) in curves.iter().enumerate() {
         // one PNG per method: rotation.png, rotation-fpfh.png, ...
         let path = if i == 0 {
@@ -442,6 +453,10 @@ fn run_rotate(a: &EvalArgs, regs: &[(Method, Registrar)], angles: &[f64]) -> Res
             "Registration recall against the source's rotation",
             "rotation of the source (degrees)",
         )?;
+        plots.push(path);
+    }
+    if let Some(dir) = &a.html {
+        crate::html_cmd::write_plots_index(dir, &tables, &plots)?;
     }
     if a.json {
         let mut j = serde_json::json!({ "methods": json, "plot": plot });

@@ -70,7 +70,7 @@ pub fn write_registration(
 ) -> Result<PageStats, CliError> {
     let mut view = RegistrationView::new(reg, src, tgt, r);
     view.title = title.to_string();
-    view.truth = truth.cloned();
+    view.truth = truth.copied();
     Ok(view.page(budget)?.write(path)?)
 }
 
@@ -129,14 +129,44 @@ pub fn write_index(
         .map(|(m, pairs, pages)| sgnet::page::report::MethodRows {
             method: m,
             pairs,
-            pages: pairs
-                .iter()
-                .map(|p| pages.iter().find(|(n, _)| *n == p.name).map(|(_, rel)| rel.clone()))
-                .collect(),
+            pages: pairs.iter().map(|p| pages.iter().find(|(n, _)| *n == p.name).map(|(_, rel)| rel.clone())).collect(),
         })
         .collect();
     let html = sgnet::page::report::index_html("sgnet eval", &rows, plots);
     let path = dir.join("index.html");
     sgnet_io::write_atomic(&path, html.as_bytes())?;
     Ok(path)
+}
+
+/// Where a sweep's plot goes: `--plot`, else into the `--html` folder, else `default` here.
+pub fn plot_path(plot: Option<&PathBuf>, html: Option<&PathBuf>, default: &str) -> Result<PathBuf, CliError> {
+    Ok(match (plot, html) {
+        (Some(p), _) => p.clone(),
+        (None, Some(dir)) => {
+            std::fs::create_dir_all(dir).map_err(|e| CliError::Usage(format!("{}: {e}", dir.display())))?;
+            dir.join(default)
+        }
+        (None, None) => PathBuf::from(default),
+    })
+}
+
+/// A sweep's report: its tables and its plots (copied into `dir` when written elsewhere).
+pub fn write_plots_index(
+    dir: &Path,
+    tables: &[(String, Vec<sgnet::evaluate::PairResult>, Vec<(String, String)>)],
+    plots: &[PathBuf],
+) -> Result<(), CliError> {
+    std::fs::create_dir_all(dir).map_err(|e| CliError::Usage(format!("{}: {e}", dir.display())))?;
+    let mut names = Vec::new();
+    for p in plots {
+        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let inside = dir.join(&name);
+        if p.canonicalize().ok() != inside.canonicalize().ok() {
+            std::fs::copy(p, &inside).map_err(|e| CliError::Usage(format!("{}: {e}", inside.display())))?;
+        }
+        names.push(name);
+    }
+    let index = write_index(dir, tables, &names)?;
+    eprintln!("report {}", index.display());
+    Ok(())
 }

@@ -4,8 +4,8 @@
 
 use crate::register_cmd::MethodArgs;
 use crate::CliError;
-use sgnet::reconstruct::{EdgeOrigin, EdgeStatus, MapAttempt, MapSource, Reconstruction};
 use sgnet::page::scan_colour;
+use sgnet::reconstruct::{EdgeOrigin, EdgeStatus, MapAttempt, MapSource, Reconstruction};
 use sgnet::{ReconstructOptions, Rigid};
 use sgnet_io::metadata::{format_log, LogEntry};
 use sgnet_io::{read_point_cloud_with, write_atomic, write_ply, write_ply_rgb, ReadOptions};

@@ -10,8 +10,10 @@ use std::process::Command;
 const TARGET: [u8; 3] = [240, 160, 30];
 const SOURCE: [u8; 3] = [40, 110, 230];
 
+/// The binary under test: cargo's, or $SGNET_BIN (a copy, when several checkouts share a target dir).
 fn sgnet(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_sgnet")).args(args).output().expect("run sgnet");
+    let bin = std::env::var_os("SGNET_BIN").unwrap_or_else(|| env!("CARGO_BIN_EXE_sgnet").into());
+    let out = Command::new(bin).args(args).output().expect("run sgnet");
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).into(),
@@ -37,10 +39,18 @@ fn chromium() -> Option<PathBuf> {
     None
 }
 
-/// Runs headless Chromium on `page` (with `#hash`): `--dump-dom` when `shot` is None, else a
-/// screenshot into `shot`. Returns the DOM (or stdout) and stderr.
-fn browse(chrome: &Path, page: &Path, hash: &str, shot: Option<&Path>) -> (String, String) {
+/// What headless Chromium made of a page: its DOM after the scripts ran, its log, the
+/// screenshot's RGB pixels.
+struct Opened {
+    dom: String,
+    log: String,
+    px: Vec<[u8; 3]>,
+}
+
+/// Opens `page` (with `#hash`) in headless Chromium: one run dumps the DOM and takes a screenshot.
+fn open(chrome: &Path, page: &Path, hash: &str) -> Opened {
     let profile = tempdir("chrome-profile");
+    let shot = profile.join("shot.png");
     let url = format!("file://{}{hash}", page.canonicalize().unwrap().display());
     let mut cmd = Command::new(chrome);
     cmd.args([
@@ -54,19 +64,28 @@ fn browse(chrome: &Path, page: &Path, hash: &str, shot: Option<&Path>) -> (Strin
         "--enable-logging=stderr",
         "--virtual-time-budget=4000",
         "--window-size=1000,700",
+        "--dump-dom",
     ]);
-    cmd.arg(format!("--user-data-dir={}", profile.display()));
-    // root (CI, containers): Chromium's sandbox needs user namespaces it does not get there
+    cmd.arg(format!("--user-data-dir={}", profile.display())).arg(format!("--screenshot={}", shot.display()));
+    // as root (CI, containers) Chromium's sandbox cannot start
     if is_root() {
         cmd.arg("--no-sandbox");
     }
-    match shot {
-        Some(p) => cmd.arg(format!("--screenshot={}", p.display())),
-        None => cmd.arg("--dump-dom"),
-    };
     let out = cmd.arg(&url).output().expect("run chromium");
+    let log = String::from_utf8_lossy(&out.stderr).into_owned();
+    let px = pixels(&shot).unwrap_or_else(|e| panic!("{}: no screenshot ({e}): {log}", page.display()));
     let _ = std::fs::remove_dir_all(&profile);
-    (String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+    Opened { dom: String::from_utf8_lossy(&out.stdout).into(), log, px }
+}
+
+fn pixels(png_path: &Path) -> Result<Vec<[u8; 3]>, Box<dyn std::error::Error>> {
+    let mut dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(png_path)?));
+    dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+    let mut reader = dec.read_info()?;
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf)?;
+    let ch = info.color_type.samples();
+    Ok(buf[..info.buffer_size()].chunks(ch).map(|p| [p[0], p[1], p[2]]).collect())
 }
 
 fn is_root() -> bool {
@@ -80,7 +99,8 @@ fn is_root() -> bool {
 fn tempdir(what: &str) -> PathBuf {
     use std::sync::atomic::{AtomicUsize, Ordering};
     static N: AtomicUsize = AtomicUsize::new(0);
-    let d = std::env::temp_dir().join(format!("sgnet-{what}-{}-{}", std::process::id(), N.fetch_add(1, Ordering::SeqCst)));
+    let d =
+        std::env::temp_dir().join(format!("sgnet-{what}-{}-{}", std::process::id(), N.fetch_add(1, Ordering::SeqCst)));
     std::fs::create_dir_all(&d).unwrap();
     d
 }
@@ -94,33 +114,19 @@ fn body_attr(dom: &str, name: &str) -> Option<String> {
     Some(body[at..].split('"').next()?.to_string())
 }
 
-/// Opens `page`: it must be ready with points (and `min_lines` lines) drawn and no script error.
-fn check_ready(chrome: &Path, page: &Path, min_lines: usize) -> String {
-    let (dom, log) = browse(chrome, page, "", None);
-    let head = &dom[..dom.find("<head").unwrap_or(0)];
+/// Opens `page`: it must be ready with points (and `min_lines` lines) drawn, no script error.
+fn check_ready(chrome: &Path, page: &Path, hash: &str, min_lines: usize) -> Opened {
+    let o = open(chrome, page, hash);
+    let head = &o.dom[..o.dom.find("<head").unwrap_or(0)];
     assert!(!head.contains("data-error"), "{}: script error: {head}", page.display());
-    assert!(!log.contains("Uncaught"), "{}: script error in the log: {log}", page.display());
-    assert_eq!(body_attr(&dom, "data-ready").as_deref(), Some("1"), "{}: not ready\n{log}", page.display());
-    let points: usize = body_attr(&dom, "data-points").unwrap().parse().unwrap();
-    let lines: usize = body_attr(&dom, "data-lines").unwrap().parse().unwrap();
+    assert!(!o.log.contains("Uncaught"), "{}: script error in the log: {}", page.display(), o.log);
+    assert_eq!(body_attr(&o.dom, "data-ready").as_deref(), Some("1"), "{}: not ready\n{}", page.display(), o.log);
+    let points: usize = body_attr(&o.dom, "data-points").unwrap().parse().unwrap();
+    let lines: usize = body_attr(&o.dom, "data-lines").unwrap().parse().unwrap();
     assert!(points > 0 && lines >= min_lines, "{}: {points} points, {lines} lines", page.display());
-    eprintln!("{}: ready after {} ms, {points} points, {lines} lines", page.display(), body_attr(&dom, "data-ready-ms").unwrap());
-    dom
-}
-
-/// The screenshot's RGB pixels.
-fn screenshot(chrome: &Path, page: &Path, hash: &str) -> Vec<[u8; 3]> {
-    let shot = page.with_extension(format!("{}.png", hash.trim_start_matches('#')));
-    let _ = std::fs::remove_file(&shot);
-    let (_, log) = browse(chrome, page, hash, Some(&shot));
-    let file = std::fs::File::open(&shot).unwrap_or_else(|e| panic!("{}: no screenshot ({e}): {log}", shot.display()));
-    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
-    dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
-    let mut reader = dec.read_info().unwrap();
-    let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).unwrap();
-    let ch = info.color_type.samples();
-    buf[..info.buffer_size()].chunks(ch).map(|p| [p[0], p[1], p[2]]).collect()
+    let ms = body_attr(&o.dom, "data-ready-ms").unwrap();
+    eprintln!("{}{hash}: ready after {ms} ms, {points} points, {lines} lines", page.display());
+    o
 }
 
 fn count(px: &[[u8; 3]], c: [u8; 3]) -> usize {
@@ -137,10 +143,11 @@ fn registration_and_view_pages_draw_in_chromium() {
     assert_eq!(code, 0, "{err}");
     assert!(text.contains("view.html"), "{text}");
     let page = out.join("view.html");
-    let dom = check_ready(&chrome, &page, 1);
-    assert_eq!(body_attr(&dom, "data-state").as_deref(), Some("after"));
-    let after = screenshot(&chrome, &page, "#after");
-    let before = screenshot(&chrome, &page, "#before");
+    let after = check_ready(&chrome, &page, "", 1);
+    assert_eq!(body_attr(&after.dom, "data-state").as_deref(), Some("after"));
+    let before = check_ready(&chrome, &page, "#before", 1);
+    assert_eq!(body_attr(&before.dom, "data-state").as_deref(), Some("before"));
+    let (after, before) = (after.px, before.px);
     for (name, px) in [("after", &after), ("before", &before)] {
         let (t, s) = (count(px, TARGET), count(px, SOURCE));
         assert!(t > 200 && s > 200, "{name}: {t} target and {s} source pixels");
@@ -161,8 +168,7 @@ fn registration_and_view_pages_draw_in_chromium() {
         view.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
-    check_ready(&chrome, &view, 0);
-    let px = screenshot(&chrome, &view, "");
+    let px = check_ready(&chrome, &view, "", 0).px;
     assert!(count(&px, TARGET) > 200 && count(&px, SOURCE) > 200);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -177,11 +183,12 @@ fn report_and_map_pages_draw_in_chromium() {
     let (code, _, err) =
         sgnet(&["eval", "--pairs", demo.to_str().unwrap(), "--method", "fpfh", "--html", report.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
-    let index = std::fs::read_to_string(report.join("index.html")).unwrap();
-    let href = index.split("<a href=\"").nth(1).expect("a pair links its page").split('"').next().unwrap();
+    let index = open(&chrome, &report.join("index.html"), "");
+    assert_eq!(body_attr(&index.dom, "data-pairs").as_deref(), Some("1"), "{}", index.dom);
+    assert!(!index.log.contains("Uncaught") && index.px.iter().any(|p| p != &[255; 3]));
+    let href = index.dom.split("<a href=\"").nth(1).expect("a pair links its page").split('"').next().unwrap();
     let pair_page = report.join(href);
-    check_ready(&chrome, &pair_page, 1);
-    let px = screenshot(&chrome, &pair_page, "#truth");
+    let px = check_ready(&chrome, &pair_page, "#truth", 1).px;
     assert!(count(&px, TARGET) > 200 && count(&px, SOURCE) > 200);
 
     // a map of a generated sequence
@@ -200,9 +207,9 @@ fn report_and_map_pages_draw_in_chromium() {
         map.to_str().unwrap(),
     ]);
     assert_eq!(code, 0, "{err}");
-    let dom = check_ready(&chrome, &map, 1);
-    assert!(dom.contains("kept edges"), "the pose graph is listed");
-    let px = screenshot(&chrome, &map, "");
+    let o = check_ready(&chrome, &map, "", 1);
+    assert!(o.dom.contains("kept edges"), "the pose graph is listed");
+    let px = o.px;
     let colours = (0..4).filter(|&k| count(&px, sgnet::page::scan_colour(k)) > 100).count();
     assert!(colours >= 3, "{colours} of 4 scan colours on the map");
     let _ = std::fs::remove_dir_all(&dir);

@@ -1,9 +1,10 @@
 //! The page of a reconstruction (issue 30 §4): every placed scan in its own colour at its map
 //! pose, the pose graph between the scans' centres (kept edges solid, bridges marked, rejected
-//! or outvoted ones dashed), the unlinked scans named and the scan-to-map moves listed.
+//! or outvoted ones dashed), the unlinked scans named and the scan-to-map moves listed; and the
+//! plain clouds page of `sgnet view` (§5).
 
 use super::{esc, CloudLayer, LineLayer, Page};
-use crate::reconstruct::{EdgeStatus, MapSource, Reconstruction};
+use crate::reconstruct::{EdgeStatus, MapSource, Reconstruction, ReconstructionEdge};
 use crate::{Error, Result, Rigid};
 use std::fmt::Write as _;
 
@@ -53,24 +54,27 @@ pub fn map_page<'a>(
     for (k, (cloud, pose)) in clouds.iter().zip(&rec.poses).enumerate() {
         let Some(pose) = pose else { continue };
         centre[k] = Some(pose.apply(&centroid(cloud)));
-        page.clouds.push(CloudLayer { name: names[k].clone(), colour: scan_colour(k), points: cloud, poses: vec![pose.clone()] });
+        page.clouds.push(CloudLayer {
+            name: names[k].clone(),
+            colour: scan_colour(k),
+            points: cloud,
+            poses: vec![*pose],
+        });
     }
     if page.clouds.is_empty() {
         return Err(Error::InvalidInput("no scan has a pose: the map page has nothing to show".into()));
     }
-    let layer = |name: &str, colour, dashed, pick: &dyn Fn(&crate::reconstruct::ReconstructionEdge) -> bool| {
-        let ends: Vec<_> = rec
-            .edges
-            .iter()
-            .filter(|e| pick(e))
-            .filter_map(|e| Some((centre[e.target]?, centre[e.source]?)))
-            .collect();
+    let layer = |name: &str, colour, dashed, pick: &dyn Fn(&ReconstructionEdge) -> bool| {
+        let ends: Vec<_> =
+            rec.edges.iter().filter(|e| pick(e)).filter_map(|e| Some((centre[e.target]?, centre[e.source]?))).collect();
         LineLayer { name: name.into(), colour, opacity: 1.0, dashed, visible: true, ends, moves: [None, None] }
     };
-    let kept = |e: &crate::reconstruct::ReconstructionEdge| e.status == EdgeStatus::Kept;
-    page.lines.push(layer("kept edges", [30, 30, 30], false, &|e| kept(e) && !e.bridge));
-    page.lines.push(layer("bridges (kept, no loop checks them)", [220, 30, 30], false, &|e| kept(e) && e.bridge));
-    page.lines.push(layer("rejected / outvoted edges", [150, 150, 150], true, &|e| {
+    let kept = |e: &ReconstructionEdge| e.status == EdgeStatus::Kept;
+    page.lines.push(layer("kept edges", [30, 30, 30], false, &|e: &ReconstructionEdge| kept(e) && !e.bridge));
+    page.lines.push(layer("bridges (kept, no loop checks them)", [220, 30, 30], false, &|e: &ReconstructionEdge| {
+        kept(e) && e.bridge
+    }));
+    page.lines.push(layer("rejected / outvoted edges", [150, 150, 150], true, &|e: &ReconstructionEdge| {
         matches!(e.status, EdgeStatus::Rejected | EdgeStatus::Outvoted(_))
     }));
     page.lines.retain(|l| !l.ends.is_empty());
@@ -88,11 +92,11 @@ fn panel(rec: &Reconstruction, names: &[String]) -> String {
         rec.poses.len() - rec.unlinked.len(),
         rec.poses.len(),
         esc(&names[rec.anchor]),
-        count(&|s| *s == EdgeStatus::Kept),
+        count(&|s: &EdgeStatus| *s == EdgeStatus::Kept),
         rec.edges.iter().filter(|e| e.status == EdgeStatus::Kept && e.bridge).count(),
-        count(&|s| *s == EdgeStatus::Rejected),
-        count(&|s| matches!(s, EdgeStatus::Outvoted(_))),
-        count(&|s| matches!(s, EdgeStatus::Failed(_))),
+        count(&|s: &EdgeStatus| *s == EdgeStatus::Rejected),
+        count(&|s: &EdgeStatus| matches!(s, EdgeStatus::Outvoted(_))),
+        count(&|s: &EdgeStatus| matches!(s, EdgeStatus::Failed(_))),
         rec.timings.total
     );
     if !rec.unlinked.is_empty() {
@@ -102,11 +106,7 @@ fn panel(rec: &Reconstruction, names: &[String]) -> String {
         }
         s.push_str("</ul>");
     }
-    let moves: Vec<_> = rec
-        .map_attempts
-        .iter()
-        .filter(|m| m.moved || m.source == MapSource::Registration)
-        .collect();
+    let moves: Vec<_> = rec.map_attempts.iter().filter(|m| m.moved || m.source == MapSource::Registration).collect();
     if !moves.is_empty() {
         s.push_str("<h2>scan-to-map</h2><ul>");
         for m in moves {
@@ -146,12 +146,16 @@ fn panel(rec: &Reconstruction, names: &[String]) -> String {
 }
 
 /// The clouds of `sgnet view`: each file its colour, the first one optionally moved.
-pub fn view_page<'a>(clouds: &'a [(String, Vec<[f32; 3]>)], first_pose: Option<Rigid>, budget: usize) -> Result<Page<'a>> {
+pub fn view_page<'a>(
+    clouds: &'a [(String, Vec<[f32; 3]>)],
+    first_pose: Option<Rigid>,
+    budget: usize,
+) -> Result<Page<'a>> {
     let title = clouds.iter().map(|c| c.0.as_str()).collect::<Vec<_>>().join(" + ");
     let mut page = Page::new("view", title, budget);
     let fixed = [super::registration::SOURCE_RGB, super::registration::TARGET_RGB];
     for (k, (name, pts)) in clouds.iter().enumerate() {
-        let pose = if k == 0 { first_pose.clone().unwrap_or_else(Rigid::identity) } else { Rigid::identity() };
+        let pose = if k == 0 { first_pose.unwrap_or_else(Rigid::identity) } else { Rigid::identity() };
         let colour = fixed.get(k).copied().unwrap_or_else(|| scan_colour(k));
         page.clouds.push(CloudLayer { name: name.clone(), colour, points: pts, poses: vec![pose] });
     }

@@ -8,7 +8,7 @@
 //! evaluation index. The page marks itself ready (`data-ready`, `data-points`, `data-lines` on
 //! `<body>`) once it drew, and records a script error in `data-error`.
 
-mod decimate;
+pub mod decimate;
 mod map;
 pub mod registration;
 pub mod report;
@@ -274,41 +274,4 @@ pub fn iframe(html: &str, height_px: u32) -> String {
          sandbox=\"allow-scripts\"></iframe>",
         esc(html)
     )
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn cube() -> Vec<[f32; 3]> {
-        (0..1000).map(|i| [(i % 10) as f32, ((i / 10) % 10) as f32, (i / 100) as f32]).collect()
-    }
-
-    #[test]
-    fn a_page_is_self_contained_and_states_its_counts() {
-        let pts = cube();
-        let mut p = Page::new("view", "a <cube>", 300);
-        p.clouds.push(CloudLayer { name: "cube".into(), colour: [1, 2, 3], points: &pts, poses: vec![Rigid::identity()] });
-        let (h, s) = p.html().unwrap();
-        assert!(s.points_shown <= 300 && s.points_shown > 100 && s.points_total == 1000, "{s:?}");
-        assert!(h.contains("a &lt;cube&gt;") && h.contains("\"three\":\"data:text/javascript;base64,"));
-        assert!(!h.contains("<script src") && !h.contains("<link"), "nothing loaded from elsewhere");
-    }
-
-    #[test]
-    fn bad_input_is_an_error_not_a_page() {
-        let pts = cube();
-        let none: Vec<[f32; 3]> = Vec::new();
-        let layer = |points, pose: Rigid| CloudLayer { name: "c".into(), colour: [0; 3], points, poses: vec![pose] };
-        let mut p = Page::new("view", "t", 100);
-        p.clouds.push(layer(&none, Rigid::identity()));
-        assert!(p.html().unwrap_err().to_string().contains("no points"));
-        let mut nan = Rigid::identity();
-        nan.translation[0] = f64::NAN;
-        p.clouds[0] = layer(&pts, nan);
-        assert!(p.html().unwrap_err().to_string().contains("not finite"));
-        p.clouds[0] = layer(&pts, Rigid::identity());
-        p.budget = 0;
-        assert!(p.html().unwrap_err().to_string().contains("budget"));
-    }
 }

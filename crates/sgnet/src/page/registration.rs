@@ -32,6 +32,18 @@ fn dist(a: &[f32; 3], b: &[f32; 3]) -> f64 {
     (0..3).map(|d| ((a[d] - b[d]) as f64).powi(2)).sum::<f64>().sqrt()
 }
 
+/// The estimator's inlier radius in the clouds' units: LGR's acceptance radius (SC² on the
+/// network's matches uses the same) at the clouds' scale, or SC²'s threshold on the FPFH matches
+/// (in voxels of the classical path, the verification's voxel).
+pub fn inlier_radius(reg: &Registrar, r: &RegistrationResult) -> f64 {
+    if r.method == Method::Fpfh {
+        let voxel = r.verification.overlap.tau / crate::verify::OVERLAP_TAU;
+        sgnet_reg::GlobalConfig::at_voxel(voxel).inlier_threshold * voxel
+    } else {
+        reg.config().fine_matching.acceptance_radius / r.scale
+    }
+}
+
 /// Every `len / n`-th index (all when there are fewer).
 pub fn even_sample(idx: &[usize], n: usize) -> Vec<usize> {
     let step = idx.len().div_ceil(n.max(1)).max(1);
@@ -66,7 +78,7 @@ impl<'a> RegistrationView<'a> {
             source,
             target,
             result,
-            inlier_radius: reg.config().fine_matching.acceptance_radius / result.scale,
+            inlier_radius: inlier_radius(reg, result),
             min_confidence: reg.options().min_confidence,
             truth: None,
             notes: Vec::new(),
@@ -77,10 +89,10 @@ impl<'a> RegistrationView<'a> {
     pub fn page(&self, budget: usize) -> Result<Page<'a>> {
         let r = self.result;
         let mut states = vec!["before".to_string(), "after".to_string()];
-        let mut source_poses = vec![Rigid::identity(), r.transform.clone()];
+        let mut source_poses = vec![Rigid::identity(), r.transform];
         if let Some(t) = &self.truth {
             states.push("truth".into());
-            source_poses.push(t.clone());
+            source_poses.push(*t);
         }
         let mut page = Page::new("registration", self.title.clone(), budget);
         page.states = states;
@@ -91,7 +103,12 @@ impl<'a> RegistrationView<'a> {
             points: self.target,
             poses: vec![Rigid::identity()],
         });
-        page.clouds.push(CloudLayer { name: "source".into(), colour: SOURCE_RGB, points: self.source, poses: source_poses });
+        page.clouds.push(CloudLayer {
+            name: "source".into(),
+            colour: SOURCE_RGB,
+            points: self.source,
+            poses: source_poses,
+        });
         let mask = estimator_inliers(r, self.inlier_radius);
         let (ins, outs): (Vec<usize>, Vec<usize>) = (0..mask.len()).partition(|&i| mask[i]);
         let ends = |idx: &[usize]| -> Vec<([f32; 3], [f32; 3])> {
@@ -101,7 +118,7 @@ impl<'a> RegistrationView<'a> {
         let shown_out = even_sample(&outs, MAX_OTHER_LINES);
         let of = |shown: usize, all: usize| if shown == all { format!("{all}") } else { format!("{shown} of {all}") };
         page.lines.push(LineLayer {
-            name: format!("inliers the pose rests on ({})", of(shown_in.len(), ins.len())),
+            name: format!("inliers: what the pose rests on ({})", of(shown_in.len(), ins.len())),
             colour: INLIER_RGB,
             opacity: 0.9,
             dashed: false,
@@ -110,7 +127,7 @@ impl<'a> RegistrationView<'a> {
             moves: [Some(0), Some(1)],
         });
         page.lines.push(LineLayer {
-            name: format!("other correspondences ({})", of(shown_out.len(), outs.len())),
+            name: format!("other matches ({})", of(shown_out.len(), outs.len())),
             colour: OTHER_RGB,
             opacity: 0.3,
             dashed: false,
@@ -151,7 +168,9 @@ impl<'a> RegistrationView<'a> {
         for (k, v) in &self.notes {
             let _ = write!(s, "<tr><th>{}</th><td>{}</td></tr>", esc(k), esc(v));
         }
-        s.push_str("</table><h2>candidates</h2><table><tr><th>method</th><th>confidence</th><th>status</th><th>time</th></tr>");
+        s.push_str(
+            "</table><h2>candidates</h2><table><tr><th>method</th><th>confidence</th><th>status</th><th>time</th></tr>",
+        );
         for c in &r.candidates {
             let conf = c.verification.confidence;
             let st = if conf >= self.min_confidence {
@@ -160,10 +179,15 @@ impl<'a> RegistrationView<'a> {
                 format!("<span class=\"failed\">failed</span>: confidence below {:.2}", self.min_confidence)
             };
             let kept = if c.method == r.method { " (kept)" } else { "" };
-            let _ = write!(s, "<tr><td>{}{kept}</td><td>{conf:.3}</td><td>{st}</td><td>{:.2} s</td></tr>", c.method, c.time_s);
+            let _ = write!(
+                s,
+                "<tr><td>{}{kept}</td><td>{conf:.3}</td><td>{st}</td><td>{:.2} s</td></tr>",
+                c.method, c.time_s
+            );
         }
         for (m, why) in &r.skipped {
-            let _ = write!(s, "<tr><td>{m}</td><td>–</td><td class=\"dim\">did not run: {}</td><td></td></tr>", esc(why));
+            let _ =
+                write!(s, "<tr><td>{m}</td><td>–</td><td class=\"dim\">did not run: {}</td><td></td></tr>", esc(why));
         }
         s.push_str("</table><h2>transform (source → target)</h2>");
         s.push_str(&matrix_table(&r.transform));

@@ -19,10 +19,11 @@ pub fn index_html(title: &str, methods: &[MethodRows], plots: &[String]) -> Stri
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{t}</title><style>\
          body{{font:14px/1.4 system-ui,sans-serif;margin:16px;color:#222}}table{{border-collapse:collapse;margin:8px 0 20px}}\
          td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}td:first-child,th:first-child{{text-align:left}}\
-         .no{{background:#fde8e8}}.yes{{background:#e8f6ec}}img{{max-width:100%}}</style></head><body>\
-         <h1>{t}</h1>\n<table><tr><th>method</th><th>RR (%)</th><th>successes</th><th>mean RRE (°)</th>\
+         .no{{background:#fde8e8}}.yes{{background:#e8f6ec}}img{{max-width:100%}}</style></head>\
+         <body data-kind=\"report\" data-ready=\"1\" data-pairs=\"{n}\"><h1>{t}</h1>\n<table><tr><th>method</th><th>RR (%)</th><th>successes</th><th>mean RRE (°)</th>\
          <th>mean RTE</th><th>mean time (s)</th></tr>",
-        t = esc(title)
+        t = esc(title),
+        n = methods.iter().map(|m| m.pairs.len()).sum::<usize>()
     );
     for m in methods {
         let sm = summarize(m.pairs);
@@ -38,8 +39,10 @@ pub fn index_html(title: &str, methods: &[MethodRows], plots: &[String]) -> Stri
             sm.rte_m
         );
     }
-    s.push_str("</table>\n<p>RRE/RTE are means over the successes. Each pair opens its registration \
-                page (before / after / truth).</p>\n");
+    s.push_str(
+        "</table>\n<p>RRE/RTE are means over the successes. Each pair opens its registration \
+                page (before / after / truth).</p>\n",
+    );
     for m in methods {
         let _ = write!(
             s,

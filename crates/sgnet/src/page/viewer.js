@@ -39,6 +39,7 @@ const clouds = data.clouds.map((c) => {
   const g = new THREE.BufferGeometry();
   g.setAttribute('position', new THREE.BufferAttribute(pos, 3));
   g.computeBoundingSphere();
+  g.computeBoundingBox();
   const m = new THREE.PointsMaterial({ color: new THREE.Color(c.colour), size: pointSize, sizeAttenuation: false });
   const obj = new THREE.Points(g, m);
   obj.matrixAutoUpdate = false;
@@ -52,11 +53,13 @@ const lines = data.lines.map((l) => {
   const b = new Float32Array(bytes(l.b));
   const g = new THREE.BufferGeometry();
   g.setAttribute('position', new THREE.BufferAttribute(new Float32Array(a.length * 2), 3));
-  const opts = { color: new THREE.Color(l.colour), transparent: l.opacity < 1, opacity: l.opacity };
+  // on top of the points, as in the PNGs: the pose graph runs between centres inside the scans
+  const opts = { color: new THREE.Color(l.colour), transparent: l.opacity < 1, opacity: l.opacity, depthTest: false };
   const m = l.dashed ? new THREE.LineDashedMaterial({ ...opts, dashSize: 1, gapSize: 1 }) : new THREE.LineBasicMaterial(opts);
   const obj = new THREE.LineSegments(g, m);
   obj.visible = l.visible;
   obj.frustumCulled = false;
+  obj.renderOrder = 1;
   scene.add(obj);
   return { meta: l, obj, a, b, n: a.length / 3 };
 });
@@ -91,9 +94,7 @@ function bounds() {
   const box = new THREE.Box3();
   clouds.forEach((c, k) => {
     if (!c.obj.visible) return;
-    const s = c.obj.geometry.boundingSphere.clone().applyMatrix4(poseOf(k, state));
-    box.expandByPoint(s.center.clone().addScalar(s.radius));
-    box.expandByPoint(s.center.clone().addScalar(-s.radius));
+    box.union(c.obj.geometry.boundingBox.clone().applyMatrix4(poseOf(k, state)));
   });
   return box.isEmpty() ? new THREE.Box3(new THREE.Vector3(-1, -1, -1), new THREE.Vector3(1, 1, 1)) : box;
 }
@@ -101,7 +102,8 @@ function bounds() {
 function resetView() {
   const sphere = bounds().getBoundingSphere(new THREE.Sphere());
   const r = Math.max(sphere.radius, 1e-6);
-  const dist = r / Math.sin((camera.fov * Math.PI) / 360);
+  // the box's sphere is loose: come a little closer than it would need
+  const dist = (0.8 * r) / Math.sin((camera.fov * Math.PI) / 360);
   const dir = new THREE.Vector3(0.55, -0.65, 0.5).normalize();
   camera.position.copy(sphere.center).addScaledVector(dir, dist);
   camera.near = dist / 1000;
@@ -156,7 +158,7 @@ function buildControls() {
   };
   clouds.forEach((c) => toggle(c.obj, c.meta.name, c.meta.colour,
     c.meta.shown === c.meta.total ? `${c.meta.total}` : `${c.meta.shown} of ${c.meta.total}`));
-  lines.forEach((l) => toggle(l.obj, l.meta.name, l.meta.colour, `${l.n} lines`));
+  lines.forEach((l) => toggle(l.obj, l.meta.name, l.meta.colour));
   box.appendChild(layers);
   const size = el('label', {}, 'point size ');
   const input = el('input', { id: 'size', type: 'range', min: 1, max: 12, step: 1, value: pointSize });
