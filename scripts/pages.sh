@@ -21,7 +21,8 @@ ready() { # PAGE [HASH] → "size MB, ready at T ms (page), W s (chromium wall)"
   local prof; prof=$(mktemp -d)
   local t0 t1 dom
   t0=$(date +%s.%N)
-  dom=$("${CHROME[@]}" --user-data-dir="$prof" --virtual-time-budget=10000 --dump-dom "file://$(realpath "$1")$2" 2>/dev/null)
+  # no virtual time: the DOM is dumped at the load event, by which the page drew (or did not)
+  dom=$("${CHROME[@]}" --user-data-dir="$prof" --dump-dom "file://$(realpath "$1")$2" 2>/dev/null)
   t1=$(date +%s.%N)
   rm -rf "$prof"
   local ms; ms=$(grep -o 'data-ready-ms="[0-9]*"' <<<"$dom" | grep -o '[0-9]*' || echo "NOT READY")
@@ -37,24 +38,27 @@ shot() { # PAGE HASH PNG
 }
 
 "$BIN" demo --out "$OUT/demo" >/dev/null
-"$BIN" register "$PAIR/src_xyz.ply" "$PAIR/tgt_xyz.ply" --html "$OUT/pair.html" >/dev/null
+"$BIN" register "$PAIR/src_xyz.ply" "$PAIR/tgt_xyz.ply" --html "$OUT/pair.html" >/dev/null 2>&1
 mkdir -p "$OUT/k5"
 cp "$SHARED/data/pairs/3dm_kitchen_6to0_geotr/tgt_xyz.ply" "$OUT/k5/frag00.ply"
 cp "$SHARED/data/pairs/3dm_kitchen_6to5/tgt_xyz.ply" "$OUT/k5/frag05.ply"
 cp "$SHARED/data/pairs/3dm_kitchen_6to5/src_xyz.ply" "$OUT/k5/frag06.ply"
 cp "$SHARED/data/pairs/3dlm_kitchen_34to21_predator/tgt_xyz.ply" "$OUT/k5/frag21.ply"
 cp "$SHARED/data/pairs/3dlm_kitchen_34to21_predator/src_xyz.ply" "$OUT/k5/frag34.ply"
-"$BIN" reconstruct "$OUT/k5" --out "$OUT/k5.ply" --method fpfh --html "$OUT/map.html" >/dev/null
+"$BIN" reconstruct "$OUT/k5" --out "$OUT/k5.ply" --method fpfh --html "$OUT/map.html" >/dev/null 2>&1
 "$BIN" view "$PAIR/src_xyz.ply" "$PAIR/tgt_xyz.ply" --transform "$PAIR/gt.txt" --out "$OUT/view.html" 2>/dev/null
 "$BIN" eval --pairs "$PAIR" assets/demo --method fpfh --html "$OUT/report" >/dev/null 2>&1
 
-echo "pages in $OUT (chromium $(chromium --version | grep -o '[0-9.]*' | head -1))"
-ready "$OUT/demo/view.html" ""
+echo "pages in $OUT (chromium $(chromium --version 2>/dev/null | grep -o '[0-9.]*' | head -1))"
+cp "$OUT/demo/view.html" "$OUT/demo.html"
+ready "$OUT/demo.html" ""
 ready "$OUT/pair.html" ""
 ready "$OUT/map.html" ""
 ready "$OUT/view.html" ""
 
-# what --html adds to `sgnet register` on the 3DMatch pair: best of 3 each, back to back
+# what --html adds to `sgnet register` on the 3DMatch pair: the page's own write time (timed
+# inside the command), and the wall time of the command with and without --html (best of 3)
+"$BIN" register "$PAIR/src_xyz.ply" "$PAIR/tgt_xyz.ply" --html "$OUT/pair.html" 2>&1 >/dev/null | grep '^page'
 best() {
   local b=999
   for _ in 1 2 3; do
@@ -65,7 +69,7 @@ best() {
 }
 plain=$(best "$PAIR/src_xyz.ply" "$PAIR/tgt_xyz.ply")
 html=$(best "$PAIR/src_xyz.ply" "$PAIR/tgt_xyz.ply" --html "$OUT/pair.html")
-printf 'register on the 3DMatch pair: %.2f s, with --html %.2f s: +%.3f s\n' "$plain" "$html" "$(echo "$html - $plain" | bc -l)"
+printf 'register on the 3DMatch pair: %.2f s, with --html %.2f s (best of 3 each)\n' "$plain" "$html"
 
 if [ "${1:-}" = --screenshots ]; then
   mkdir -p docs/pages

@@ -21,8 +21,8 @@ pub struct DemoArgs {
     /// Folder for before.png, after.png and view.html.
     #[arg(long, default_value = "demo-output")]
     pub out: PathBuf,
-    /// Correspondence lines drawn in the PNGs: up to this many of the estimator's inliers and as
-    /// many of the other matches (dimmed), evenly sampled.
+    /// Correspondence lines drawn in the PNGs: up to this many of the estimator's inliers and a
+    /// third as many of the other matches (dimmed), evenly sampled.
     #[arg(long, default_value_t = 150)]
     pub lines: usize,
     /// Points view.html keeps over both clouds.
@@ -71,20 +71,13 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     view.truth = Some(gt);
     let mask = sgnet::page::estimator_inliers(&r, view.inlier_radius);
     let (ins, outs): (Vec<usize>, Vec<usize>) = (0..mask.len()).partition(|&i| mask[i]);
-    let under_gt = ins
-        .iter()
-        .filter(|&&i| {
-            let (g, t) = (gt.apply(&r.src_corr_points[i]), r.tgt_corr_points[i]);
-            (0..3).map(|d| (g[d] - t[d]).powi(2)).sum::<f32>().sqrt() < view.inlier_radius as f32
-        })
-        .count();
-    let pick = |idx: &[usize], inlier: bool| -> Vec<([f32; 3], [f32; 3], bool)> {
-        sgnet::page::registration::even_sample(idx, a.lines)
+    let pick = |idx: &[usize], inlier: bool, n: usize| -> Vec<([f32; 3], [f32; 3], bool)> {
+        sgnet::page::registration::even_sample(idx, n)
             .into_iter()
             .map(|i| (r.tgt_corr_points[i], r.src_corr_points[i], inlier))
             .collect()
     };
-    let corr: Vec<_> = pick(&outs, false).into_iter().chain(pick(&ins, true)).collect();
+    let corr: Vec<_> = pick(&outs, false, a.lines / 3).into_iter().chain(pick(&ins, true, a.lines)).collect();
     let drawn_in = corr.iter().filter(|c| c.2).count();
     std::fs::create_dir_all(&a.out).map_err(|e| CliError::Usage(format!("{}: {e}", a.out.display())))?;
     let (before, after, html) = (a.out.join("before.png"), a.out.join("after.png"), a.out.join("view.html"));
@@ -125,11 +118,10 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         if ok { format!("success ({rule})") } else { format!("registration FAILED (needs {rule})") }
     );
     println!(
-        "correspondences {}: {} inliers of the estimator ({under_gt} of them within {:.4} of their target under the \
-         ground truth); drawn {drawn_in} inliers, {} others",
+        "correspondences {}: {} inliers of the estimator (drawn green), {} others ({} drawn grey)",
         r.tgt_corr_points.len(),
         ins.len(),
-        view.inlier_radius,
+        outs.len(),
         corr.len() - drawn_in
     );
     println!("time        {time:.2} s (load + register)");

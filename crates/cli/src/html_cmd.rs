@@ -40,16 +40,16 @@ pub fn run_view(a: ViewArgs) -> Result<(), CliError> {
         Some(t) => Some(Rigid::from_rows(&sgnet_io::read_transform(t)?).orthonormalized()),
         None => None,
     };
-    let page = sgnet::page::view_page(&clouds, pose, a.html_points)?;
-    let stats = page.write(&a.out)?;
-    report("page", &a.out, &stats);
+    let t = std::time::Instant::now();
+    let stats = sgnet::page::view_page(&clouds, pose, a.html_points)?.write(&a.out)?;
+    report("page", &a.out, &stats, t.elapsed().as_secs_f64());
     Ok(())
 }
 
-/// One line on stderr about a written page.
-pub fn report(what: &str, path: &Path, s: &PageStats) {
+/// One line on stderr about a page written in `secs`.
+pub fn report(what: &str, path: &Path, s: &PageStats, secs: f64) {
     eprintln!(
-        "{what} {} ({} of {} points, {} lines, {:.1} MB)",
+        "{what} {} ({} of {} points, {} lines, {:.2} MB) written in {secs:.3} s",
         path.display(),
         s.points_shown,
         s.points_total,

@@ -83,7 +83,7 @@ pub fn draw_scene(path: &std::path::Path, s: &Scene) -> Result<(), CliError> {
             chart.draw_series(s.target.iter().map(|p| Pixel::new(px(p), RGBColor(tr, tg, tb))))?;
             chart.draw_series(s.source.iter().map(|p| Pixel::new(px(p), RGBColor(sr, sg, sb))))?;
             chart.draw_series(s.lines.iter().map(|(t, q, ok)| {
-                let c = if *ok { RGBColor(20, 170, 60) } else { RGBColor(200, 200, 200) };
+                let c = if *ok { RGBColor(20, 170, 60) } else { RGBColor(215, 215, 215) };
                 PathElement::new(vec![px(t), px(q)], c.stroke_width(1))
             }))?;
         }

@@ -138,9 +138,9 @@ pub fn run(a: ReconstructArgs) -> Result<(), CliError> {
     }
     if let Some(p) = &a.html {
         let names: Vec<String> = (0..files.len()).map(name).collect();
-        let title = format!("sgnet reconstruct: {} scans", files.len());
+        let (t, title) = (std::time::Instant::now(), format!("sgnet reconstruct: {} scans", files.len()));
         let stats = sgnet::page::map_page(&title, &rec, &clouds, &names, a.html_points)?.write(p)?;
-        crate::html_cmd::report("page", p, &stats);
+        crate::html_cmd::report("page", p, &stats, t.elapsed().as_secs_f64());
     }
     if a.json {
         println!("{}", json(&rec, &files, points.len(), voxel));

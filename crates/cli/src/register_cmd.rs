@@ -137,9 +137,9 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
         write_ply(p, &r.transform.apply_all(&src))?;
     }
     if let Some(p) = &a.html {
-        let title = format!("{} → {}", a.src.display(), a.tgt.display());
+        let (t, title) = (std::time::Instant::now(), format!("{} → {}", a.src.display(), a.tgt.display()));
         let stats = crate::html_cmd::write_registration(p, &title, &reg, (&src, &tgt), &r, None, a.html_points)?;
-        crate::html_cmd::report("page", p, &stats);
+        crate::html_cmd::report("page", p, &stats, t.elapsed().as_secs_f64());
     }
     let v0 = cfg.backbone.init_voxel_size;
     if a.json {

@@ -3,6 +3,9 @@
 
 use std::collections::HashSet;
 
+/// Beyond this many points per point of the budget a cloud is thinned by a stride first.
+const PRE_STRIDE: usize = 8;
+
 /// Keeps at most `budget` points: the first point of each occupied voxel, the voxel grown until
 /// the count fits (a stride when the cloud is one voxel thick in every direction).
 pub fn decimate(points: &[[f32; 3]], budget: usize) -> Vec<[f32; 3]> {
@@ -12,6 +15,15 @@ pub fn decimate(points: &[[f32; 3]], budget: usize) -> Vec<[f32; 3]> {
     if budget == 0 {
         return Vec::new();
     }
+    // a huge cloud (a map of many millions) is first thinned by a stride: the voxel search then
+    // costs time and memory in the budget, not in the cloud's size
+    let thinned;
+    let points = if points.len() > PRE_STRIDE * budget {
+        thinned = stride(points, PRE_STRIDE * budget);
+        &thinned[..]
+    } else {
+        points
+    };
     let (lo, hi) = bounds(points);
     let extent: f64 = (0..3).map(|d| (hi[d] - lo[d]) as f64).fold(0.0, f64::max);
     if extent <= 0.0 {
