@@ -113,17 +113,17 @@ impl Progress for EvalPages<'_> {
     }
 }
 
+/// One table of the report: its name (a method, a method at an angle), its pairs, and the pages
+/// written for them (pair name, path relative to the report).
+pub type ReportTable = (String, Vec<sgnet::evaluate::PairResult>, Vec<(String, String)>);
+
 /// A name safe as a file name on any system.
 pub fn file_safe(name: &str) -> String {
     name.chars().map(|c| if c.is_ascii_alphanumeric() || "-_.".contains(c) { c } else { '_' }).collect()
 }
 
 /// `DIR/index.html` over the methods' rows.
-pub fn write_index(
-    dir: &Path,
-    methods: &[(String, Vec<sgnet::evaluate::PairResult>, Vec<(String, String)>)],
-    plots: &[String],
-) -> Result<PathBuf, CliError> {
+pub fn write_index(dir: &Path, methods: &[ReportTable], plots: &[String]) -> Result<PathBuf, CliError> {
     let rows: Vec<sgnet::page::report::MethodRows> = methods
         .iter()
         .map(|(m, pairs, pages)| sgnet::page::report::MethodRows {
@@ -151,11 +151,7 @@ pub fn plot_path(plot: Option<&PathBuf>, html: Option<&PathBuf>, default: &str) 
 }
 
 /// A sweep's report: its tables and its plots (copied into `dir` when written elsewhere).
-pub fn write_plots_index(
-    dir: &Path,
-    tables: &[(String, Vec<sgnet::evaluate::PairResult>, Vec<(String, String)>)],
-    plots: &[PathBuf],
-) -> Result<(), CliError> {
+pub fn write_plots_index(dir: &Path, tables: &[ReportTable], plots: &[PathBuf]) -> Result<(), CliError> {
     std::fs::create_dir_all(dir).map_err(|e| CliError::Usage(format!("{}: {e}", dir.display())))?;
     let mut names = Vec::new();
     for p in plots {

@@ -76,7 +76,7 @@ pub fn index_html(title: &str, methods: &[MethodRows], plots: &[String]) -> Stri
         s.push_str("</table>\n");
     }
     for p in plots {
-        let _ = write!(s, "<p><img src=\"{}\" alt=\"{}\"></p>\n", esc(p), esc(p));
+        let _ = writeln!(s, "<p><img src=\"{}\" alt=\"{}\"></p>", esc(p), esc(p));
     }
     s.push_str("</body></html>\n");
     s
