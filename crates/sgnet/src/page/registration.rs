@@ -111,30 +111,26 @@ impl<'a> RegistrationView<'a> {
         });
         let mask = estimator_inliers(r, self.inlier_radius);
         let (ins, outs): (Vec<usize>, Vec<usize>) = (0..mask.len()).partition(|&i| mask[i]);
-        let ends = |idx: &[usize]| -> Vec<([f32; 3], [f32; 3])> {
-            idx.iter().map(|&i| (r.tgt_corr_points[i], r.src_corr_points[i])).collect()
+        // an even sample of `all`, named with how many of how many it draws
+        let layer = |what: &str, all: &[usize], max: usize, colour, opacity| {
+            let shown = even_sample(all, max);
+            let count = if shown.len() == all.len() {
+                format!("{}", all.len())
+            } else {
+                format!("{} of {}", shown.len(), all.len())
+            };
+            LineLayer {
+                name: format!("{what} ({count})"),
+                colour,
+                opacity,
+                dashed: false,
+                visible: true,
+                ends: shown.iter().map(|&i| (r.tgt_corr_points[i], r.src_corr_points[i])).collect(),
+                moves: [Some(0), Some(1)],
+            }
         };
-        let shown_in = even_sample(&ins, MAX_INLIER_LINES);
-        let shown_out = even_sample(&outs, MAX_OTHER_LINES);
-        let of = |shown: usize, all: usize| if shown == all { format!("{all}") } else { format!("{shown} of {all}") };
-        page.lines.push(LineLayer {
-            name: format!("inliers: what the pose rests on ({})", of(shown_in.len(), ins.len())),
-            colour: INLIER_RGB,
-            opacity: 0.9,
-            dashed: false,
-            visible: true,
-            ends: ends(&shown_in),
-            moves: [Some(0), Some(1)],
-        });
-        page.lines.push(LineLayer {
-            name: format!("other matches ({})", of(shown_out.len(), outs.len())),
-            colour: OTHER_RGB,
-            opacity: 0.3,
-            dashed: false,
-            visible: true,
-            ends: ends(&shown_out),
-            moves: [Some(0), Some(1)],
-        });
+        page.lines.push(layer("inliers: what the pose rests on", &ins, MAX_INLIER_LINES, INLIER_RGB, 0.9));
+        page.lines.push(layer("other matches", &outs, MAX_OTHER_LINES, OTHER_RGB, 0.3));
         page.panel = self.panel(ins.len());
         Ok(page)
     }

@@ -30,13 +30,13 @@ pub fn index_html(title: &str, methods: &[MethodRows], plots: &[String]) -> Stri
         let mean_time = m.pairs.iter().map(|r| r.time_s).sum::<f64>() / m.pairs.len().max(1) as f64;
         let _ = write!(
             s,
-            "<tr><td>{}</td><td>{:.1}</td><td>{}/{}</td><td>{:.3}</td><td>{:.3}</td><td>{mean_time:.2}</td></tr>",
+            "<tr><td>{}</td><td>{:.1}</td><td>{}/{}</td><td>{}</td><td>{}</td><td>{mean_time:.2}</td></tr>",
             esc(m.method),
             100.0 * sm.registration_recall,
             sm.successes,
             m.pairs.len(),
-            sm.rre_deg,
-            sm.rte_m
+            num(sm.rre_deg),
+            num(sm.rte_m)
         );
     }
     s.push_str(
@@ -61,12 +61,12 @@ pub fn index_html(title: &str, methods: &[MethodRows], plots: &[String]) -> Stri
             let yes = if r.success { "yes" } else { "no" };
             let _ = write!(
                 s,
-                "<tr class=\"{yes}\"><td>{name}</td><td>{}</td><td>{yes}</td><td>{:.3}</td><td>{:.3}</td><td>{:.3}</td>\
+                "<tr class=\"{yes}\"><td>{name}</td><td>{}</td><td>{yes}</td><td>{}</td><td>{}</td><td>{}</td>\
                  <td>{}</td><td>{}</td><td>{}</td><td>{:.2}</td></tr>",
                 r.kind,
-                r.rre_deg,
-                r.rte_m,
-                r.rmse_m,
+                num(r.rre_deg),
+                num(r.rte_m),
+                num(r.rmse_m),
                 r.confidence.map_or("–".into(), |c| format!("{c:.3}")),
                 r.status.unwrap_or("–"),
                 r.winner.unwrap_or("–"),
@@ -80,4 +80,13 @@ pub fn index_html(title: &str, methods: &[MethodRows], plots: &[String]) -> Stri
     }
     s.push_str("</body></html>\n");
     s
+}
+
+/// Three decimals, or a dash where there is no value (no success, a refused pair).
+fn num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.3}")
+    } else {
+        "–".into()
+    }
 }
