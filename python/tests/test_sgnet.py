@@ -166,6 +166,7 @@ def test_a_result_writes_its_page(tmp_path):
     assert 0 < data["shown"] <= 5000 and data["total"] == len(src) + len(tgt)
     frame = res._repr_html_()
     assert frame.startswith("<iframe srcdoc=") and "&lt;script type=&quot;importmap&quot;&gt;" in frame
+    assert frame.isascii(), "the notebook's page survives any encoding around it"
     with pytest.raises(ValueError, match="budget"):
         res.to_html(tmp_path / "none.html", points=0)
     with pytest.raises(ValueError, match="4×4"):

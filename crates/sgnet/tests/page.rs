@@ -2,7 +2,7 @@
 //! write no page (the pages in a browser: crates/cli/tests/browser.rs).
 
 use sgnet::page::decimate::{bounds, decimate, quantise};
-use sgnet::page::{CloudLayer, Page};
+use sgnet::page::{iframe, CloudLayer, Page};
 use sgnet::Rigid;
 
 fn plane(n: usize) -> Vec<[f32; 3]> {
@@ -85,4 +85,11 @@ fn a_cloud_over_the_budget_is_cut_and_the_page_says_so() {
     assert!(p.write(dir.join("none.html")).is_err());
     assert!(!dir.join("none.html").exists());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_notebook_frame_is_ascii_and_escaped() {
+    let f = iframe("<p title=\"a\">1–2 · ok</p>", 300);
+    assert!(f.is_ascii(), "{f}");
+    assert!(f.contains("&lt;p title=&quot;a&quot;&gt;1&#x2013;2 &#xb7; ok&lt;/p&gt;"), "{f}");
 }

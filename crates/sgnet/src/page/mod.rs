@@ -267,11 +267,19 @@ pub fn matrix_table(t: &Rigid) -> String {
 }
 
 /// A standalone page as an `<iframe srcdoc>` (notebooks: the page keeps its own document, so its
-/// import map applies).
+/// import map applies); ASCII only, so that the page survives any encoding of the document
+/// around it.
 pub fn iframe(html: &str, height_px: u32) -> String {
+    let mut doc = String::with_capacity(html.len() + html.len() / 8);
+    for ch in esc(html).chars() {
+        if ch.is_ascii() {
+            doc.push(ch);
+        } else {
+            let _ = write!(doc, "&#x{:x};", ch as u32);
+        }
+    }
     format!(
-        "<iframe srcdoc=\"{}\" style=\"width:100%;height:{height_px}px;border:1px solid #ccc\" \
-         sandbox=\"allow-scripts\"></iframe>",
-        esc(html)
+        "<iframe srcdoc=\"{doc}\" style=\"width:100%;height:{height_px}px;border:1px solid #ccc\" \
+         sandbox=\"allow-scripts\"></iframe>"
     )
 }
