@@ -1,12 +1,14 @@
 //! Python bindings of the facade (`sgnet::Registrar`, `sgnet::read_cloud`): numpy arrays in and
-//! out, the GIL released while registering, library errors as Python exceptions.
+//! out, the GIL released while registering, library errors as Python exceptions. Results pickle
+//! (MessagePack of the facade's serde form, exact to the bit), and the reconstruction's stages
+//! and one pairs folder's evaluation are callable one by one for `sgnet.distributed` (issue 29).
 
 use numpy::ndarray::Array2;
 use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBytes, PyDict};
 use std::path::PathBuf;
 
 create_exception!(_sgnet, RegistrationError, PyRuntimeError, "Registration could not run on these clouds.");
@@ -163,6 +165,12 @@ impl RegistrationResult {
     fn num_superpoint_correspondences(&self) -> usize {
         self.inner.num_superpoint_correspondences
     }
+    /// Pickling (and `copy.deepcopy`): the whole result as bytes, rebuilt by `_result_from_bytes`.
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
+        let bytes = rmp_serde::to_vec_named(&self.inner).map_err(|e| PyRuntimeError::new_err(format!("pickling: {e}")))?;
+        let f = py.import("sgnet._sgnet")?.getattr("_result_from_bytes")?;
+        Ok((f, (PyBytes::new(py, &bytes),)))
+    }
     fn __repr__(&self) -> String {
         format!(
             "RegistrationResult(status={:?}, method={:?}, confidence={:.3}, correspondences={})",
@@ -246,20 +254,138 @@ impl Registrar {
     /// Reconstructs a map from `clouds` (a list of (N, 3) float64 arrays, scan 0 the map frame):
     /// poses, edges and timings as JSON (the Python wrapper turns it into dicts and arrays).
     fn reconstruct_json(&self, py: Python<'_>, clouds: Vec<PyReadonlyArray2<'_, f64>>) -> PyResult<String> {
-        let clouds: Vec<Vec<[f32; 3]>> =
-            clouds.iter().enumerate().map(|(k, c)| points(c, &format!("clouds[{k}]"))).collect::<PyResult<_>>()?;
+        let clouds = clouds_of(&clouds)?;
         let opts = sgnet::ReconstructOptions::default();
         let rec = py.detach(|| sgnet::reconstruct(&self.inner, &clouds, &opts, |_, _| {})).map_err(to_py)?;
-        let v = serde_json::json!({
-            "poses": rec.poses.iter().map(|p| p.map(|p| p.to_rows())).collect::<Vec<_>>(),
-            "edges": rec.edges,
-            "unlinked": rec.unlinked,
-            "scan_to_map": rec.map_attempts,
-            "max_correspondence_distance": rec.max_correspondence_distance,
-            "timings": rec.timings,
-        });
-        Ok(v.to_string())
+        Ok(reconstruction_json(&rec))
     }
+
+    /// The reconstruction's edge stage for one pair (`t`: target scan, `s`: source scan) from its
+    /// two clouds: the edge as JSON, for `reconstruct_solve_json`.
+    fn reconstruct_edge(
+        &self,
+        py: Python<'_>,
+        tgt: PyReadonlyArray2<'_, f64>,
+        src: PyReadonlyArray2<'_, f64>,
+        t: usize,
+        s: usize,
+    ) -> PyResult<String> {
+        let (tc, sc) = (points(&tgt, "tgt")?, points(&src, "src")?);
+        let e = py.detach(|| sgnet::reconstruct::stages::edge(&self.inner, &tc, &sc, (t, s))).map_err(to_py)?;
+        serde_json::to_string(&e).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+
+    /// `sgnet eval --pairs`'s row for the pairs folder `dir`, the `index`-th of the list (its
+    /// noise and rotation draws), as JSON.
+    #[pyo3(signature = (dir, index, rotate_deg=0.0, noise=0.0, seed=7351))]
+    fn evaluate_pair_json(
+        &self,
+        py: Python<'_>,
+        dir: PathBuf,
+        index: usize,
+        rotate_deg: f64,
+        noise: f64,
+        seed: u64,
+    ) -> PyResult<String> {
+        let opts = sgnet::evaluate::EvalOptions { noise, seed, rotate_deg };
+        let (row, _) =
+            py.detach(|| sgnet::evaluate::evaluate_pair(Some(&self.inner), &dir, index, &opts)).map_err(to_py)?;
+        serde_json::to_string(&row).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+}
+
+/// The JSON `Registrar.reconstruct_json` returns.
+fn reconstruction_json(rec: &sgnet::Reconstruction) -> String {
+    serde_json::json!({
+        "poses": rec.poses.iter().map(|p| p.map(|p| p.to_rows())).collect::<Vec<_>>(),
+        "edges": rec.edges,
+        "unlinked": rec.unlinked,
+        "scan_to_map": rec.map_attempts,
+        "max_correspondence_distance": rec.max_correspondence_distance,
+        "timings": rec.timings,
+    })
+    .to_string()
+}
+
+fn clouds_of(clouds: &[PyReadonlyArray2<'_, f64>]) -> PyResult<Vec<Vec<[f32; 3]>>> {
+    clouds.iter().enumerate().map(|(k, c)| points(c, &format!("clouds[{k}]"))).collect()
+}
+
+/// The reconstruction's plan stage: the candidate pairs (target, source) of `clouds`.
+#[pyfunction]
+fn reconstruct_plan(py: Python<'_>, clouds: Vec<PyReadonlyArray2<'_, f64>>) -> PyResult<Vec<(usize, usize)>> {
+    let clouds = clouds_of(&clouds)?;
+    let opts = sgnet::ReconstructOptions::default();
+    py.detach(|| sgnet::reconstruct::stages::plan(&clouds, &opts)).map_err(to_py)
+}
+
+/// The reconstruction's solve stage on the edges of `Registrar.reconstruct_edge` (JSON, any
+/// order) under the registrar's confidence bar and normals: `reconstruct_json`'s answer.
+#[pyfunction]
+fn reconstruct_solve_json(
+    py: Python<'_>,
+    clouds: Vec<PyReadonlyArray2<'_, f64>>,
+    edges: Vec<String>,
+    min_confidence: f64,
+    normals: &str,
+) -> PyResult<String> {
+    let clouds = clouds_of(&clouds)?;
+    let edges: Vec<sgnet::reconstruct::stages::PairEdge> = edges
+        .iter()
+        .enumerate()
+        .map(|(k, e)| serde_json::from_str(e).map_err(|x| PyValueError::new_err(format!("edges[{k}]: {x}"))))
+        .collect::<PyResult<_>>()?;
+    let settings = sgnet::Options { min_confidence, normals: normals.parse().map_err(to_py)?, ..Default::default() };
+    let opts = sgnet::ReconstructOptions::default();
+    let rec =
+        py.detach(|| sgnet::reconstruct::stages::solve(&settings, &clouds, &opts, edges)).map_err(to_py)?;
+    Ok(reconstruction_json(&rec))
+}
+
+/// `sgnet eval`'s summary (pairs, successes, registration recall, mean RRE/RTE over successes) of
+/// rows given by their kind ("indoor", "outdoor", "object"), success and errors.
+#[pyfunction]
+fn summarize_json(kinds: Vec<String>, success: Vec<bool>, rre_deg: Vec<f64>, rte_m: Vec<f64>) -> PyResult<String> {
+    if success.len() != kinds.len() || rre_deg.len() != kinds.len() || rte_m.len() != kinds.len() {
+        return Err(PyValueError::new_err("summarize: kinds, success, rre_deg and rte_m differ in length"));
+    }
+    let rows: Vec<sgnet::evaluate::PairResult> = (0..kinds.len())
+        .map(|i| {
+            let kind = ["indoor", "outdoor", "object"]
+                .into_iter()
+                .find(|k| *k == kinds[i])
+                .ok_or_else(|| PyValueError::new_err(format!("kind {:?}: expected indoor, outdoor or object", kinds[i])))?;
+            Ok(sgnet::evaluate::PairResult {
+                name: String::new(),
+                kind,
+                success: success[i],
+                rre_deg: rre_deg[i],
+                rte_m: rte_m[i],
+                rmse_m: f64::NAN,
+                time_s: 0.0,
+                confidence: None,
+                status: None,
+                winner: None,
+                verification: None,
+            })
+        })
+        .collect::<PyResult<_>>()?;
+    serde_json::to_string(&sgnet::evaluate::summarize(&rows)).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+/// A pickled `RegistrationResult` read back.
+#[pyfunction]
+fn _result_from_bytes(data: &[u8]) -> PyResult<RegistrationResult> {
+    let inner = rmp_serde::from_slice(data).map_err(|e| PyValueError::new_err(format!("not a pickled result: {e}")))?;
+    Ok(RegistrationResult { inner })
+}
+
+/// Sets the width of the Rust thread pool of this process (before its first registration):
+/// one per Dask worker thread keeps a machine's cores from being oversubscribed. False when the
+/// pool already runs (its width stays).
+#[pyfunction]
+fn set_threads(n: usize) -> bool {
+    rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global().is_ok()
 }
 
 /// Reads a point cloud file (PLY, PCD, NPY, .pth, KITTI .bin, XYZ/TXT/CSV) as an (N, 3) float64 array.
@@ -277,6 +403,11 @@ fn _sgnet(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Registrar>()?;
     m.add_class::<RegistrationResult>()?;
     m.add_function(wrap_pyfunction!(read_cloud, m)?)?;
+    m.add_function(wrap_pyfunction!(reconstruct_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(reconstruct_solve_json, m)?)?;
+    m.add_function(wrap_pyfunction!(summarize_json, m)?)?;
+    m.add_function(wrap_pyfunction!(_result_from_bytes, m)?)?;
+    m.add_function(wrap_pyfunction!(set_threads, m)?)?;
     m.add("RegistrationError", m.py().get_type::<RegistrationError>())?;
     m.add("MIN_POINTS", sgnet::MIN_POINTS)?;
     Ok(())

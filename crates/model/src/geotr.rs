@@ -31,7 +31,7 @@ pub struct GeoTransformer {
 }
 
 /// Wall time of each stage of one forward pass (seconds).
-#[derive(Debug, Clone, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct StageTimes {
     /// Encoder (the KPConv decoder is `decoder`).
     pub backbone: f64,

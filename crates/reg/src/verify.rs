@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use sgnet_geom::{CloudIndex, Rigid};
 
 /// How well a pose aligns two clouds at distance τ.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Overlap {
     /// Share of source points with a target point within τ after the pose.
     pub fitness_source: f64,

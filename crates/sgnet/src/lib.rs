@@ -41,6 +41,7 @@ pub mod pipeline;
 pub mod pseudo;
 pub mod reconstruct;
 mod registrar;
+mod serial;
 pub mod verify;
 pub mod weights;
 

@@ -29,7 +29,7 @@ pub enum PipelineError {
 pub const MAX_SUPERPOINTS: usize = 4000;
 
 /// Seconds per stage (SPEC §6.6 order): preprocessing, the network's stages, LGR.
-#[derive(Debug, Clone, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct Timings {
     pub preprocess: f64,
     #[serde(flatten)]

@@ -48,7 +48,7 @@ impl std::str::FromStr for Refine {
 }
 
 /// Which registration runs (issue 18 §3).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     /// FPFH + SC², and unless its pose is confidently verified the network too; the pose the
@@ -199,7 +199,7 @@ impl Default for Options {
 }
 
 /// Whether a registration can be trusted.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "status", content = "reason", rename_all = "lowercase")]
 pub enum Status {
     Ok,
@@ -226,7 +226,7 @@ impl Status {
 }
 
 /// What ICP refinement did.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Refinement {
     pub fitness: f64,
     pub inlier_rmse: f64,
@@ -235,10 +235,10 @@ pub struct Refinement {
 }
 
 /// One method's pose and how it verified.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Candidate {
     pub method: Method,
-    #[serde(serialize_with = "rows")]
+    #[serde(with = "crate::serial::rigid_rows")]
     pub transform: Rigid,
     pub verification: Verification,
     pub time_s: f64,
@@ -248,10 +248,12 @@ pub(crate) fn rows<S: serde::Serializer>(t: &Rigid, s: S) -> std::result::Result
     serde::Serialize::serialize(&t.to_rows(), s)
 }
 
-/// The result of [`Registrar::register`]. Points are in the caller's units.
-#[derive(Debug, Clone)]
+/// The result of [`Registrar::register`]. Points are in the caller's units. It serialises
+/// whole (serde), so a result can travel between processes.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RegistrationResult {
     /// Maps the source into the target's frame.
+    #[serde(with = "crate::serial::rigid_rows")]
     pub transform: Rigid,
     /// The shared verification of the final pose on the two clouds (0..1), the same for every
     /// method (see [`crate::verify`]).

@@ -26,7 +26,7 @@ const RMSE_RANDOM: f64 = std::f64::consts::FRAC_1_SQRT_2;
 const RMSE_ALIGNED: f64 = 0.4;
 
 /// How well a pose aligns the two clouds.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Verification {
     /// The calibrated score in [0, 1] (see [`confidence_of`]).
     pub confidence: f64,

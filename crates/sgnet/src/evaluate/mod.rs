@@ -183,61 +183,75 @@ pub fn evaluate_pairs(
     let mut results = Vec::new();
     let mut timings = Vec::new();
     for (n, dir) in dirs.iter().enumerate() {
-        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let (tgt, src) = load_pair(dir)?;
-        let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?).orthonormalized();
-        let (src, gt) = if opts.rotate_deg != 0.0 {
-            // its own stream, so that noise draws stay what they were without rotation
-            let mut rng = sgnet_train::trainer::step_rng(opts.seed ^ sweeps::ROTATION_STREAM, n);
-            move_source(&src, &gt, &random_rotation_about_centroid(&src, opts.rotate_deg, &mut rng))
-        } else {
-            (src, gt)
-        };
-        let kind = Kind::of(dir);
-        let t = Instant::now();
-        let mut verification = None;
-        let (est, confidence, status, winner) = match reg {
-            None => (Some(gt), None, None, None),
-            Some(m) => {
-                let mut rng = sgnet_train::trainer::step_rng(opts.seed, n);
-                match register_pair(m, &tgt, &src, opts.noise, &mut rng) {
-                    Ok(r) => {
-                        timings.push(r.timings.clone());
-                        verification = Some(r.verification);
-                        (Some(r.transform), Some(r.confidence), Some(r.status.as_str()), Some(r.method.as_str()))
-                    }
-                    // the method refused the pair (e.g. too few superpoints): a failure, not an abort
-                    Err(Error::Pipeline(_) | Error::Pyramid(_) | Error::Classical(_)) => {
-                        (None, Some(0.0), Some("error"), None)
-                    }
-                    Err(e) => return Err(e),
-                }
-            }
-        };
-        let time_s = t.elapsed().as_secs_f64();
-        let (rre, rte, rmse) = match &est {
-            Some(est) => (rre_deg(est, &gt), rte_m(est, &gt), point_rmse(&src, est, &gt)),
-            None => (f64::NAN, f64::NAN, f64::NAN),
-        };
-        debug_assert!(
-            kind != Kind::Outdoor || est.is_none_or(|e| kitti_success(&e, &gt) == kind.success(rre, rte, rmse))
-        );
-        results.push(PairResult {
-            name: name.clone(),
-            kind: kind.name(),
-            success: est.is_some() && kind.success(rre, rte, rmse),
-            rre_deg: rre,
-            rte_m: rte,
-            rmse_m: rmse,
-            time_s,
-            confidence,
-            status,
-            winner,
-            verification,
-        });
-        progress.advance(n + 1, &name);
+        let (result, t) = evaluate_pair(reg, dir, n, opts)?;
+        timings.extend(t);
+        progress.advance(n + 1, &result.name);
+        results.push(result);
     }
     Ok((results, timings))
+}
+
+/// Registers and scores one pairs folder, the `n`-th of a list (its noise and rotation draws
+/// come from (seed, n)): one row of [`evaluate_pairs`], on its own so that any executor can run
+/// the rows (issue 29). The stage times come back where a registration ran.
+pub fn evaluate_pair(
+    reg: Option<&Registrar>,
+    dir: &Path,
+    n: usize,
+    opts: &EvalOptions,
+) -> Result<(PairResult, Option<crate::Timings>)> {
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let (tgt, src) = load_pair(dir)?;
+    let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt"))?).orthonormalized();
+    let (src, gt) = if opts.rotate_deg != 0.0 {
+        // its own stream, so that noise draws stay what they were without rotation
+        let mut rng = sgnet_train::trainer::step_rng(opts.seed ^ sweeps::ROTATION_STREAM, n);
+        move_source(&src, &gt, &random_rotation_about_centroid(&src, opts.rotate_deg, &mut rng))
+    } else {
+        (src, gt)
+    };
+    let kind = Kind::of(dir);
+    let t = Instant::now();
+    let mut verification = None;
+    let mut timings = None;
+    let (est, confidence, status, winner) = match reg {
+        None => (Some(gt), None, None, None),
+        Some(m) => {
+            let mut rng = sgnet_train::trainer::step_rng(opts.seed, n);
+            match register_pair(m, &tgt, &src, opts.noise, &mut rng) {
+                Ok(r) => {
+                    timings = Some(r.timings.clone());
+                    verification = Some(r.verification);
+                    (Some(r.transform), Some(r.confidence), Some(r.status.as_str()), Some(r.method.as_str()))
+                }
+                // the method refused the pair (e.g. too few superpoints): a failure, not an abort
+                Err(Error::Pipeline(_) | Error::Pyramid(_) | Error::Classical(_)) => {
+                    (None, Some(0.0), Some("error"), None)
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    };
+    let time_s = t.elapsed().as_secs_f64();
+    let (rre, rte, rmse) = match &est {
+        Some(est) => (rre_deg(est, &gt), rte_m(est, &gt), point_rmse(&src, est, &gt)),
+        None => (f64::NAN, f64::NAN, f64::NAN),
+    };
+    debug_assert!(kind != Kind::Outdoor || est.is_none_or(|e| kitti_success(&e, &gt) == kind.success(rre, rte, rmse)));
+    let result = PairResult {
+        name,
+        kind: kind.name(),
+        success: est.is_some() && kind.success(rre, rte, rmse),
+        rre_deg: rre,
+        rte_m: rte,
+        rmse_m: rmse,
+        time_s,
+        confidence,
+        status,
+        winner,
+        verification,
+    };
+    Ok((result, timings))
 }
 
 /// RR and mean RRE/RTE over successes.

@@ -7,10 +7,11 @@
 //! are named, never placed at random.
 
 pub mod scan_to_map;
+pub mod stages;
 pub use scan_to_map::{MapAttempt, MapSource};
+pub use stages::register_pairs;
 
-use crate::registrar::{Method, Registrar, Status};
-use crate::verify::Verifier;
+use crate::registrar::{Method, Registrar};
 use crate::{Error, Result};
 use sgnet_geom::fpfh::compute_fpfh;
 use sgnet_geom::stats::voxel_for_points;
@@ -40,7 +41,7 @@ const FINE_MAX_VOXELS: f64 = 1.0;
 /// starts) takes the kitchen fragments to within 0.6–2° of the benchmark's poses.
 pub struct FineScans<'a> {
     clouds: &'a [Vec<[f32; 3]>],
-    scans: Vec<std::cell::OnceCell<Option<FineScan>>>,
+    scans: Vec<std::sync::OnceLock<Option<FineScan>>>,
 }
 
 /// One scan at the fine resolution: its voxel, points and normals.
@@ -52,7 +53,7 @@ struct FineScan {
 
 impl<'a> FineScans<'a> {
     pub fn new(clouds: &'a [Vec<[f32; 3]>]) -> Self {
-        FineScans { clouds, scans: (0..clouds.len()).map(|_| std::cell::OnceCell::new()).collect() }
+        FineScans { clouds, scans: (0..clouds.len()).map(|_| std::sync::OnceLock::new()).collect() }
     }
 
     /// The scans, as given.
@@ -306,100 +307,27 @@ fn edge_information(src: &[[f32; 3]], tgt: &[[f32; 3]], pose: &Rigid, voxel: f64
 }
 
 /// Registers every candidate pair of `clouds` with `registrar` and optimises the pose graph;
-/// `progress(done, total)` after each pair.
+/// `progress(done, total)` after each pair. The [`stages`] in one process: plan → edges on
+/// rayon's pool → solve.
 pub fn reconstruct(
     registrar: &Registrar,
     clouds: &[Vec<[f32; 3]>],
     options: &ReconstructOptions,
-    progress: impl FnMut(usize, usize),
+    progress: impl FnMut(usize, usize) + Send,
 ) -> Result<Reconstruction> {
     let t_all = Instant::now();
-    let n = clouds.len();
-    if n < 2 {
-        return Err(Error::InvalidInput(format!("{n} scan(s): a reconstruction needs at least two")));
-    }
     let clock = Instant::now();
-    let pairs = candidate_pairs(clouds, options);
+    let pairs = stages::plan(clouds, options)?;
     let candidates = clock.elapsed().as_secs_f64();
     let clock = Instant::now();
     let fine = FineScans::new(clouds);
-    let edges = register_pairs(registrar, clouds, &fine, &pairs, progress)?;
+    let edges = stages::register_pairs_parallel(registrar, &fine, &pairs, progress)?;
     let registration = clock.elapsed().as_secs_f64();
-    let mut rec = solve(n, options.anchor, edges)?;
-    let o = registrar.options();
-    if options.scan_to_map {
-        rec = scan_to_map::retry_at_graph_poses(&fine, rec, o.min_confidence)?;
-        let (refined, attempts) = scan_to_map::refine(&fine, rec, o.min_confidence, o.normals)?;
-        rec = refined;
-        rec.map_attempts = attempts;
-    }
+    let mut rec = stages::solve_with(&fine, registrar.options(), options, edges)?;
     rec.timings.candidates = candidates;
     rec.timings.registration = registration;
     rec.timings.total = t_all.elapsed().as_secs_f64();
     Ok(rec)
-}
-
-/// Registers each pair (target, source) of `clouds`; a verified pose is refined by `fine` (made
-/// of the same clouds) and gets its information matrix.
-pub fn register_pairs(
-    registrar: &Registrar,
-    clouds: &[Vec<[f32; 3]>],
-    fine: &FineScans,
-    pairs: &[(usize, usize)],
-    mut progress: impl FnMut(usize, usize),
-) -> Result<Vec<ReconstructionEdge>> {
-    let mut edges = Vec::with_capacity(pairs.len());
-    let polish = registrar.options().method != Method::Auto;
-    for (done, &(t, s)) in pairs.iter().enumerate() {
-        if t >= clouds.len() || s >= clouds.len() || t == s {
-            return Err(Error::InvalidInput(format!("pair ({t}, {s}) of {} scans", clouds.len())));
-        }
-        let c = Instant::now();
-        let mut information = None;
-        let (status, transform, confidence, method) = match registrar.register(&clouds[s], &clouds[t]) {
-            Ok(r) => {
-                let status = match &r.status {
-                    Status::Ok => EdgeStatus::Kept,
-                    Status::Failed(why) => EdgeStatus::Failed(why.clone()),
-                };
-                let (mut transform, mut confidence) = (r.transform, r.confidence);
-                if status == EdgeStatus::Kept {
-                    // every verified pair ICP-refined before the graph (Choi et al.'s pipeline):
-                    // a raw SC² pose a degree or two off its optimum would read as a disagreement;
-                    // `auto` has already polished its kept pose with the same verifier
-                    if let Some(v) = polish.then(|| Verifier::new(&clouds[s], &clouds[t])).flatten() {
-                        let (pose, ver) = v.polish(&transform);
-                        if ver.confidence > confidence {
-                            (transform, confidence) = (pose, ver.confidence);
-                        }
-                    }
-                    let (pose, info) = fine.finish(s, t, &transform);
-                    (transform, information) = (pose, Some(info));
-                }
-                (status, transform, confidence, r.method)
-            }
-            Err(e @ (Error::InvalidInput(_) | Error::Classical(_) | Error::Pipeline(_) | Error::Pyramid(_))) => {
-                (EdgeStatus::Failed(e.to_string()), Rigid::identity(), 0.0, registrar.options().method)
-            }
-            Err(e) => return Err(e),
-        };
-        edges.push(ReconstructionEdge {
-            target: t,
-            source: s,
-            transform,
-            confidence,
-            method,
-            status,
-            line_process: None,
-            rms_displacement: None,
-            bridge: false,
-            origin: EdgeOrigin::Registered,
-            time_s: c.elapsed().as_secs_f64(),
-            information,
-        });
-        progress(done + 1, pairs.len());
-    }
-    Ok(edges)
 }
 
 /// The pose graph over the edges with an information matrix (verified registrations), `anchor`
