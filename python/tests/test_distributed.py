@@ -86,7 +86,8 @@ def test_registrars_travel_to_spawned_processes_with_their_weights():
     blob = pickle.dumps(custom)
     assert len(blob) > ckpt.stat().st_size, "the checkpoint's bytes travel with it"
     state = pickle.loads(blob).__getstate__()
-    state["weights"]["data"] = state["weights"]["data"][:-1] + b"\0"
+    data = state["weights"]["data"]
+    state["weights"]["data"] = bytes([data[0] ^ 1]) + data[1:]
     tampered = sgnet.Registrar.__new__(sgnet.Registrar)
     with pytest.raises(ValueError, match="SHA-256"):
         tampered.__setstate__(state)
