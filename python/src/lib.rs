@@ -167,7 +167,8 @@ impl RegistrationResult {
     }
     /// Pickling (and `copy.deepcopy`): the whole result as bytes, rebuilt by `_result_from_bytes`.
     fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
-        let bytes = rmp_serde::to_vec_named(&self.inner).map_err(|e| PyRuntimeError::new_err(format!("pickling: {e}")))?;
+        let bytes =
+            rmp_serde::to_vec_named(&self.inner).map_err(|e| PyRuntimeError::new_err(format!("pickling: {e}")))?;
         let f = py.import("sgnet._sgnet")?.getattr("_result_from_bytes")?;
         Ok((f, (PyBytes::new(py, &bytes),)))
     }
@@ -337,8 +338,7 @@ fn reconstruct_solve_json(
         .collect::<PyResult<_>>()?;
     let settings = sgnet::Options { min_confidence, normals: normals.parse().map_err(to_py)?, ..Default::default() };
     let opts = sgnet::ReconstructOptions::default();
-    let rec =
-        py.detach(|| sgnet::reconstruct::stages::solve(&settings, &clouds, &opts, edges)).map_err(to_py)?;
+    let rec = py.detach(|| sgnet::reconstruct::stages::solve(&settings, &clouds, &opts, edges)).map_err(to_py)?;
     Ok(reconstruction_json(&rec))
 }
 
@@ -351,10 +351,9 @@ fn summarize_json(kinds: Vec<String>, success: Vec<bool>, rre_deg: Vec<f64>, rte
     }
     let rows: Vec<sgnet::evaluate::PairResult> = (0..kinds.len())
         .map(|i| {
-            let kind = ["indoor", "outdoor", "object"]
-                .into_iter()
-                .find(|k| *k == kinds[i])
-                .ok_or_else(|| PyValueError::new_err(format!("kind {:?}: expected indoor, outdoor or object", kinds[i])))?;
+            let kind = ["indoor", "outdoor", "object"].into_iter().find(|k| *k == kinds[i]).ok_or_else(|| {
+                PyValueError::new_err(format!("kind {:?}: expected indoor, outdoor or object", kinds[i]))
+            })?;
             Ok(sgnet::evaluate::PairResult {
                 name: String::new(),
                 kind,

@@ -16,17 +16,7 @@ import numpy as np
 import pytest
 
 import sgnet
-
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-SHARED = pathlib.Path(os.environ.get("SGNET_SHARED", ROOT.parent / "shared"))
-
-
-def shared() -> pathlib.Path:
-    if not (SHARED / "data/pairs").is_dir():
-        if os.environ.get("SGNET_REQUIRE_SHARED") == "1":
-            pytest.fail(f"SGNET_REQUIRE_SHARED=1 but the shared folder is missing at {SHARED}")
-        pytest.skip(f"shared test data not found at {SHARED} (set SGNET_SHARED)")
-    return SHARED
+from test_sgnet import shared  # the shared data folder, or a skip (a failure in CI)
 
 
 def bunny() -> pathlib.Path:

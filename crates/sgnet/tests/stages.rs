@@ -44,7 +44,8 @@ fn staged_edges_through_json_give_the_in_process_reconstruction() {
     // the serial edges (one after another, as before the stages) are the rayon ones
     let pairs = stages::plan(&clouds, &opts).unwrap();
     assert_eq!(pairs.len(), 6);
-    let serial = sgnet::reconstruct::register_pairs(&reg, &clouds, &FineScans::new(&clouds), &pairs, |_, _| {}).unwrap();
+    let serial =
+        sgnet::reconstruct::register_pairs(&reg, &clouds, &FineScans::new(&clouds), &pairs, |_, _| {}).unwrap();
     for (a, b) in serial.iter().zip(&rec.edges) {
         assert_eq!((a.target, a.source, a.transform), (b.target, b.source, b.transform));
         assert_eq!(a.information.map(|i| i.0), b.information.map(|i| i.0));
@@ -66,7 +67,10 @@ fn staged_edges_through_json_give_the_in_process_reconstruction() {
     assert_eq!(staged.unlinked, rec.unlinked);
     for (k, (a, b)) in staged.poses.iter().zip(&rec.poses).enumerate() {
         let (a, b) = (a.unwrap().to_rows(), b.unwrap().to_rows());
-        let d = (0..3).flat_map(|i| (0..4).map(move |j| (i, j))).map(|(i, j)| (a[i][j] - b[i][j]).abs()).fold(0.0, f64::max);
+        let d = (0..3)
+            .flat_map(|i| (0..4).map(move |j| (i, j)))
+            .map(|(i, j)| (a[i][j] - b[i][j]).abs())
+            .fold(0.0, f64::max);
         assert!(d < 1e-9, "scan {k}: staged pose {d} from the in-process one");
     }
     let key = |r: &sgnet::Reconstruction| {
