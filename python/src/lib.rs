@@ -380,11 +380,12 @@ fn _result_from_bytes(data: &[u8]) -> PyResult<RegistrationResult> {
 }
 
 /// Sets the width of the Rust thread pool of this process (before its first registration):
-/// one per Dask worker thread keeps a machine's cores from being oversubscribed. False when the
-/// pool already runs (its width stays).
+/// one per Dask worker thread keeps a machine's cores from being oversubscribed. Returns the width
+/// in effect (the pool's own where it already ran: its width stays).
 #[pyfunction]
-fn set_threads(n: usize) -> bool {
-    rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global().is_ok()
+fn set_threads(n: usize) -> usize {
+    let _ = rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global();
+    rayon::current_num_threads()
 }
 
 /// Reads a point cloud file (PLY, PCD, NPY, .pth, KITTI .bin, XYZ/TXT/CSV) as an (N, 3) float64 array.

@@ -131,6 +131,8 @@ def test_a_batch_gives_the_serial_rows_in_order_and_names_bad_files(client, tmp_
         r = rows[i]
         assert r["status"] == "error" and r["transform"] is None and what in (r["src"] + r["error"]), r
     assert {r["worker"] for r in rows} <= {str(w["name"]) for w in client.scheduler_info()["workers"].values()}
+    # each worker's Rust pool is one thread wide (SGNET_THREADS=1), set before its first registration
+    assert set(client.run(sgnet._sgnet.set_threads, 4).values()) == {1}
 
 
 def test_a_killed_worker_loses_no_row(client):
@@ -147,11 +149,11 @@ def test_a_killed_worker_loses_no_row(client):
 
     def kill_once(i, row):
         if not killed:
+            killed.append(len(client.processing()[victim]))  # its tasks in flight
             os.kill(pids[victim], signal.SIGKILL)
-            killed.append(i)
 
     hurt = register_pairs(pairs, client, method="fpfh", on_row=kill_once)
-    assert killed, "the kill happened while rows were arriving"
+    assert killed and killed[0] > 0, f"the worker was killed with a task in flight: {killed}"
     assert len(hurt) == len(pairs) and (hurt["status"] != "error").all(), hurt[["status", "error"]]
     for a, b in zip(calm.to_dict("records"), hurt.to_dict("records")):
         assert (a["src"], a["tgt"]) == (b["src"], b["tgt"])
