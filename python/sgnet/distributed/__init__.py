@@ -234,12 +234,16 @@ def reconstruct(
     client: Optional["Client"] = None,
     *,
     progress: bool = False,
+    done: Optional[Dict[Tuple[int, int], str]] = None,
+    on_edge: Optional[Callable[[Tuple[int, int], str], None]] = None,
     **registrar: Any,
 ) -> dict:
     """`sgnet.reconstruct` with its edges on the cluster: the plan (candidate pairs) and the solve
     (pose graph, pruning, scan-to-map and rival checks) here, on the client, and one task per
     candidate pair, each holding only its two scans. `scans`: file paths (read on the workers and
-    here) or (N, 3) arrays. The same answer as `sgnet.reconstruct(scans, **registrar)`."""
+    here) or (N, 3) arrays. The same answer as `sgnet.reconstruct(scans, **registrar)`.
+    `done`: edges already computed (by pair, as `on_edge(pair, edge)` gave them) are not
+    computed again — how the command line resumes."""
     reg = _registrar(registrar)
     t_all = time.perf_counter()
     clouds = [_tasks.load(x, f"scans[{k}]") for k, x in enumerate(scans)]
@@ -248,7 +252,7 @@ def reconstruct(
     t_plan = time.perf_counter() - t
 
     def lost(i: int, e: BaseException) -> Any:
-        raise RuntimeError(f"edge {pairs[i]}: {type(e).__name__}: {e}") from e
+        raise RuntimeError(f"edge {todo[i]}: {type(e).__name__}: {e}") from e
 
     t = time.perf_counter()
     with _session(client) as c:
@@ -258,8 +262,13 @@ def reconstruct(
             c.submit(_tasks.scan, _absolute(x) if isinstance(x, (str, os.PathLike)) else clouds[k], k, pure=False)
             for k, x in enumerate(scans)
         ]
-        futures = [c.submit(_tasks.edge_one, r, held[a], held[b], a, b, pure=False) for a, b in pairs]
-        edges = _gather(futures, lost, progress, "edges")
+        done = {tuple(k): v for k, v in (done or {}).items()}
+        todo = [p for p in pairs if tuple(p) not in done]
+        futures = [c.submit(_tasks.edge_one, r, held[a], held[b], a, b, pure=False) for a, b in todo]
+        report = None if on_edge is None else (lambda i, e: on_edge(tuple(todo[i]), e))
+        new = _gather(futures, lost, progress, "edges", report)
+        found = dict(zip((tuple(p) for p in todo), new))
+        edges = [done.get(tuple(p)) or found[tuple(p)] for p in pairs]
     t_edges = time.perf_counter() - t
     s = reg.settings
     out = sgnet._reconstruction(_sgnet.reconstruct_solve_json(clouds, edges, s["min_confidence"], s["normals"]))

@@ -8,7 +8,8 @@ Without --scheduler, a local cluster (one single-threaded worker per core, or --
 has columns src,tgt (a header line; relative paths are taken from the CSV's folder). `register`
 and `evaluate` can be resumed: rows already in --out (.csv or .parquet) are kept and skipped,
 except "error" rows, which run again; --out is rewritten atomically as rows arrive, so a batch
-stopped half-way keeps what it finished. Exit status 0 when every row ran (errors are rows).
+stopped half-way keeps what it finished. `reconstruct` logs its edges to OUT.edges.jsonl as they
+arrive and, run again on the same scans and settings, computes only the missing ones. Exit status 0 when every row ran (errors are rows).
 """
 
 from __future__ import annotations
@@ -223,10 +224,32 @@ def _scan_files(args: List[str]) -> List[str]:
 def cmd_reconstruct(a: argparse.Namespace) -> int:
     if not a.out.endswith(".json"):
         raise SystemExit(f"--out {a.out}: expected a .json file")
-    scans = _scan_files(a.scans)
+    scans = [os.path.abspath(f) for f in _scan_files(a.scans)]
+    # the edges as they arrive, one JSON line each after a header naming the job: a stopped run
+    # resumes from them (the same scans and settings), and the file goes once --out is written
+    log = f"{a.out}.edges.jsonl"
+    header = {"scans": scans, "registrar": {k: v for k, v in _registrar_of(a).items()}}
+    done: Dict[Any, str] = {}
+    if os.path.exists(log):
+        with open(log) as f:
+            lines = f.read().splitlines()
+        if lines and _json_or_none(lines[0]) == header:
+            for line in lines[1:]:
+                e = _json_or_none(line)
+                if e is not None:  # a torn last line is computed again
+                    done[tuple(e["pair"])] = e["edge"]
+    print(f"{len(scans)} scans; {len(done)} edges already in {log}", file=sys.stderr)
+    with open(log, "w") as f:
+        f.write(json.dumps(header) + "\n")
+        f.writelines(json.dumps({"pair": list(p), "edge": e}) + "\n" for p, e in done.items())
+
+    def keep(pair: Any, edge: str) -> None:
+        with open(log, "a") as f:
+            f.write(json.dumps({"pair": list(pair), "edge": edge}) + "\n")
+
     client, cluster = _client(a)
     try:
-        rec = reconstruct(scans, client, progress=not a.quiet, **_registrar_of(a))
+        rec = reconstruct(scans, client, progress=not a.quiet, done=done, on_edge=keep, **_registrar_of(a))
     finally:
         client.close()
         if cluster is not None:
@@ -237,9 +260,17 @@ def cmd_reconstruct(a: argparse.Namespace) -> int:
     with open(tmp, "w") as f:
         json.dump(rec, f, indent=1)
     os.replace(tmp, a.out)
+    os.remove(log)
     placed = sum(p is not None for p in rec["poses"])
     print(f"wrote {a.out}: {placed}/{len(scans)} scans placed, unlinked {rec['unlinked']}", file=sys.stderr)
     return 0
+
+
+def _json_or_none(line: str) -> Any:
+    try:
+        return json.loads(line)
+    except ValueError:
+        return None
 
 
 def main(argv: Optional[List[str]] = None) -> int:
