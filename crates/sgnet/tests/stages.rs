@@ -38,8 +38,10 @@ fn staged_edges_through_json_give_the_in_process_reconstruction() {
     let clouds = crops(&frag);
     let reg = Registrar::builder().method(Method::Fpfh).build().unwrap();
     let opts = ReconstructOptions::default();
-    let rec = sgnet::reconstruct(&reg, &clouds, &opts, |_, _| {}).unwrap();
+    let mut seen = Vec::new();
+    let rec = sgnet::reconstruct(&reg, &clouds, &opts, |done, total| seen.push((done, total))).unwrap();
     assert!(rec.edges.iter().any(|e| e.information.is_some()), "{:?}", rec.edges);
+    assert_eq!(seen, (1..=6).map(|d| (d, 6)).collect::<Vec<_>>(), "progress counts up, once per edge");
 
     // the serial edges (one after another, as before the stages) are the rayon ones
     let pairs = stages::plan(&clouds, &opts).unwrap();

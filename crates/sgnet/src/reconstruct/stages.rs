@@ -20,7 +20,6 @@ use crate::verify::Verifier;
 use crate::{Error, Result};
 use rayon::prelude::*;
 use sgnet_geom::Rigid;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
 
@@ -159,15 +158,16 @@ pub fn register_pairs_parallel(
     progress: impl FnMut(usize, usize) + Send,
 ) -> Result<Vec<PairEdge>> {
     check_pairs(fine.clouds().len(), pairs)?;
-    let done = AtomicUsize::new(0);
-    let progress = Mutex::new(progress);
+    // the count and the call under one lock, so that `done` only grows
+    let progress = Mutex::new((0, progress));
     pairs
         .par_iter()
         .map(|&(t, s)| {
             let e = register_edge(registrar, fine, t, s)?;
-            let k = done.fetch_add(1, Ordering::Relaxed) + 1;
             if let Ok(mut p) = progress.lock() {
-                (*p)(k, pairs.len());
+                p.0 += 1;
+                let done = p.0;
+                (p.1)(done, pairs.len());
             }
             Ok(e)
         })
