@@ -289,8 +289,9 @@ impl Registrar {
         seed: u64,
     ) -> PyResult<String> {
         let opts = sgnet::evaluate::EvalOptions { noise, seed, rotate_deg };
-        let (row, _) =
-            py.detach(|| sgnet::evaluate::evaluate_pair(Some(&self.inner), &dir, index, &opts)).map_err(to_py)?;
+        let (row, _) = py
+            .detach(|| sgnet::evaluate::evaluate_pair(Some(&self.inner), &dir, index, &opts, &mut ()))
+            .map_err(to_py)?;
         serde_json::to_string(&row).map_err(|e| PyRuntimeError::new_err(e.to_string()))
     }
 }

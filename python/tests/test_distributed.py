@@ -93,6 +93,7 @@ def test_registrars_travel_to_spawned_processes_with_their_weights():
 
 @pytest.fixture(scope="module")
 def client():
+    shared()  # no cluster for tests that would skip
     distributed = pytest.importorskip("distributed")
     cluster = distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, env={"SGNET_THREADS": "1"}

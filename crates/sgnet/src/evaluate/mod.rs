@@ -183,7 +183,7 @@ pub fn evaluate_pairs(
     let mut results = Vec::new();
     let mut timings = Vec::new();
     for (n, dir) in dirs.iter().enumerate() {
-        let (result, t) = evaluate_pair(reg, dir, n, opts)?;
+        let (result, t) = evaluate_pair(reg, dir, n, opts, progress)?;
         timings.extend(t);
         progress.advance(n + 1, &result.name);
         results.push(result);
@@ -193,12 +193,14 @@ pub fn evaluate_pairs(
 
 /// Registers and scores one pairs folder, the `n`-th of a list (its noise and rotation draws
 /// come from (seed, n)): one row of [`evaluate_pairs`], on its own so that any executor can run
-/// the rows (issue 29). The stage times come back where a registration ran.
+/// the rows (issue 29). The stage times come back where a registration ran. `_progress` is the
+/// caller's, for hooks on the registration itself (the caller `advance`s it per row).
 pub fn evaluate_pair(
     reg: Option<&Registrar>,
     dir: &Path,
     n: usize,
     opts: &EvalOptions,
+    _progress: &mut dyn Progress,
 ) -> Result<(PairResult, Option<crate::Timings>)> {
     let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let (tgt, src) = load_pair(dir)?;
