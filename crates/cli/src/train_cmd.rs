@@ -82,8 +82,10 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 1e-6)]
     pub weight_decay: f64,
     /// coupled (L2 inside Adam, GeoTransformer's) or decoupled (AdamW, Loshchilov & Hutter 2019:
-    /// the decay cannot starve a path whose loss gradient is small).
-    #[arg(long, default_value = "coupled", value_parser = ["coupled", "decoupled"])]
+    /// the decay cannot starve a path whose loss gradient is small). auto: coupled for GEO
+    /// configurations (the reference's optimizer), decoupled when an SGN module is on (HOTR's
+    /// positional path gets ~1e-6 loss gradients, below coupled L2's pull).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "coupled", "decoupled"])]
     pub decay: String,
     /// End with success even when parameter tensors ended all zero (they are named either way).
     #[arg(long)]
@@ -197,7 +199,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         max_iters: a.max_iters.unwrap_or(source.len()),
         grad_clip: a.grad_clip,
         weight_decay: a.weight_decay,
-        decay_mode: sgnet_train::health::DecayMode::parse(&a.decay).unwrap_or(sgnet_train::health::DecayMode::Coupled),
+        decay_mode: decay_mode(&a.decay, &cfg),
         workers: a.workers,
         pairs_per_step: a.pairs_per_step.unwrap_or(0),
         ..Default::default()
@@ -283,4 +285,16 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         println!("{} parameter tensors are all zero (allowed by --allow-dead): {}", dead.len(), dead.join(", "));
     }
     Ok(())
+}
+
+/// `--decay`: auto keeps GeoTransformer's coupled L2 in GEO mode and decouples it when an SGN
+/// module trains (`sgnet train` of sgnet-small: 24 steps from a fresh model shrank HOTR's
+/// positional tensors by 1.8–2.8 % under coupled L2, 0.0 % decoupled).
+fn decay_mode(arg: &str, cfg: &ModelConfig) -> sgnet_train::health::DecayMode {
+    use sgnet_train::health::DecayMode;
+    DecayMode::parse(arg).unwrap_or(if cfg.sgn.use_aug || cfg.sgn.use_hse || cfg.sgn.use_hotr {
+        DecayMode::Decoupled
+    } else {
+        DecayMode::Coupled
+    })
 }

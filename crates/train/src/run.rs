@@ -100,10 +100,12 @@ impl EpochEnd<'_> {
 
 /// A resumed run keeps its optimizer: Adam's and AdamW's states are not interchangeable.
 pub(crate) fn check_decay_mode(state: &serde_json::Value, cfg: &TrainConfig) -> Result<(), String> {
-    match state["decay"].as_str() {
-        Some(m) if m != cfg.decay_mode.name() => Err(format!(
-            "this run was trained with {m} weight decay: resume it with --decay {m} (or start a new run with --init)"
-        )),
-        _ => Ok(()),
+    // runs from before the option had Adam's coupled L2
+    let m = state["decay"].as_str().unwrap_or("coupled");
+    if m == cfg.decay_mode.name() {
+        return Ok(());
     }
+    Err(format!(
+        "this run was trained with {m} weight decay: resume it with --decay {m} (or start a new run with --init)"
+    ))
 }
