@@ -5,7 +5,7 @@ use crate::CliError;
 use sgnet::evaluate::{evaluate_pairs, pair_dirs, summarize, EvalOptions};
 use sgnet_model::config::ModelConfig;
 use sgnet_train::synth::{Mixed, SceneKind, SelfPairs, SynthSource};
-use sgnet_train::trainer::{Augment, PairSource, TrainConfig, TrainHooks, Validation};
+use sgnet_train::trainer::{Augment, PairSource, TrainConfig, TrainHooks, Validation, ValidationPart};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -44,9 +44,14 @@ pub struct TrainArgs {
     /// Largest rotation (degrees) between the two crops of a self-pair (180: any orientation).
     #[arg(long, default_value_t = 180.0)]
     pub self_rotation: f64,
-    /// Pairs folders for the validation RR after each epoch (best.bpk keeps the best).
+    /// Pairs folders for the validation RR after each epoch (best.bpk keeps the best). Each
+    /// argument is a part of the validation set, named by its folder and reported on its own.
     #[arg(long, num_args = 1..)]
     pub val: Vec<PathBuf>,
+    /// The parts (folder names of --val) whose pooled RR decides best.bpk, e.g. the real ones;
+    /// default: every pair.
+    #[arg(long, value_delimiter = ',')]
+    pub val_best: Vec<String>,
     /// Run directory: model.bpk, optim.bpk, state.json, log.jsonl, val.jsonl, best.bpk.
     #[arg(long, default_value = "runs/train")]
     pub out: PathBuf,
@@ -231,13 +236,8 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         })),
         validate: None,
     };
-    let val_dirs = pair_dirs(&a.val);
-    if !a.val.is_empty() && val_dirs.is_empty() {
-        return Err(CliError::Usage(format!(
-            "--val {}: no pairs folders (src/tgt clouds + gt.txt) there",
-            a.val.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(" ")
-        )));
-    }
+    let parts = validation_parts(&a.val, &a.val_best)?;
+    let val_dirs: Vec<PathBuf> = parts.iter().flat_map(|p| p.dirs.iter().cloned()).collect();
     if !val_dirs.is_empty() {
         let vcfg = cfg.clone();
         hooks.validate = Some(Box::new(move |weights: &std::path::Path| {
@@ -248,17 +248,41 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
             let reg = sgnet::Registrar::from_model(m, vcfg.clone(), device, opts).map_err(|e| e.to_string())?;
             let (res, _) =
                 evaluate_pairs(Some(&reg), &val_dirs, &EvalOptions::default(), &mut ()).map_err(|e| e.to_string())?;
-            let sm = summarize(&res);
+            // results come in val_dirs' order: part by part
+            let mut at = 0;
+            let mut deciding = Vec::new();
+            let mut reports = Vec::new();
+            for p in &parts {
+                let mine = &res[at..at + p.dirs.len()];
+                at += p.dirs.len();
+                if p.decides_best {
+                    deciding.extend_from_slice(mine);
+                }
+                let sm = summarize(mine);
+                reports.push(ValidationPart {
+                    name: p.name.clone(),
+                    registration_recall: sm.registration_recall,
+                    pairs: sm.pairs,
+                    decides_best: p.decides_best,
+                });
+            }
+            let sm = summarize(&deciding);
+            let per_part: Vec<String> = reports
+                .iter()
+                .map(|r| format!("{} {:.1}% of {}", r.name, 100.0 * r.registration_recall, r.pairs))
+                .collect();
             eprintln!(
-                "validation (the network alone): RR {:.1}% over {} pairs",
+                "validation (the network alone): RR {:.1}% over {} pairs deciding best.bpk; {}",
                 100.0 * sm.registration_recall,
-                sm.pairs
+                sm.pairs,
+                per_part.join(", ")
             );
             Ok(Validation {
                 registration_recall: sm.registration_recall,
                 pairs: sm.pairs,
                 rre_deg: sm.rre_deg,
                 rte_m: sm.rte_m,
+                parts: reports,
             })
         }));
     }
@@ -297,4 +321,36 @@ fn decay_mode(arg: &str, cfg: &ModelConfig) -> sgnet_train::health::DecayMode {
     } else {
         DecayMode::Coupled
     })
+}
+
+/// One `--val` argument: its pairs folders and whether they decide best.bpk.
+struct ValPart {
+    name: String,
+    dirs: Vec<PathBuf>,
+    decides_best: bool,
+}
+
+/// The parts of the validation set, in argument order; `best` names the deciding ones (empty: all).
+fn validation_parts(val: &[PathBuf], best: &[String]) -> Result<Vec<ValPart>, CliError> {
+    let mut parts = Vec::new();
+    for v in val {
+        let dirs = pair_dirs(std::slice::from_ref(v));
+        if dirs.is_empty() {
+            return Err(CliError::Usage(format!(
+                "--val {}: no pairs folders (src/tgt clouds + gt.txt) there",
+                v.display()
+            )));
+        }
+        let name = v.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| v.display().to_string());
+        if parts.iter().any(|p: &ValPart| p.name == name) {
+            return Err(CliError::Usage(format!("--val: two parts named {name}: give each part its own folder name")));
+        }
+        let decides_best = best.is_empty() || best.contains(&name);
+        parts.push(ValPart { name, dirs, decides_best });
+    }
+    if let Some(b) = best.iter().find(|b| !parts.iter().any(|p| &p.name == *b)) {
+        let names: Vec<&str> = parts.iter().map(|p| p.name.as_str()).collect();
+        return Err(CliError::Usage(format!("--val-best {b}: not a --val part (the parts: {})", names.join(", "))));
+    }
+    Ok(parts)
 }

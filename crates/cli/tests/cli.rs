@@ -787,9 +787,12 @@ fn eval_noise_levels_and_plot() {
 fn train_synth_on_the_fly_with_validation() {
     let dir = std::env::temp_dir().join(format!("sgnet-fly-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let val = dir.join("val");
-    let (code, _, err) = sgnet(&["synth", "--out", val.to_str().unwrap(), "--num", "1", "--seed", "77"]);
-    assert_eq!(code, 0, "{err}");
+    // a validation set of two parts, the second deciding best.bpk
+    let (val, val2) = (dir.join("val"), dir.join("rooms"));
+    for (v, seed) in [(&val, "77"), (&val2, "78")] {
+        let (code, _, err) = sgnet(&["synth", "--out", v.to_str().unwrap(), "--num", "1", "--seed", seed]);
+        assert_eq!(code, 0, "{err}");
+    }
     let run = dir.join("run");
     let (code, out, err) = sgnet(&[
         "train",
@@ -803,6 +806,9 @@ fn train_synth_on_the_fly_with_validation() {
         "4",
         "--val",
         val.to_str().unwrap(),
+        val2.to_str().unwrap(),
+        "--val-best",
+        "rooms",
         "--out",
         run.to_str().unwrap(),
     ]);
@@ -819,15 +825,28 @@ fn train_synth_on_the_fly_with_validation() {
     assert_eq!(names.iter().collect::<std::collections::HashSet<_>>().len(), 4, "{names:?}");
     let vals = std::fs::read_to_string(run.join("val.jsonl")).unwrap();
     assert_eq!(vals.lines().count(), 2, "{vals}");
+    let v: serde_json::Value = serde_json::from_str(vals.lines().next().unwrap()).unwrap();
+    let parts = v["validation"]["parts"].as_array().unwrap();
+    assert_eq!(parts.len(), 2, "{v}");
+    assert_eq!((parts[0]["name"].as_str(), parts[0]["decides_best"].as_bool()), (Some("val"), Some(false)), "{v}");
+    assert_eq!((parts[1]["name"].as_str(), parts[1]["decides_best"].as_bool()), (Some("rooms"), Some(true)), "{v}");
+    assert_eq!(v["validation"]["pairs"], 1, "only the deciding part: {v}");
     assert!(run.join("best.bpk").exists());
     let left: Vec<_> = std::fs::read_dir(&run).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert!(!left.iter().any(|n| n.to_string_lossy().contains(".tmp")), "{left:?}");
     let st: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).unwrap()).unwrap();
     assert_eq!(st["iter"], 4);
-    // validation judges the network alone: four steps from scratch register nothing, where the
-    // classical path of `auto` registers this synthetic room
-    assert_eq!(st["best_val_rr"], 0.0, "{vals}");
+    // validation judges the network alone: four steps from scratch do not register the first
+    // part's room, where the classical path of `auto` does
+    let rr = |line: &str, part: usize| {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        v["validation"]["parts"][part]["registration_recall"].as_f64().unwrap()
+    };
+    assert!(vals.lines().all(|l| rr(l, 0) == 0.0), "{vals}");
+    // best.bpk follows the deciding part alone
+    let best = vals.lines().map(|l| rr(l, 1)).fold(0.0, f64::max);
+    assert_eq!(st["best_val_rr"].as_f64(), Some(best), "{vals}");
     assert!(err.contains("validation (the network alone"), "{err}");
     // a --val without pairs is a usage error before any training
     let empty = dir.join("empty");
@@ -848,6 +867,26 @@ fn train_synth_on_the_fly_with_validation() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("no pairs folders"), "{err}");
     assert!(!dir.join("r3").exists());
+    // so is a --val-best that names no part
+    let r4 = dir.join("r4");
+    let (code, _, err) = sgnet(&[
+        "train",
+        "--config",
+        "small",
+        "--synth",
+        "indoor",
+        "--max-iters",
+        "1",
+        "--val",
+        val.to_str().unwrap(),
+        "--val-best",
+        "real",
+        "--out",
+        r4.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--val-best real") && err.contains("val"), "{err}");
+    assert!(!r4.exists());
 }
 
 /// `sgnet bench train --json`: one timed training iteration with its phases.

@@ -281,10 +281,23 @@ pub fn patch_inlier_ratio(out: &sgnet_model::geotr::GeoOutput) -> f64 {
 /// The result of one validation pass (registration recall over the validation pairs).
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Validation {
+    /// RR over the parts that decide the best checkpoint (all pairs unless the caller names them).
     pub registration_recall: f64,
     pub pairs: usize,
     pub rre_deg: f64,
     pub rte_m: f64,
+    /// Per part of the validation set (e.g. real self-pairs, pseudo pairs, generated rooms).
+    pub parts: Vec<ValidationPart>,
+}
+
+/// One part of a validation set.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ValidationPart {
+    pub name: String,
+    pub registration_recall: f64,
+    pub pairs: usize,
+    /// Whether this part's pairs count for `best.bpk`.
+    pub decides_best: bool,
 }
 
 /// What a caller plugs into the loop: a step observer (progress bar) and a validation pass run on
