@@ -88,10 +88,10 @@ class Registrar:
         """The pose mapping `src` into `tgt`'s frame; both (N, 3) arrays. Releases the GIL."""
         return self._inner.register(_points(src, "src"), _points(tgt, "tgt"))
 
-    def reconstruct(self, clouds: Any) -> dict:
+    def reconstruct(self, clouds: Any, strict: bool = False) -> dict:
         """Many scans to one map (see `sgnet.reconstruct`) with this registrar's method."""
         arrays = [_points(c, f"clouds[{k}]") for k, c in enumerate(clouds)]
-        out = json.loads(self._inner.reconstruct_json(arrays))
+        out = json.loads(self._inner.reconstruct_json(arrays, strict))
         out["poses"] = [None if p is None else np.asarray(p, dtype=np.float64) for p in out["poses"]]
         return out
 
@@ -99,16 +99,18 @@ class Registrar:
         return f"sgnet.Registrar(config={self.config!r})"
 
 
-def reconstruct(clouds: Any, **registrar: Any) -> dict:
+def reconstruct(clouds: Any, strict: bool = False, **registrar: Any) -> dict:
     """Registers every pair of `clouds` ((N, 3) arrays; neighbours and loop candidates above 30
     scans), optimises a robust pose graph and returns {"poses": [4x4 array or None per scan, scan 0
-    the map frame], "edges": [{target, source, transform, confidence, method, status, line_process,
+    the map frame], "support": [{scan, support ("anchor", "loops", "bridge_only": it rests on a
+    kept edge no loop checks, "unlinked"), placed, kept_edges, loop_edges, bridges, confidence}
+    per scan], "edges": [{target, source, transform, confidence, method, status, line_process,
     bridge, origin, ...}], "unlinked": [scans nothing links], "scan_to_map": [{scan, source
     ("registration" for a weakly placed scan registered against the map, "rejected_edge" for a
     rival pose its rejected edges imply), current_confidence, found_confidence, moved, note}],
-    "timings": {...}}. Keyword arguments go to
-    `Registrar` (e.g. method="fpfh")."""
-    return Registrar(**registrar).reconstruct(clouds)
+    "timings": {...}}. `strict`: scans that rest on one unchecked edge stay unplaced (None) rather
+    than placed on it. Keyword arguments go to `Registrar` (e.g. method="fpfh")."""
+    return Registrar(**registrar).reconstruct(clouds, strict)
 
 
 def read_cloud(path: Union[str, "os.PathLike[str]"], drop_invalid: bool = False) -> np.ndarray:

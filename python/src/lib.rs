@@ -244,14 +244,25 @@ impl Registrar {
     }
 
     /// Reconstructs a map from `clouds` (a list of (N, 3) float64 arrays, scan 0 the map frame):
-    /// poses, edges and timings as JSON (the Python wrapper turns it into dicts and arrays).
-    fn reconstruct_json(&self, py: Python<'_>, clouds: Vec<PyReadonlyArray2<'_, f64>>) -> PyResult<String> {
+    /// poses, each scan's support, edges and timings as JSON (the Python wrapper turns it into
+    /// dicts and arrays). `strict`: scans that rest on one unchecked edge stay unplaced.
+    #[pyo3(signature = (clouds, strict=false))]
+    fn reconstruct_json(
+        &self,
+        py: Python<'_>,
+        clouds: Vec<PyReadonlyArray2<'_, f64>>,
+        strict: bool,
+    ) -> PyResult<String> {
         let clouds: Vec<Vec<[f32; 3]>> =
             clouds.iter().enumerate().map(|(k, c)| points(c, &format!("clouds[{k}]"))).collect::<PyResult<_>>()?;
         let opts = sgnet::ReconstructOptions::default();
-        let rec = py.detach(|| sgnet::reconstruct(&self.inner, &clouds, &opts, |_, _| {})).map_err(to_py)?;
+        let mut rec = py.detach(|| sgnet::reconstruct(&self.inner, &clouds, &opts, |_, _| {})).map_err(to_py)?;
+        if strict {
+            rec.unplace_bridge_only();
+        }
         let v = serde_json::json!({
             "poses": rec.poses.iter().map(|p| p.map(|p| p.to_rows())).collect::<Vec<_>>(),
+            "support": rec.support(),
             "edges": rec.edges,
             "unlinked": rec.unlinked,
             "scan_to_map": rec.map_attempts,

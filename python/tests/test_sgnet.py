@@ -140,6 +140,8 @@ def test_reconstruct_three_kitchen_fragments():
     assert len(out["edges"]) == 3
     assert all(e["status"] == "kept" and e["origin"] == "registered" for e in out["edges"])
     assert out["scan_to_map"] == [], "a triangle of kept edges: every scan is checked by a cycle"
+    assert [s["support"] for s in out["support"]] == ["anchor", "loops", "loops"], out["support"]
+    assert all(s["placed"] and s["kept_edges"] == 2 and s["loop_edges"] == 2 for s in out["support"])
     # fragment 6 → 0 as the shared pair's ground truth
     gt = np.loadtxt(p / "3dm_kitchen_6to0_geotr" / "gt.txt")
     pose6 = out["poses"][2]

@@ -24,6 +24,7 @@ mod demo;
 mod eval_cmd;
 mod info;
 mod pictures;
+mod progress;
 mod pseudo_cmd;
 mod reconstruct_cmd;
 mod register_cmd;

@@ -44,7 +44,7 @@ pub fn run(a: PseudoArgs) -> Result<(), CliError> {
         b = b.method(sgnet::Method::Fpfh);
     }
     let reg = b.build()?;
-    let bar = crate::eval_cmd::progress(0, "pairs");
+    let bar = crate::progress::progress(0, "pairs");
     let pairs = pseudo_pairs(&reg, &clouds, &names, a.bar, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);

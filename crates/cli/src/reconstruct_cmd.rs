@@ -4,7 +4,7 @@
 
 use crate::register_cmd::MethodArgs;
 use crate::CliError;
-use sgnet::reconstruct::{EdgeOrigin, EdgeStatus, MapAttempt, MapSource, Reconstruction};
+use sgnet::reconstruct::{EdgeOrigin, EdgeStatus, MapAttempt, MapSource, Reconstruction, Support};
 use sgnet::{ReconstructOptions, Rigid};
 use sgnet_io::metadata::{format_log, LogEntry};
 use sgnet_io::{read_point_cloud_with, write_atomic, write_ply, write_ply_rgb, ReadOptions};
@@ -46,6 +46,10 @@ pub struct ReconstructArgs {
     /// against the map of the others).
     #[arg(long)]
     pub no_scan_to_map: bool,
+    /// Leave unplaced the scans that rest on a bridge (a kept edge no loop checks) rather than
+    /// place them on that one registration.
+    #[arg(long)]
+    pub strict: bool,
     #[command(flatten)]
     pub m: MethodArgs,
 }
@@ -120,9 +124,12 @@ pub fn run(a: ReconstructArgs) -> Result<(), CliError> {
     if !a.json {
         eprintln!("{} scans, {pairs} candidate pairs", files.len());
     }
-    let bar = crate::eval_cmd::progress(pairs, "edges");
-    let rec = sgnet::reconstruct(&reg, &clouds, &options, |done, _| bar.set_position(done as u64))?;
+    let bar = crate::progress::progress(pairs, "edges");
+    let mut rec = sgnet::reconstruct(&reg, &clouds, &options, |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
+    if a.strict {
+        rec.unplace_bridge_only();
+    }
     if rec.unlinked.len() + 1 == files.len() {
         return Err(CliError::Usage(format!(
             "no pair of scans registered with a verified pose ({} candidate pairs tried): nothing links; check that \
@@ -164,10 +171,11 @@ pub fn log_entries(rec: &Reconstruction) -> Vec<LogEntry> {
 
 pub fn json(rec: &Reconstruction, files: &[PathBuf], points: usize, voxel: f64) -> serde_json::Value {
     serde_json::json!({
-        "scans": files.iter().zip(&rec.poses).enumerate().map(|(k, (f, p))| serde_json::json!({
+        "scans": files.iter().zip(&rec.poses).zip(rec.support()).enumerate().map(|(k, ((f, p), s))| serde_json::json!({
             "index": k,
             "path": f,
             "pose": p.map(|p| p.to_rows()),
+            "support": s,
         })).collect::<Vec<_>>(),
         "edges": rec.edges,
         "unlinked": rec.unlinked,
@@ -204,14 +212,37 @@ fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usiz
             l
         );
     }
+    let support = rec.support();
+    println!("{:<28} {:<12} {:>10} {:>10} {:>8}", "scan", "support", "kept edges", "loop edges", "bridges");
+    for s in &support {
+        let kind = match (s.support, s.placed) {
+            (Support::Anchor, _) => "anchor",
+            (Support::Loops, _) => "loops",
+            (Support::BridgeOnly, true) => "bridge only",
+            (Support::BridgeOnly, false) => "left out",
+            (Support::Unlinked, _) => "unlinked",
+        };
+        println!("{:<28} {kind:<12} {:>10} {:>10} {:>8}", name(s.scan), s.kept_edges, s.loop_edges, s.bridges);
+    }
     let kept = rec.edges.iter().filter(|e| e.status == EdgeStatus::Kept).count();
+    let weak: Vec<String> =
+        support.iter().filter(|s| s.support == Support::BridgeOnly && s.placed).map(|s| name(s.scan)).collect();
+    let left: Vec<String> =
+        support.iter().filter(|s| s.support == Support::BridgeOnly && !s.placed).map(|s| name(s.scan)).collect();
+    let weakly = match weak.len() {
+        0 => String::new(),
+        w => format!(" ({w} weakly: on one unchecked edge, no loop checks {})", weak.join(", ")),
+    };
     println!(
-        "{} of {} scans placed; {kept} of {} edges kept; map {points} points at voxel {voxel:.4} → {}",
-        rec.poses.len() - rec.unlinked.len(),
+        "{} of {} scans placed{weakly}; {kept} of {} edges kept; map {points} points at voxel {voxel:.4} → {}",
+        rec.poses.iter().filter(|p| p.is_some()).count(),
         rec.poses.len(),
         rec.edges.len(),
         out.display()
     );
+    if !left.is_empty() {
+        println!("left unplaced by --strict (each rests on one unchecked edge): {}", left.join(", "));
+    }
     let c = |c: Option<f64>| c.map_or("-".to_string(), |c| format!("{c:.3}"));
     let rivals: Vec<&MapAttempt> = rec.map_attempts.iter().filter(|m| m.source == MapSource::RejectedEdge).collect();
     for m in rec.map_attempts.iter().filter(|m| m.source == MapSource::Registration) {
@@ -284,7 +315,7 @@ fn draw_map(path: &Path, rec: &Reconstruction, clouds: &[Vec<[f32; 3]>]) -> Resu
         let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
         let half = ((hi[0] - lo[0]).max(hi[1] - lo[1]) / 2.0).max(1e-6) * 1.05;
         let mut chart = ChartBuilder::on(&root)
-            .caption("map, top view (x–y): kept edges solid, rejected dashed", ("sans-serif", 22))
+            .caption("map, top view (x–y): kept edges solid, rejected dashed, ? on one unchecked edge", ("sans-serif", 20))
             .margin(12)
             .x_label_area_size(30)
             .y_label_area_size(50)
@@ -310,11 +341,16 @@ fn draw_map(path: &Path, rec: &Reconstruction, clouds: &[Vec<[f32; 3]>]) -> Resu
                 EdgeStatus::Failed(_) => {}
             }
         }
+        let support = rec.support();
         for (k, _, _) in &placed {
             if let Some(c) = centre(*k) {
+                // a scan that rests on a bridge: a red ring and a question mark
+                let weak = support[*k].support == Support::BridgeOnly;
+                let (colour, text) = if weak { (RED, format!("{k}?")) } else { (BLACK, format!("{k}")) };
                 let label = EmptyElement::at(c)
-                    + Circle::new((0, 0), 6, BLACK.filled())
-                    + Text::new(format!("{k}"), (8, -22), ("sans-serif", 20).into_font().color(&BLACK));
+                    + Circle::new((0, 0), 6, colour.filled())
+                    + Circle::new((0, 0), if weak { 11 } else { 6 }, colour.stroke_width(2))
+                    + Text::new(text, (8, -22), ("sans-serif", 20).into_font().color(&colour));
                 chart.draw_series(std::iter::once(label))?;
             }
         }
@@ -348,7 +384,7 @@ pub fn run_eval(reg: &sgnet::Registrar, dir: &Path, json_out: bool) -> Result<()
     let clouds =
         files.iter().map(|f| sgnet_io::read_point_cloud(f).map(|c| c.points)).collect::<Result<Vec<_>, _>>()?;
     let options = ReconstructOptions::default();
-    let bar = crate::eval_cmd::progress(sgnet::reconstruct::candidate_pairs(&clouds, &options).len(), "edges");
+    let bar = crate::progress::progress(sgnet::reconstruct::candidate_pairs(&clouds, &options).len(), "edges");
     let rec = sgnet::reconstruct(reg, &clouds, &options, |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     let report = sgnet::evaluate::score_reconstruction(&rec, &truth);
@@ -358,12 +394,19 @@ pub fn run_eval(reg: &sgnet::Registrar, dir: &Path, json_out: bool) -> Result<()
         println!("{v}");
         return Ok(());
     }
-    println!("{:<28} {:>9} {:>10}", "scan", "RRE(°)", "RTE");
+    println!("{:<28} {:>9} {:>10}  support", "scan", "RRE(°)", "RTE");
+    let support = rec.support();
     for s in &report.scans {
         let name = files[s.index].file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
+        let how = match support[s.index].support {
+            Support::Anchor => "anchor",
+            Support::Loops => "loops",
+            Support::BridgeOnly => "bridge only (one unchecked edge)",
+            Support::Unlinked => "unlinked",
+        };
         match (s.rre_deg, s.rte) {
-            (Some(r), Some(t)) => println!("{name:<28} {r:>9.3} {t:>10.4}"),
-            _ => println!("{name:<28} {:>9} {:>10}", "unplaced", "-"),
+            (Some(r), Some(t)) => println!("{name:<28} {r:>9.3} {t:>10.4}  {how}"),
+            _ => println!("{name:<28} {:>9} {:>10}  {how}", "unplaced", "-"),
         }
     }
     let e = &report.edges;

@@ -204,7 +204,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         replicas.reduction(),
         a.out.display()
     );
-    let bar = crate::eval_cmd::progress(tcfg.max_iters, "train");
+    let bar = crate::progress::progress(tcfg.max_iters, "train");
     let mut hooks = TrainHooks {
         on_step: Some(Box::new(|l| {
             bar.set_position(l.iter as u64);

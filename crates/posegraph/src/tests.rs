@@ -100,3 +100,82 @@ fn an_unlinked_scan_is_not_placed_and_bad_edges_are_errors() {
     assert!(matches!(optimize(4, 7, &edges, &GraphConfig::new(0.05)), Err(GraphError::Anchor { .. })));
     assert!(optimize(4, 0, &edges, &GraphConfig::new(0.0)).is_err());
 }
+
+/// Scans 0–4 linked by every pair (true poses); scan 5 joined by `right` edges (to scans, at
+/// confidences) that agree with its true pose and `wrong` ones that agree on a pose 92° off, the
+/// wrong ones carrying `weight`× the information (many correspondences, as two floors laid on each
+/// other have). `flip`: scan 5 as each edge's target instead of its source.
+fn planted(right: &[(usize, f64)], wrong: &[(usize, f64)], weight: f64, flip: bool) -> (Vec<Rigid>, Vec<Edge>) {
+    let n = 6;
+    let (poses, pts) = scene(n, 21);
+    let mut s = 5;
+    let mut edges: Vec<Edge> = Vec::new();
+    for t in 0..5 {
+        for u in t + 1..5 {
+            edges.push(Edge { confidence: 0.5, ..edge(&poses, t, u, 0.002, &mut s, &pts) });
+        }
+    }
+    let off = Rigid::from_axis_angle(Vector3::z(), 92f64.to_radians(), Vector3::new(0.5, 0.0, 0.0));
+    for (&(j, c), bad) in right.iter().map(|r| (r, false)).chain(wrong.iter().map(|w| (w, true))) {
+        let mut e = edge(&poses, j, 5, 0.002, &mut s, &pts);
+        e.confidence = c;
+        if bad {
+            e.transform = e.transform.compose(&off);
+            e.information *= weight;
+        }
+        if flip {
+            // the same measurement seen from scan 5: Λ moves to the other end (same points, same
+            // spread about that frame in this test's symmetric room)
+            e = Edge { target: 5, source: j, transform: e.transform.inverse(), ..e };
+        }
+        edges.push(e);
+    }
+    (poses, edges)
+}
+
+/// Issue 32: a right pair of agreeing edges (0.464 + 0.244) against one wrong edge of lower
+/// confidence (0.291) but 20× the correspondences. The information-weighted solve alone keeps
+/// the wrong one (scan 5 resting on it, no loop checking it) and prunes the right pair; the
+/// support vote puts scan 5 back, keeps the pair and switches the wrong one off. Both edge
+/// directions.
+#[test]
+fn agreeing_edges_outvote_a_wrong_bridge_of_lower_confidence() {
+    for flip in [false, true] {
+        let (poses, edges) = planted(&[(0, 0.464), (1, 0.244)], &[(2, 0.291)], 20.0, flip);
+        let cfg = GraphConfig { vote: false, ..GraphConfig::new(0.05) };
+        let plain = optimize(6, 0, &edges, &cfg).unwrap();
+        let g = poses[0].inverse().compose(&poses[5]);
+        let wrong_kept = plain.edges.last().unwrap().kept;
+        eprintln!(
+            "flip {flip}: without the vote scan 5 is {:.1}° off, wrong edge kept: {wrong_kept}",
+            angle_deg(&plain.poses[5].unwrap(), &g)
+        );
+        assert!(wrong_kept && angle_deg(&plain.poses[5].unwrap(), &g) > 45.0, "the cause: {:?}", plain.edges);
+        let sol = optimize(6, 0, &edges, &GraphConfig::new(0.05)).unwrap();
+        let (r, t) = worst(&sol, &poses);
+        assert!(r < 1.0 && t < 0.05, "flip {flip}: {r}° {t} m");
+        let k = edges.len();
+        assert!(sol.edges[k - 3].kept && sol.edges[k - 2].kept, "{:?}", sol.edges);
+        assert!(!sol.edges[k - 1].kept && sol.edges[k - 1].outvoted, "{:?}", sol.edges[k - 1]);
+    }
+}
+
+/// The mirror case: one right edge (0.6) against a wrong pair that agrees with each other
+/// (0.25 + 0.2, 5× the correspondences each): the more confident side wins, whichever of them
+/// the information weights chose; both edge directions.
+#[test]
+fn a_more_confident_edge_outvotes_a_wrong_agreeing_pair() {
+    for flip in [false, true] {
+        let (poses, edges) = planted(&[(0, 0.6)], &[(1, 0.25), (2, 0.2)], 5.0, flip);
+        let sol = optimize(6, 0, &edges, &GraphConfig::new(0.05)).unwrap();
+        let (r, t) = worst(&sol, &poses);
+        assert!(r < 1.0 && t < 0.05, "flip {flip}: {r}° {t} m");
+        let k = edges.len();
+        assert!(sol.edges[k - 3].kept && !sol.edges[k - 2].kept && !sol.edges[k - 1].kept, "{:?}", sol.edges);
+        // and a right pair with more summed confidence than one wrong edge is never moved
+        let (poses, edges) = planted(&[(0, 0.3), (1, 0.3)], &[(2, 0.5)], 1.0, flip);
+        let sol = optimize(6, 0, &edges, &GraphConfig::new(0.05)).unwrap();
+        let (r, t) = worst(&sol, &poses);
+        assert!(r < 1.0 && t < 0.05, "flip {flip}: {r}° {t} m");
+    }
+}

@@ -6,8 +6,13 @@
 //! map of the others ([`scan_to_map`]) → one cloud. Scans that no kept edge links to the anchor
 //! are named, never placed at random.
 
+#[cfg(test)]
+mod held_in;
+mod rival;
 pub mod scan_to_map;
+pub mod support;
 pub use scan_to_map::{MapAttempt, MapSource};
+pub use support::{ScanSupport, Support};
 
 use crate::registrar::{Method, Registrar, Status};
 use crate::verify::Verifier;

@@ -18,6 +18,7 @@
 //! missed a loop closure that the others' poses now imply, the pair becomes a kept edge, and the
 //! scans it joins are checked by one more cycle.
 
+use super::rival::{implied_pose, rival_poses, same_basin, MAX_RIVALS};
 use super::{solve, EdgeOrigin, EdgeStatus, FineScans, Reconstruction, ReconstructionEdge, ReconstructionTimings};
 use crate::registrar::{Method, Normals};
 use crate::verify::{Verification, Verifier, VERIFY_POINTS};
@@ -33,9 +34,6 @@ use std::time::Instant;
 const POINTS_PER_SCAN: usize = 2 * VERIFY_POINTS;
 /// The map's verification must prefer the new pose by this much confidence.
 const MARGIN: f64 = 0.02;
-/// Poses closer than this (degrees, and voxels of the stage) are one basin.
-const SAME_DEG: f64 = 5.0;
-const SAME_VOXELS: f64 = 5.0;
 /// A map pose becomes an edge to each map scan it overlaps at this fraction of the confidence bar,
 /// to the most confident [`MAX_MAP_EDGES`] of them (counting the verified edges that agree): a
 /// few edges pin a scan in the graph, and each one costs a fine ICP.
@@ -149,10 +147,6 @@ fn anchored_without(rec: &Reconstruction, k: usize) -> Vec<usize> {
     (0..n).filter(|&j| j != k && rec.poses[j].is_some() && sets.find(j) == root).collect()
 }
 
-fn same_basin(a: &Rigid, b: &Rigid, voxel: f64) -> bool {
-    sgnet_eval::metrics::rre_deg(a, b) < SAME_DEG && (a.translation - b.translation).norm() < SAME_VOXELS * voxel
-}
-
 /// Where a scan-to-map attempt's new pose came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -161,52 +155,6 @@ pub enum MapSource {
     Registration,
     /// The pose a rejected edge implies for the scan (a rival to its graph pose).
     RejectedEdge,
-}
-
-/// The other scan of edge `e` and the pose `e` implies for its scan `k` (X_t·T where `k` is the
-/// source, X_s·T⁻¹ where it is the target), if `k` is one of its scans and the other is placed.
-fn implied_pose(rec: &Reconstruction, e: &ReconstructionEdge, k: usize) -> Option<(usize, Rigid)> {
-    if e.source == k {
-        rec.poses[e.target].map(|x| (e.target, x.compose(&e.transform)))
-    } else if e.target == k {
-        rec.poses[e.source].map(|x| (e.source, x.compose(&e.transform.inverse())))
-    } else {
-        None
-    }
-}
-
-/// The poses `k`'s rejected edges imply for it (X_t·T or X_s·T⁻¹), one per basin other than its
-/// graph pose, whose rejected edges' confidences add up to at least [`RIVAL_SHARE`] of its kept
-/// edges' (the rest are stray wrong registrations the graph outvoted), best supported first, at
-/// most `most`.
-fn rival_poses(rec: &Reconstruction, k: usize, voxel: f64, most: usize) -> Vec<Rigid> {
-    let Some(xk) = rec.poses[k] else { return Vec::new() };
-    let kept: f64 = rec
-        .edges
-        .iter()
-        .filter(|e| e.status == EdgeStatus::Kept && implied_pose(rec, e, k).is_some())
-        .map(|e| e.confidence)
-        .sum();
-    // (support, pose of the most confident edge) per basin
-    let mut basins: Vec<(f64, f64, Rigid)> = Vec::new();
-    for e in rec.edges.iter().filter(|e| e.status == EdgeStatus::Rejected) {
-        let Some((_, x)) = implied_pose(rec, e, k) else { continue };
-        if same_basin(&x, &xk, voxel) {
-            continue;
-        }
-        match basins.iter_mut().find(|b| same_basin(&b.2, &x, voxel)) {
-            Some(b) => {
-                b.0 += e.confidence;
-                if e.confidence > b.1 {
-                    (b.1, b.2) = (e.confidence, x);
-                }
-            }
-            None => basins.push((e.confidence, e.confidence, x)),
-        }
-    }
-    basins.retain(|b| b.0 >= RIVAL_SHARE * kept);
-    basins.sort_by(|a, b| b.0.total_cmp(&a.0));
-    basins.into_iter().take(most).map(|b| b.2).collect()
 }
 
 /// Runs the stage on `rec` (the edges registered with `min_confidence` as the bar, normals signed
@@ -263,9 +211,10 @@ pub fn refine(
     }
     // a scan the graph placed where most of its edges agree can still be wrong where the rooms
     // repeat (a box room matches itself turned by 90°): the poses its rejected edges imply are
-    // rivals, and the map decides between them as between a registration and the graph pose
-    let rivalled: Vec<usize> = (0..clouds.len()).filter(|&k| k != rec.anchor && !weak.contains(&k)).collect();
-    for k in rivalled {
+    // rivals, and the map decides between them as between a registration and the graph pose.
+    // A rejected edge's rival moves its weak end (a scan on one bridge before one many loops
+    // hold), weakly placed scans included
+    for k in (0..clouds.len()).filter(|&k| k != rec.anchor) {
         let rivals = rival_poses(&rec, k, voxel, MAX_RIVALS);
         if rivals.is_empty() {
             continue;
@@ -286,12 +235,6 @@ pub fn refine(
     rec.timings.scan_to_map = clock.elapsed().as_secs_f64();
     Ok((rec, attempts))
 }
-
-/// Most rival poses of one scan checked on the map.
-const MAX_RIVALS: usize = 2;
-/// A rival basin's rejected edges must add up to this share of the scan's kept edges'
-/// confidence (on generated rooms: 0.36–1.0 where a scan was off, mostly < 0.3 elsewhere).
-const RIVAL_SHARE: f64 = 0.3;
 
 /// What every attempt of the stage shares: the clouds, gridded at the stage's voxel, and the bar.
 struct Stage<'a> {
@@ -462,43 +405,5 @@ mod tests {
         assert_eq!(anchored_without(&rec, 4), vec![0, 1, 2, 3]);
         assert_eq!(anchored_without(&rec, 5), vec![0, 1, 2, 3, 4]);
         assert_eq!(anchored_without(&rec, 1), vec![0, 2, 3, 4], "0–2 still links them");
-    }
-
-    /// Scan 3 is placed at the identity by kept edges (confidence 0.5 each, 1.0 in all); rejected
-    /// edges imply a quarter turn for it (0.2 + 0.2 from scans 0 and 1, one basin) and a half
-    /// turn (0.2 from scan 2): only the quarter turn has the support to be a rival.
-    #[test]
-    fn rival_poses_need_support() {
-        use nalgebra::Vector3;
-        let quarter = Rigid::from_axis_angle(Vector3::z(), std::f64::consts::FRAC_PI_2, Vector3::zeros());
-        let half = Rigid::from_axis_angle(Vector3::z(), std::f64::consts::PI, Vector3::zeros());
-        let rejected = |t: usize, s: usize, x: Rigid, c: f64| ReconstructionEdge {
-            transform: x,
-            confidence: c,
-            ..edge(t, s, EdgeStatus::Rejected, false)
-        };
-        let edges = vec![
-            edge(0, 1, EdgeStatus::Kept, false),
-            edge(1, 2, EdgeStatus::Kept, false),
-            edge(0, 3, EdgeStatus::Kept, false),
-            edge(2, 3, EdgeStatus::Kept, false),
-            rejected(0, 3, quarter, 0.2),
-            // scan 3 as the target: the edge maps 1 into 3, so it implies X₁·T⁻¹ for 3
-            rejected(3, 1, quarter.inverse(), 0.2),
-            rejected(2, 3, half, 0.2),
-        ];
-        let rec = Reconstruction {
-            poses: vec![Some(Rigid::identity()); 4],
-            edges,
-            unlinked: Vec::new(),
-            anchor: 0,
-            max_correspondence_distance: 0.1,
-            map_attempts: Vec::new(),
-            timings: ReconstructionTimings::default(),
-        };
-        let rivals = rival_poses(&rec, 3, 0.05, MAX_RIVALS);
-        assert_eq!(rivals.len(), 1, "{rivals:?}");
-        assert!(sgnet_eval::metrics::rre_deg(&rivals[0], &quarter) < 1e-6);
-        assert!(rival_poses(&rec, 1, 0.05, MAX_RIVALS).is_empty(), "scan 1's one rejected edge: 0.2 of 1.0");
     }
 }
