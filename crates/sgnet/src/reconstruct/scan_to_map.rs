@@ -214,7 +214,8 @@ pub fn refine(
     // rivals, and the map decides between them as between a registration and the graph pose.
     // A rejected edge's rival moves its weak end (a scan on one bridge before one many loops
     // hold), weakly placed scans included
-    for k in (0..clouds.len()).filter(|&k| k != rec.anchor) {
+    let anchor = rec.anchor;
+    for k in (0..clouds.len()).filter(|&k| k != anchor) {
         let rivals = rival_poses(&rec, k, voxel, MAX_RIVALS);
         if rivals.is_empty() {
             continue;
