@@ -25,7 +25,7 @@ cp "$P/3dm_kitchen_6to5/src_xyz.ply" "$W/kitchen/frag06.ply"
 cp "$P/3dlm_kitchen_34to21_predator/tgt_xyz.ply" "$W/kitchen/frag21.ply"
 cp "$P/3dlm_kitchen_34to21_predator/src_xyz.ply" "$W/kitchen/frag34.ply"
 python3 - "$S/3DMatch/metadata/benchmarks" "$W/kitchen/poses.log" <<'PY'
-import sys, numpy as np
+import sys
 rel = {}
 for b in ["3DMatch", "3DLoMatch"]:
     lines = open(f"{sys.argv[1]}/{b}/7-scenes-redkitchen/gt.log").read().split("\n")
@@ -33,9 +33,11 @@ for b in ["3DMatch", "3DLoMatch"]:
         h = lines[i].split()
         if len(h) < 3:
             continue
-        rel[(int(h[0]), int(h[1]))] = np.array([[float(x) for x in lines[i + r].split()] for r in range(1, 5)])
+        rel[(int(h[0]), int(h[1]))] = [[float(x) for x in lines[i + r].split()] for r in range(1, 5)]
+mul = lambda a, b: [[sum(a[i][k] * b[k][j] for k in range(4)) for j in range(4)] for i in range(4)]
+eye = [[float(i == j) for j in range(4)] for i in range(4)]
 x5 = rel[(0, 5)]
-poses = [np.eye(4), x5, rel[(0, 6)], x5 @ rel[(5, 21)], rel[(0, 34)]]
+poses = [eye, x5, rel[(0, 6)], mul(x5, rel[(5, 21)]), rel[(0, 34)]]
 with open(sys.argv[2], "w") as f:
     for k, p in enumerate(poses):
         f.write(f"{k} {k} 5\n" + "\n".join(" ".join(f"{v:.9f}" for v in row) for row in p) + "\n")
@@ -43,19 +45,20 @@ PY
 for seed in $SEEDS; do
   [ -d "$W/seq$seed" ] || "$1" synth --sequence 20 --kind indoor --seed "$seed" --out "$W/seq$seed" >/dev/null
 done
-summary() {
-  python3 -c '
+cat > "$W/summary.py" <<'PY'
 import json, sys
-v = json.load(open(sys.argv[1])); e = v["evaluation"]; kind = sys.argv[2]
+v = json.load(open(sys.argv[1]))
+e, t, kind = v["evaluation"], v["timings"], sys.argv[2]
 weak = [s["index"] for s in v["scans"] if s.get("support", {}).get("support") == "bridge_only"]
-t = v["timings"]
 if kind == "kitchen":
-    cells = " | ".join("-" if s["rre_deg"] is None else f"{s[\"rre_deg\"]:.2f}° / {s[\"rte\"]:.3f} m" for s in e["scans"][1:])
-    print(f"| {cells} | {t[\"total\"]:.1f} s ({t[\"scan_to_map\"]:.1f} s) | weak {weak}")
+    cell = lambda s: "-" if s["rre_deg"] is None else "%.2f° / %.3f m" % (s["rre_deg"], s["rte"])
+    cells = " | ".join(cell(s) for s in e["scans"][1:])
+    print("| %s | %.1f s (%.1f s) | bridge-only %s" % (cells, t["total"], t["scan_to_map"], weak))
 else:
-    print(f"| {e[\"placed\"]} | {e[\"ate_rmse\"]:.3f} m | {e[\"max_rre_deg\"]:.2f}° | {e[\"edges\"][\"kept_false\"]} | {t[\"total\"]:.1f} s | weak {weak}")
-' "$1" "$2"
-}
+    print("| %d | %.3f m | %.2f° | %d | %.1f s | bridge-only %s" % (
+        e["placed"], e["ate_rmse"], e["max_rre_deg"], e["edges"]["kept_false"], t["total"], weak))
+PY
+summary() { python3 "$W/summary.py" "$1" "$2"; }
 for bin in "$@"; do
   for m in $METHODS; do
     nice "$bin" eval --reconstruct "$W/kitchen" --method "$m" --json > "$W/kitchen-$m.json"

@@ -6,8 +6,8 @@
 //! summed confidence). Each goes through the solve and the scan-to-map stage and asserts the
 //! final poses.
 
-use super::{scan_to_map, solve, EdgeOrigin, EdgeStatus, FineScans, Reconstruction, ReconstructionEdge, Support};
-use crate::registrar::{Method, Normals, MIN_CONFIDENCE};
+use super::{scan_to_map, solve, EdgeStatus, FineScans, Reconstruction, ReconstructionEdge, Support};
+use crate::registrar::{Normals, MIN_CONFIDENCE};
 use nalgebra::Vector3;
 use sgnet_geom::Rigid;
 
@@ -40,18 +40,10 @@ fn kitchen() -> Option<(Vec<Vec<[f32; 3]>>, Vec<Rigid>)> {
 fn planted(fine: &FineScans, t: usize, s: usize, pose: &Rigid, confidence: f64, weight: f64) -> ReconstructionEdge {
     let (transform, (info, dist)) = fine.finish(s, t, pose);
     ReconstructionEdge {
-        target: t,
-        source: s,
         transform,
         confidence,
-        method: Method::Fpfh,
-        status: EdgeStatus::Kept,
-        line_process: None,
-        rms_displacement: None,
-        bridge: false,
-        origin: EdgeOrigin::Registered,
-        time_s: 0.0,
         information: Some((info * weight, dist)),
+        ..super::fixtures::edge(t, s, EdgeStatus::Kept, false)
     }
 }
 

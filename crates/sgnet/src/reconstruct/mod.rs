@@ -7,6 +7,8 @@
 //! are named, never placed at random.
 
 #[cfg(test)]
+mod fixtures;
+#[cfg(test)]
 mod held_in;
 mod rival;
 pub mod scan_to_map;

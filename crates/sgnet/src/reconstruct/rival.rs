@@ -90,25 +90,7 @@ pub(super) fn rival_poses(rec: &Reconstruction, k: usize, voxel: f64, most: usiz
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reconstruct::{EdgeOrigin, ReconstructionTimings};
-    use crate::registrar::Method;
-
-    fn edge(target: usize, source: usize, status: EdgeStatus, bridge: bool) -> ReconstructionEdge {
-        ReconstructionEdge {
-            target,
-            source,
-            transform: Rigid::identity(),
-            confidence: 0.5,
-            method: Method::Fpfh,
-            status,
-            line_process: None,
-            rms_displacement: None,
-            bridge,
-            origin: EdgeOrigin::Registered,
-            time_s: 0.0,
-            information: None,
-        }
-    }
+    use crate::reconstruct::fixtures::{edge, record};
 
     /// Scan 3 is placed at the identity by kept edges (confidence 0.5 each, 1.0 in all); rejected
     /// edges imply a quarter turn for it (0.2 + 0.2 from scans 0 and 1, one basin) and a half
@@ -133,15 +115,7 @@ mod tests {
             rejected(3, 1, quarter.inverse(), 0.2),
             rejected(2, 3, half, 0.2),
         ];
-        let rec = Reconstruction {
-            poses: vec![Some(Rigid::identity()); 4],
-            edges,
-            unlinked: Vec::new(),
-            anchor: 0,
-            max_correspondence_distance: 0.1,
-            map_attempts: Vec::new(),
-            timings: ReconstructionTimings::default(),
-        };
+        let rec = record(vec![Some(Rigid::identity()); 4], edges, Vec::new());
         let rivals = rival_poses(&rec, 3, 0.05, MAX_RIVALS);
         assert_eq!(rivals.len(), 1, "{rivals:?}");
         assert!(sgnet_eval::metrics::rre_deg(&rivals[0], &quarter) < 1e-6);
@@ -162,15 +136,7 @@ mod tests {
             edges[5].bridge = true;
             let (t, s, x) = if scan4_is_source { (1, 4, quarter) } else { (4, 1, quarter.inverse()) };
             edges.push(ReconstructionEdge { transform: x, confidence: 0.46, ..edge(t, s, EdgeStatus::Rejected, false) });
-            let rec = Reconstruction {
-                poses: vec![Some(Rigid::identity()); 5],
-                edges,
-                unlinked: Vec::new(),
-                anchor: 0,
-                max_correspondence_distance: 0.1,
-                map_attempts: Vec::new(),
-                timings: ReconstructionTimings::default(),
-            };
+            let rec = record(vec![Some(Rigid::identity()); 5], edges, Vec::new());
             let support = rec.support();
             assert_eq!(support[4].support, Support::BridgeOnly);
             let rejected = rec.edges.last().unwrap();

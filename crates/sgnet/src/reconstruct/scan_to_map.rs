@@ -357,23 +357,7 @@ impl Stage<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn edge(target: usize, source: usize, status: EdgeStatus, bridge: bool) -> ReconstructionEdge {
-        ReconstructionEdge {
-            target,
-            source,
-            transform: Rigid::identity(),
-            confidence: 0.5,
-            method: Method::Fpfh,
-            status,
-            line_process: None,
-            rms_displacement: None,
-            bridge,
-            origin: EdgeOrigin::Registered,
-            time_s: 0.0,
-            information: None,
-        }
-    }
+    use crate::reconstruct::fixtures::{edge, record};
 
     /// A triangle 0–1–2 with a chain 2–3–4 hanging off it, scan 5 unlinked: the weak scans are
     /// the chain's far ends, nearest first, then the unlinked; the map for scan 3 leaves out 4,
@@ -392,15 +376,7 @@ mod tests {
         ];
         let mut poses = vec![Some(Rigid::identity()); 5];
         poses.push(None);
-        let rec = Reconstruction {
-            poses,
-            edges,
-            unlinked: vec![5],
-            anchor: 0,
-            max_correspondence_distance: 0.1,
-            map_attempts: Vec::new(),
-            timings: ReconstructionTimings::default(),
-        };
+        let rec = record(poses, edges, vec![5]);
         assert_eq!(weak_scans(&rec), vec![3, 4, 5]);
         assert_eq!(anchored_without(&rec, 3), vec![0, 1, 2]);
         assert_eq!(anchored_without(&rec, 4), vec![0, 1, 2, 3]);

@@ -106,26 +106,8 @@ impl Reconstruction {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reconstruct::{EdgeOrigin, ReconstructionTimings};
-    use crate::registrar::Method;
+    use crate::reconstruct::fixtures::{edge, record};
     use sgnet_geom::Rigid;
-
-    fn edge(target: usize, source: usize, status: EdgeStatus) -> ReconstructionEdge {
-        ReconstructionEdge {
-            target,
-            source,
-            transform: Rigid::identity(),
-            confidence: 0.5,
-            method: Method::Fpfh,
-            status,
-            line_process: None,
-            rms_displacement: None,
-            bridge: false,
-            origin: EdgeOrigin::Registered,
-            time_s: 0.0,
-            information: None,
-        }
-    }
 
     /// A triangle 0–1–2, a bridge 2–3 to a triangle 3–4–5, a bridge 5–6, scan 7 unlinked: 3–5 have
     /// loops through them but rest on the bridge 2–3; 6 on two bridges; `--strict` unplaces 3–6.
@@ -133,19 +115,11 @@ mod tests {
     fn support_counts_loops_and_bridges_on_the_way() {
         let k = EdgeStatus::Kept;
         let mut edges: Vec<ReconstructionEdge> =
-            [(0, 1), (1, 2), (0, 2), (2, 3), (3, 4), (4, 5), (3, 5), (5, 6)].map(|(t, s)| edge(t, s, k.clone())).into();
-        edges.push(edge(6, 7, EdgeStatus::Rejected));
+            [(0, 1), (1, 2), (0, 2), (2, 3), (3, 4), (4, 5), (3, 5), (5, 6)].map(|(t, s)| edge(t, s, k.clone(), false)).into();
+        edges.push(edge(6, 7, EdgeStatus::Rejected, false));
         let mut poses = vec![Some(Rigid::identity()); 7];
         poses.push(None);
-        let mut rec = Reconstruction {
-            poses,
-            edges,
-            unlinked: vec![7],
-            anchor: 0,
-            max_correspondence_distance: 0.1,
-            map_attempts: Vec::new(),
-            timings: ReconstructionTimings::default(),
-        };
+        let mut rec = record(poses, edges, vec![7]);
         super::super::mark_bridges(8, &mut rec.edges);
         let s = rec.support();
         let kinds: Vec<Support> = s.iter().map(|s| s.support).collect();
