@@ -315,7 +315,10 @@ fn draw_map(path: &Path, rec: &Reconstruction, clouds: &[Vec<[f32; 3]>]) -> Resu
         let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
         let half = ((hi[0] - lo[0]).max(hi[1] - lo[1]) / 2.0).max(1e-6) * 1.05;
         let mut chart = ChartBuilder::on(&root)
-            .caption("map, top view (x–y): kept edges solid, rejected dashed, ? on one unchecked edge", ("sans-serif", 20))
+            .caption(
+                "map, top view (x–y): kept edges solid, rejected dashed, ? on one unchecked edge",
+                ("sans-serif", 20),
+            )
             .margin(12)
             .x_label_area_size(30)
             .y_label_area_size(50)

@@ -1011,6 +1011,10 @@ fn reconstruct_the_five_kitchen_fragments() {
     assert!(!sgnet::read_cloud(&map).unwrap().is_empty());
     let written = sgnet_io::metadata::read_gt_log(&poses).unwrap();
     assert_eq!(written.len(), 5 - v["unlinked"].as_array().unwrap().len());
+    // issue 32: each scan's support; 34 is held by the scan-to-map edges' loop, not one bridge
+    let support: Vec<&str> =
+        v["scans"].as_array().unwrap().iter().map(|s| s["support"]["support"].as_str().unwrap()).collect();
+    assert_eq!(support, ["anchor", "loops", "loops", "loops", "loops"], "{}", v["scans"]);
 
     let (code, out, err) = sgnet(&["eval", "--reconstruct", d, "--method", "fpfh", "--json"]);
     assert_eq!(code, 0, "{err}");

@@ -60,7 +60,6 @@ impl Components {
     }
 }
 
-
 /// eᵀΛe of edge `e` at `poses`; infinite where one of its scans is not placed.
 pub(crate) fn squared_error(e: &Edge, poses: &[Option<Rigid>]) -> f64 {
     match (poses[e.target], poses[e.source]) {

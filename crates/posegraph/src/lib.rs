@@ -147,14 +147,8 @@ pub fn optimize(n: usize, anchor: usize, edges: &[Edge], cfg: &GraphConfig) -> R
             *p = None;
         }
     }
-    let kept_solve = vote::KeptSolve {
-        anchor,
-        edges,
-        mu: &mu,
-        scale: last,
-        max_iterations: cfg.max_iterations,
-        distance: d,
-    };
+    let kept_solve =
+        vote::KeptSolve { anchor, edges, mu: &mu, scale: last, max_iterations: cfg.max_iterations, distance: d };
     kept_solve.run(&mut poses, &kept);
     let before = kept.clone();
     let outvoted = if cfg.vote { vote::vote(&kept_solve, &mut poses, &mut kept) } else { vec![false; edges.len()] };

@@ -156,4 +156,3 @@ pub(crate) fn solve(
         }
     }
 }
-

@@ -12,9 +12,9 @@
 //! with it are kept, the others across the cut are switched off, and the kept graph is solved
 //! again. Each scan's body moves at most once.
 
+use crate::edge::Components;
 use crate::edge::{squared_error, Edge};
 use crate::solver::solve;
-use crate::edge::Components;
 use sgnet_geom::Rigid;
 
 /// An edge agrees with a placement that moves its correspondences by at most this many

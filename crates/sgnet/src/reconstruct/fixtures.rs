@@ -22,7 +22,11 @@ pub(super) fn edge(target: usize, source: usize, status: EdgeStatus, bridge: boo
     }
 }
 
-pub(super) fn record(poses: Vec<Option<Rigid>>, edges: Vec<ReconstructionEdge>, unlinked: Vec<usize>) -> Reconstruction {
+pub(super) fn record(
+    poses: Vec<Option<Rigid>>,
+    edges: Vec<ReconstructionEdge>,
+    unlinked: Vec<usize>,
+) -> Reconstruction {
     Reconstruction {
         poses,
         edges,

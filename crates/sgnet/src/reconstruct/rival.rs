@@ -32,10 +32,11 @@ pub(super) fn implied_pose(rec: &Reconstruction, e: &ReconstructionEdge, k: usiz
     }
 }
 
-/// Whether a rival pose from edge `e` may move its scan `k`: `k` is not the anchor and its kept
-/// support is not stronger than the other end's (unlinked, then bridge-only with more bridges on
-/// its way, then loops; then the lower summed confidence of its kept edges): the weak end moves,
-/// and on a tie either may.
+/// Whether a rival pose from edge `e` may move its scan `k`: `k` is one of its scans, not the
+/// anchor, and its kept support is not stronger than the other end's: unlinked before
+/// bridge-only (more bridges on its way before fewer) before loops. Between two scans that loops
+/// hold either may move (where a repeating room's wrong edges hold one of them by loops of their
+/// own, the summed confidences do not tell which one is wrong; the map does).
 fn moves_end(support: &[ScanSupport], e: &ReconstructionEdge, k: usize) -> bool {
     let strength = |k: usize| {
         let s = &support[k];
@@ -45,11 +46,10 @@ fn moves_end(support: &[ScanSupport], e: &ReconstructionEdge, k: usize) -> bool 
             Support::Loops => 2,
             Support::Anchor => 3,
         };
-        (rank, std::cmp::Reverse(s.bridges), s.confidence)
+        (rank, std::cmp::Reverse(s.bridges))
     };
     let other = if e.source == k { e.target } else { e.source };
-    let (a, b) = (strength(k), strength(other));
-    (e.source == k || e.target == k) && a.0 < 3 && (a.0, a.1) <= (b.0, b.1) && ((a.0, a.1) < (b.0, b.1) || a.2 <= b.2)
+    (e.source == k || e.target == k) && support[k].support != Support::Anchor && strength(k) <= strength(other)
 }
 
 /// The poses `k`'s rejected edges imply for it (X_t·T or X_s·T⁻¹), from the edges whose weak end
@@ -135,7 +135,11 @@ mod tests {
                 [(0, 1), (1, 2), (2, 3), (0, 3), (0, 2), (3, 4)].map(|(t, s)| edge(t, s, k.clone(), false)).into();
             edges[5].bridge = true;
             let (t, s, x) = if scan4_is_source { (1, 4, quarter) } else { (4, 1, quarter.inverse()) };
-            edges.push(ReconstructionEdge { transform: x, confidence: 0.46, ..edge(t, s, EdgeStatus::Rejected, false) });
+            edges.push(ReconstructionEdge {
+                transform: x,
+                confidence: 0.46,
+                ..edge(t, s, EdgeStatus::Rejected, false)
+            });
             let rec = record(vec![Some(Rigid::identity()); 5], edges, Vec::new());
             let support = rec.support();
             assert_eq!(support[4].support, Support::BridgeOnly);

@@ -114,8 +114,9 @@ mod tests {
     #[test]
     fn support_counts_loops_and_bridges_on_the_way() {
         let k = EdgeStatus::Kept;
-        let mut edges: Vec<ReconstructionEdge> =
-            [(0, 1), (1, 2), (0, 2), (2, 3), (3, 4), (4, 5), (3, 5), (5, 6)].map(|(t, s)| edge(t, s, k.clone(), false)).into();
+        let mut edges: Vec<ReconstructionEdge> = [(0, 1), (1, 2), (0, 2), (2, 3), (3, 4), (4, 5), (3, 5), (5, 6)]
+            .map(|(t, s)| edge(t, s, k.clone(), false))
+            .into();
         edges.push(edge(6, 7, EdgeStatus::Rejected, false));
         let mut poses = vec![Some(Rigid::identity()); 7];
         poses.push(None);
