@@ -8,7 +8,9 @@ fn bundled_weights() -> std::path::PathBuf {
 }
 
 fn sgnet(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_sgnet")).args(args).output().expect("run sgnet");
+    // SGNET_TEST_BIN: a copy of the binary, where a shared target folder may be rebuilt meanwhile
+    let bin = std::env::var_os("SGNET_TEST_BIN").unwrap_or_else(|| env!("CARGO_BIN_EXE_sgnet").into());
+    let out = Command::new(bin).args(args).output().expect("run sgnet");
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).into(),
@@ -1034,6 +1036,45 @@ fn reconstruct_the_five_kitchen_fragments() {
         "the wrong 21–34 pose is outvoted: {edges:?}"
     );
     assert!(edges.iter().filter(|e| e["origin"] == "scan_to_map" && e["status"] == "kept").count() >= 2);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Issue 32: fragments 6, 21 and 34 of the kitchen without the scan-to-map stage form a chain
+/// 6–21–34 of two kept edges that no loop checks (21–34 is 126° off): both far scans are named
+/// bridge-only in the text, the JSON and the summary, and `--strict` leaves them unplaced (not in
+/// the poses or the map).
+#[test]
+fn reconstruct_names_bridge_only_scans_and_strict_leaves_them_out() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let p = s.join("data/pairs");
+    let scans = [
+        p.join("3dm_kitchen_6to5/src_xyz.ply"),
+        p.join("3dlm_kitchen_34to21_predator/tgt_xyz.ply"),
+        p.join("3dlm_kitchen_34to21_predator/src_xyz.ply"),
+    ];
+    let dir = std::env::temp_dir().join(format!("sgnet-strict-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (map, log) = (dir.join("map.ply"), dir.join("poses.log"));
+    let run = |extra: &[&str]| {
+        let mut args = vec!["reconstruct"];
+        args.extend(scans.iter().map(|f| f.to_str().unwrap()));
+        args.extend(["--out", map.to_str().unwrap(), "--poses", log.to_str().unwrap()]);
+        args.extend(["--method", "fpfh", "--no-scan-to-map"]);
+        args.extend(extra);
+        let (code, out, err) = sgnet(&args);
+        assert_eq!(code, 0, "{err}");
+        out
+    };
+    let text = run(&[]);
+    assert!(text.contains("3 of 3 scans placed (2 weakly: on one unchecked edge"), "{text}");
+    let v: serde_json::Value = serde_json::from_str(run(&["--strict", "--json"]).trim()).unwrap();
+    let scans = v["scans"].as_array().unwrap();
+    assert_eq!(scans[0]["support"]["support"], "anchor", "{v}");
+    for s in &scans[1..] {
+        assert_eq!(s["support"]["support"], "bridge_only", "{s}");
+        assert!(s["pose"].is_null() && s["support"]["placed"] == false, "{s}");
+    }
+    assert_eq!(sgnet_io::metadata::read_gt_log(&log).unwrap().len(), 1, "only the anchor's pose");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
