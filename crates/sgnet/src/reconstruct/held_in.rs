@@ -11,8 +11,11 @@ use crate::registrar::{Normals, MIN_CONFIDENCE};
 use nalgebra::Vector3;
 use sgnet_geom::Rigid;
 
+/// Scans and their poses in the first one's frame.
+type Posed = (Vec<Vec<[f32; 3]>>, Vec<Rigid>);
+
 /// The fragments (0, 5, 6, 21, 34) and their poses in fragment 0's frame.
-fn kitchen() -> Option<(Vec<Vec<[f32; 3]>>, Vec<Rigid>)> {
+fn kitchen() -> Option<Posed> {
     let s = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR"))?;
     let p = s.join("data/pairs");
     let files = [
