@@ -192,10 +192,10 @@ class Registrar:
         """The pose mapping `src` into `tgt`'s frame; both (N, 3) arrays. Releases the GIL."""
         return self._native().register(_points(src, "src"), _points(tgt, "tgt"))
 
-    def reconstruct(self, clouds: Any) -> dict:
+    def reconstruct(self, clouds: Any, strict: bool = False) -> dict:
         """Many scans to one map (see `sgnet.reconstruct`) with this registrar's method."""
         arrays = [_points(c, f"clouds[{k}]") for k, c in enumerate(clouds)]
-        return _reconstruction(self._native().reconstruct_json(arrays))
+        return _reconstruction(self._native().reconstruct_json(arrays, strict))
 
     def __repr__(self) -> str:
         w = "bundled" if self._weights is None else self._weights["name"]
@@ -209,16 +209,18 @@ def _reconstruction(text: str) -> dict:
     return out
 
 
-def reconstruct(clouds: Any, **registrar: Any) -> dict:
+def reconstruct(clouds: Any, strict: bool = False, **registrar: Any) -> dict:
     """Registers every pair of `clouds` ((N, 3) arrays; neighbours and loop candidates above 30
     scans), optimises a robust pose graph and returns {"poses": [4x4 array or None per scan, scan 0
-    the map frame], "edges": [{target, source, transform, confidence, method, status, line_process,
+    the map frame], "support": [{scan, support ("anchor", "loops", "bridge_only": it rests on a
+    kept edge no loop checks, "unlinked"), placed, kept_edges, loop_edges, bridges, confidence}
+    per scan], "edges": [{target, source, transform, confidence, method, status, line_process,
     bridge, origin, ...}], "unlinked": [scans nothing links], "scan_to_map": [{scan, source
     ("registration" for a weakly placed scan registered against the map, "rejected_edge" for a
     rival pose its rejected edges imply), current_confidence, found_confidence, moved, note}],
-    "timings": {...}}. Keyword arguments go to
-    `Registrar` (e.g. method="fpfh")."""
-    return Registrar(**registrar).reconstruct(clouds)
+    "timings": {...}}. `strict`: scans that rest on one unchecked edge stay unplaced (None) rather
+    than placed on it. Keyword arguments go to `Registrar` (e.g. method="fpfh")."""
+    return Registrar(**registrar).reconstruct(clouds, strict)
 
 
 def read_cloud(path: Union[str, "os.PathLike[str]"], drop_invalid: bool = False) -> np.ndarray:

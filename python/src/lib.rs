@@ -319,11 +319,21 @@ impl Registrar {
     }
 
     /// Reconstructs a map from `clouds` (a list of (N, 3) float64 arrays, scan 0 the map frame):
-    /// poses, edges and timings as JSON (the Python wrapper turns it into dicts and arrays).
-    fn reconstruct_json(&self, py: Python<'_>, clouds: Vec<PyReadonlyArray2<'_, f64>>) -> PyResult<String> {
+    /// poses, each scan's support, edges and timings as JSON (the Python wrapper turns it into
+    /// dicts and arrays). `strict`: scans that rest on one unchecked edge stay unplaced.
+    #[pyo3(signature = (clouds, strict=false))]
+    fn reconstruct_json(
+        &self,
+        py: Python<'_>,
+        clouds: Vec<PyReadonlyArray2<'_, f64>>,
+        strict: bool,
+    ) -> PyResult<String> {
         let clouds = clouds_of(&clouds)?;
         let opts = sgnet::ReconstructOptions::default();
-        let rec = py.detach(|| sgnet::reconstruct(&self.inner, &clouds, &opts, |_, _| {})).map_err(to_py)?;
+        let mut rec = py.detach(|| sgnet::reconstruct(&self.inner, &clouds, &opts, |_, _| {})).map_err(to_py)?;
+        if strict {
+            rec.unplace_bridge_only();
+        }
         Ok(reconstruction_json(&rec))
     }
 
@@ -366,6 +376,7 @@ impl Registrar {
 fn reconstruction_json(rec: &sgnet::Reconstruction) -> String {
     serde_json::json!({
         "poses": rec.poses.iter().map(|p| p.map(|p| p.to_rows())).collect::<Vec<_>>(),
+        "support": rec.support(),
         "edges": rec.edges,
         "unlinked": rec.unlinked,
         "scan_to_map": rec.map_attempts,
@@ -390,12 +401,14 @@ fn reconstruct_plan(py: Python<'_>, clouds: Vec<PyReadonlyArray2<'_, f64>>) -> P
 /// The reconstruction's solve stage on the edges of `Registrar.reconstruct_edge` (JSON, any
 /// order) under the registrar's confidence bar and normals: `reconstruct_json`'s answer.
 #[pyfunction]
+#[pyo3(signature = (clouds, edges, min_confidence, normals, strict=false))]
 fn reconstruct_solve_json(
     py: Python<'_>,
     clouds: Vec<PyReadonlyArray2<'_, f64>>,
     edges: Vec<String>,
     min_confidence: f64,
     normals: &str,
+    strict: bool,
 ) -> PyResult<String> {
     let clouds = clouds_of(&clouds)?;
     let edges: Vec<sgnet::reconstruct::stages::PairEdge> = edges
@@ -405,7 +418,10 @@ fn reconstruct_solve_json(
         .collect::<PyResult<_>>()?;
     let settings = sgnet::Options { min_confidence, normals: normals.parse().map_err(to_py)?, ..Default::default() };
     let opts = sgnet::ReconstructOptions::default();
-    let rec = py.detach(|| sgnet::reconstruct::stages::solve(&settings, &clouds, &opts, edges)).map_err(to_py)?;
+    let mut rec = py.detach(|| sgnet::reconstruct::stages::solve(&settings, &clouds, &opts, edges)).map_err(to_py)?;
+    if strict {
+        rec.unplace_bridge_only();
+    }
     Ok(reconstruction_json(&rec))
 }
 

@@ -236,6 +236,7 @@ def reconstruct(
     progress: bool = False,
     done: Optional[Dict[Tuple[int, int], str]] = None,
     on_edge: Optional[Callable[[Tuple[int, int], str], None]] = None,
+    strict: bool = False,
     **registrar: Any,
 ) -> dict:
     """`sgnet.reconstruct` with its edges on the cluster: the plan (candidate pairs) and the solve
@@ -243,7 +244,7 @@ def reconstruct(
     candidate pair, each holding only its two scans. `scans`: file paths (read on the workers and
     here) or (N, 3) arrays. The same answer as `sgnet.reconstruct(scans, **registrar)`.
     `done`: edges already computed (by pair, as `on_edge(pair, edge)` gave them) are not
-    computed again — how the command line resumes."""
+    computed again — how the command line resumes. `strict`: as `sgnet.reconstruct`'s."""
     reg = _registrar(registrar)
     t_all = time.perf_counter()
     clouds = [_tasks.load(x, f"scans[{k}]") for k, x in enumerate(scans)]
@@ -271,6 +272,6 @@ def reconstruct(
         edges = [done.get(tuple(p)) or found[tuple(p)] for p in pairs]
     t_edges = time.perf_counter() - t
     s = reg.settings
-    out = sgnet._reconstruction(_sgnet.reconstruct_solve_json(clouds, edges, s["min_confidence"], s["normals"]))
+    out = sgnet._reconstruction(_sgnet.reconstruct_solve_json(clouds, edges, s["min_confidence"], s["normals"], strict))
     out["timings"].update(candidates=t_plan, registration=t_edges, total=time.perf_counter() - t_all)
     return out
