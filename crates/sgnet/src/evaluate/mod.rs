@@ -196,14 +196,15 @@ pub fn evaluate_pairs(
 
 /// Registers and scores one pairs folder, the `n`-th of a list (its noise and rotation draws
 /// come from (seed, n)): one row of [`evaluate_pairs`], on its own so that any executor can run
-/// the rows (issue 29). The stage times come back where a registration ran. `_progress` is the
-/// caller's, for hooks on the registration itself (the caller `advance`s it per row).
+/// the rows (issue 29). The stage times come back where a registration ran. `progress` is the
+/// caller's, told of the registration itself ([`Progress::registered`]; the caller `advance`s it
+/// per row).
 pub fn evaluate_pair(
     reg: Option<&Registrar>,
     dir: &Path,
     n: usize,
     opts: &EvalOptions,
-    _progress: &mut dyn Progress,
+    progress: &mut dyn Progress,
 ) -> Result<(PairResult, Option<crate::Timings>)> {
     let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let (tgt, src) = load_pair(dir)?;
@@ -225,6 +226,7 @@ pub fn evaluate_pair(
             let mut rng = sgnet_train::trainer::step_rng(opts.seed, n);
             match register_pair(m, &tgt, &src, opts.noise, &mut rng) {
                 Ok(r) => {
+                    progress.registered(&name, &src, &tgt, &r, &gt);
                     timings = Some(r.timings.clone());
                     verification = Some(r.verification);
                     (Some(r.transform), Some(r.confidence), Some(r.status.as_str()), Some(r.method.as_str()))
