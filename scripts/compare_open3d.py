@@ -4,6 +4,7 @@
     python scripts/compare_open3d.py --pairs DIR... [--sgnet target/release/sgnet]
         [--rotate 0,90,180] [--seed 7] [--methods fpfh,auto] [--json out.json]
         [--threads N] [--sgnet-args "--weights W.bpk"] [--no-open3d] [--keep DIR]
+        [--open3d-icp full|down]
 
 Pairs folders are the folders holding a gt.txt at or below each --pairs root (as `sgnet eval`):
 gt.txt (4x4, maps SOURCE points into the TARGET frame), src_xyz.ply / tgt_xyz.ply (or src.npy /
@@ -28,13 +29,18 @@ xyz PLY. Angle 0 copies the pair unchanged (but converted). Both sides then run 
           point-to-point, ransac_n 3, checkers edge length 0.9 and distance 1.5 v,
           RANSACConvergenceCriteria(100000, 0.999)); Open3D's global seed is set to --seed before
           each pair;
-      point-to-plane ICP at 0.4 v on the downsampled clouds from the RANSAC pose
+      point-to-plane ICP at 0.4 v from the RANSAC pose on the full-resolution clouds (target
+          normals over 2 v, 30; --open3d-icp down: on the downsampled clouds instead)
           (ICPConvergenceCriteria(1e-6, 1e-6, 30), Open3D's defaults).
 (b) `SGNET eval --json --pairs <the copies> --method <m>[,<m>...] [--sgnet-args]` once per angle
     (when that fails and several methods were asked, once per method). Output read:
     {"methods": [{"method", "summary", "pairs": [{"name", "kind", "success", "rre_deg", "rte_m",
     "rmse_m", "time_s", ...}]}]}, or the older {"summary", "pairs": [...]} (one method, named by
     the flag). `--methods none` runs without a --method flag (binaries that predate it).
+
+Precision: each table's summary row and the overall summary give, per method, the median RRE (deg)
+and RTE (m) over its successes; per kind, the same over the pairs where both it and Open3D succeed
+(so the two medians compare the same pairs).
 
 Success, as sgnet's evaluator: indoor RMSE < 0.2 m (RMS distance between the source points mapped
 by the estimate and by the ground truth), outdoor RRE < 5 deg and RTE < 2 m, object RRE < 5 deg.
@@ -197,7 +203,7 @@ def voxel_for(kind, src, tgt):
 
 # ---------------------------------------------------------------- (a) Open3D
 
-def run_open3d(o3d, folder, kind, seed):
+def run_open3d(o3d, folder, kind, seed, icp_on="full"):
     reg = o3d.pipelines.registration
     src, tgt, gt = load_pair(folder)
     v, why = voxel_for(kind, src, tgt)
@@ -224,7 +230,13 @@ def run_open3d(o3d, folder, kind, seed):
         [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
         reg.RANSACConvergenceCriteria(RANSAC_MAX_ITER, RANSAC_CONFIDENCE))
     t2 = time.perf_counter()
-    icp = reg.registration_icp(downs[0], downs[1], 0.4 * v, ransac.transformation,
+    if icp_on == "full":
+        # the full-resolution clouds, target normals over the same 2 v (30 neighbours)
+        t_pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
+        icp_clouds = (s_pcd, t_pcd)
+    else:
+        icp_clouds = (downs[0], downs[1])
+    icp = reg.registration_icp(icp_clouds[0], icp_clouds[1], 0.4 * v, ransac.transformation,
                                reg.TransformationEstimationPointToPlane(), reg.ICPConvergenceCriteria())
     t3 = time.perf_counter()
     est = np.asarray(icp.transformation)
@@ -294,6 +306,29 @@ def num(x):
     return float(x) if isinstance(x, (int, float)) and x is not None else float("nan")
 
 
+def median(rows, key):
+    """Median of `key` over the successful rows (NaN when none succeeded)."""
+    v = [num(x.get(key)) for x in rows if x is not None and x.get("success")]
+    return float(np.median(v)) if v else float("nan")
+
+
+def precision(all_rows, kinds):
+    """Per kind: successes, median RRE/RTE of the successes, and the same where Open3D succeeded too."""
+    out = {}
+    for k in kinds:
+        rs = [(x, o) for kk, x, o in all_rows if kk == k]
+        pairs_both = [(x, o) for x, o in rs if x.get("success") and o is not None and o.get("success")]
+        both, peer = [x for x, _ in pairs_both], [o for _, o in pairs_both]
+        out[k] = {"successes": sum(1 for x, _ in rs if x.get("success")), "total": len(rs),
+                  "median_rre_deg": median([x for x, _ in rs], "rre_deg"),
+                  "median_rte_m": median([x for x, _ in rs], "rte_m"),
+                  "both_succeed": len(both),
+                  "median_rre_deg_both": median(both, "rre_deg"), "median_rte_m_both": median(both, "rte_m"),
+                  "open3d_median_rre_deg_both": median(peer, "rre_deg"),
+                  "open3d_median_rte_m_both": median(peer, "rte_m")}
+    return out
+
+
 # ---------------------------------------------------------------- report
 
 def fmt_cell(r):
@@ -321,8 +356,8 @@ def print_table(angle, rows, methods):
             continue
         ok = sum(1 for x in rs if x.get("success"))
         t = np.mean([num(x.get("time_s")) for x in rs])
-        summ.append(f"{f'{ok}/{len(rs)}':<9} {t:7.2f}")
-    print(f"{'summary (ok, mean s)':<{w + 8}} | " + " | ".join(summ))
+        summ.append(f"{f'{ok}/{len(rs)}':<2}{median(rs, 'rre_deg'):7.2f} {t:7.2f}")
+    print(f"{'summary (ok, median RRE° of the successes, mean s)':<{w + 8}} | " + " | ".join(summ))
 
 
 def summarize(results, methods):
@@ -331,22 +366,26 @@ def summarize(results, methods):
     for c in ["open3d"] + methods:
         per_angle, all_rows = {}, []
         for angle, rows in results.items():
-            rs = [(r["kind"], r.get("open3d") if c == "open3d" else r["sgnet"].get(c)) for r in rows]
-            rs = [(k, x) for k, x in rs if x is not None]
+            rs = [(r["kind"], r.get("open3d") if c == "open3d" else r["sgnet"].get(c), r.get("open3d")) for r in rows]
+            rs = [(k, x, o) for k, x, o in rs if x is not None]
             if rs:
-                per_angle[f"{angle:g}"] = {"successes": sum(1 for _, x in rs if x.get("success")), "total": len(rs),
-                                         "mean_time_s": float(np.mean([num(x.get("time_s")) for _, x in rs]))}
+                per_angle[f"{angle:g}"] = {"successes": sum(1 for _, x, _ in rs if x.get("success")), "total": len(rs),
+                                         "mean_time_s": float(np.mean([num(x.get("time_s")) for _, x, _ in rs])),
+                                         "median_rre_deg": median([x for _, x, _ in rs], "rre_deg")}
             all_rows += rs
         if not all_rows:
             continue
-        kinds = sorted({k for k, _ in all_rows})
+        kinds = sorted({k for k, _, _ in all_rows})
         out[c] = {
             "per_angle": per_angle,
-            "successes": sum(1 for _, x in all_rows if x.get("success")),
+            "successes": sum(1 for _, x, _ in all_rows if x.get("success")),
             "total": len(all_rows),
-            "mean_time_s": float(np.mean([num(x.get("time_s")) for _, x in all_rows])),
-            "mean_time_s_per_kind": {k: float(np.mean([num(x.get("time_s")) for kk, x in all_rows if kk == k]))
+            "mean_time_s": float(np.mean([num(x.get("time_s")) for _, x, _ in all_rows])),
+            "median_rre_deg": median([x for _, x, _ in all_rows], "rre_deg"),
+            "median_rte_m": median([x for _, x, _ in all_rows], "rte_m"),
+            "mean_time_s_per_kind": {k: float(np.mean([num(x.get("time_s")) for kk, x, _ in all_rows if kk == k]))
                                      for k in kinds},
+            "per_kind": precision(all_rows, kinds),
         }
     if "open3d" in out:
         base = out["open3d"]["mean_time_s"]
@@ -383,6 +422,8 @@ def main():
     ap.add_argument("--json", help="write all numbers here")
     ap.add_argument("--threads", type=int, help="Open3D threads (OMP_NUM_THREADS); default: the environment's")
     ap.add_argument("--no-open3d", action="store_true", help="run only the sgnet side")
+    ap.add_argument("--open3d-icp", choices=["full", "down"], default="full",
+                    help="Open3D's ICP on the full-resolution (default) or the downsampled clouds")
     ap.add_argument("--keep", help="keep the rotated pairs folders under this folder (must not exist)")
     args = ap.parse_args()
 
@@ -421,7 +462,7 @@ def main():
             for name, folder, info in copies:
                 row = {"name": name, "kind": kind_of(folder), "axis": info["axis"], "sgnet": {}}
                 if o3d is not None:
-                    row["open3d"] = run_open3d(o3d, folder, row["kind"], args.seed)
+                    row["open3d"] = run_open3d(o3d, folder, row["kind"], args.seed, args.open3d_icp)
                     r = row["open3d"]
                     log(f"  {angle:g} deg {name}: open3d {'ok' if r['success'] else 'FAIL'} RRE {r['rre_deg']:.2f} "
                         f"time {r['time_s']:.2f} s (voxel {r['voxel']:.4g}, {r['points_down']} pts)")
@@ -451,7 +492,16 @@ def main():
         kinds = ", ".join(f"{k} {t:.2f} s" for k, t in sm["mean_time_s_per_kind"].items())
         ratio = f"; time ratio vs open3d {sm['time_ratio_vs_open3d']:.2f}x" if "time_ratio_vs_open3d" in sm else ""
         print(f"{c:<10} {sm['successes']}/{sm['total']} ({per}); mean time {sm['mean_time_s']:.2f} s "
-              f"(per kind: {kinds}){ratio}")
+              f"(per kind: {kinds}){ratio}; median RRE {sm['median_rre_deg']:.3f}° RTE {sm['median_rte_m']:.4f} m")
+    print("\n== precision per kind (median RRE° / RTE m over the successes)")
+    for c, sm in summary.items():
+        for k, p in sm["per_kind"].items():
+            both = "" if c == "open3d" else (
+                f"; where both succeed ({p['both_succeed']}): {p['median_rre_deg_both']:.3f}° / "
+                f"{p['median_rte_m_both']:.4f} m against open3d {p['open3d_median_rre_deg_both']:.3f}° / "
+                f"{p['open3d_median_rte_m_both']:.4f} m")
+            print(f"{c:<10} {k:<8} {p['successes']}/{p['total']}  {p['median_rre_deg']:.3f}° / "
+                  f"{p['median_rte_m']:.4f} m{both}")
     if args.json:
         doc = {
             "open3d_version": o3d.__version__ if o3d is not None else None,
@@ -468,7 +518,7 @@ def main():
                 "ransac": {"mutual_filter": True, "distance": "1.5 v", "ransac_n": 3,
                            "checkers": ["edge_length 0.9", "distance 1.5 v"],
                            "max_iteration": RANSAC_MAX_ITER, "confidence": RANSAC_CONFIDENCE},
-                "icp": "point-to-plane, 0.4 v, downsampled clouds, ICPConvergenceCriteria()",
+                "icp": f"point-to-plane, 0.4 v, {args.open3d_icp} clouds, ICPConvergenceCriteria()",
             },
             "sgnet_wall_s": sgnet_wall,
             "results": {f"{a:g}": rows for a, rows in results.items()},

@@ -47,7 +47,8 @@ class Registrar:
 
     weights: a checkpoint (official GeoTransformer .pth.tar, safetensors, .bpk); default: bundled.
     config: a built-in configuration name or TOML file; default: the checkpoint's own.
-    refine: "none" or "icp" (point-to-plane ICP after the network's pose).
+    refine: "fine" (default: multi-scale point-to-plane ICP down to the full-resolution clouds,
+        kept only as a refinement), "none", or "icp" (one ICP at the method's resolution).
     backend: "flex" (CPU) or a GPU backend compiled in ("wgpu").
     scale: None (automatic) or the factor both clouds are multiplied by.
     min_confidence: below it, the result's status is "failed" (the shared verification: the
@@ -63,7 +64,7 @@ class Registrar:
         self,
         weights: Optional[Union[str, "os.PathLike[str]"]] = None,
         config: Optional[str] = None,
-        refine: str = "none",
+        refine: str = "fine",
         backend: str = "flex",
         scale: Optional[float] = None,
         min_confidence: float = 0.2,

@@ -183,7 +183,7 @@ struct Registrar {
 #[pymethods]
 impl Registrar {
     #[new]
-    #[pyo3(signature = (weights=None, config=None, refine="none", backend="flex", scale=None, min_confidence=sgnet::MIN_CONFIDENCE, method="auto", estimator="lgr", normals="centroid"))]
+    #[pyo3(signature = (weights=None, config=None, refine="fine", backend="flex", scale=None, min_confidence=sgnet::MIN_CONFIDENCE, method="auto", estimator="lgr", normals="centroid"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,

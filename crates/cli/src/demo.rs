@@ -23,8 +23,8 @@ pub struct DemoArgs {
     /// Correspondence lines drawn (a random subset when there are more).
     #[arg(long, default_value_t = 150)]
     pub lines: usize,
-    /// `icp`: point-to-plane ICP after the global step.
-    #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
+    /// The refinement after the global step, as `register --refine`: fine (default), none, icp.
+    #[arg(long, value_parser = ["fine", "none", "icp"], default_value = "fine")]
     pub refine: String,
     /// auto (default), sgnet or fpfh, as `sgnet register --method`.
     #[arg(long, value_parser = ["auto", "sgnet", "fpfh"], default_value = "auto")]
@@ -43,11 +43,8 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     let kind = sgnet::evaluate::Kind::of(&dir);
     let t = std::time::Instant::now();
     let method: sgnet::Method = a.method.parse().map_err(|e: sgnet::Error| CliError::Usage(format!("--{e}")))?;
-    let mut b = Registrar::builder().method(method).refine(if a.refine == "icp" {
-        sgnet::Refine::Icp
-    } else {
-        sgnet::Refine::None
-    });
+    let refine: sgnet::Refine = a.refine.parse().map_err(|e: sgnet::Error| CliError::Usage(format!("--{e}")))?;
+    let mut b = Registrar::builder().method(method).refine(refine);
     if let Some(w) = &a.weights {
         b = b.weights(w);
     }

@@ -68,8 +68,8 @@ pub struct EvalArgs {
     /// Seed of the noise.
     #[arg(long, default_value_t = 7351)]
     pub seed: u64,
-    /// `icp`: point-to-plane ICP after the global step, as `register --refine icp`.
-    #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
+    /// The refinement after the global step, as `register --refine`: fine (default), none, icp.
+    #[arg(long, value_parser = ["fine", "none", "icp"], default_value = "fine")]
     pub refine: String,
     /// Comma-separated methods, one row (table) each: auto (the network, and FPFH + SC² unless
     /// the network's pose verifies), sgnet (the paper's pipeline), fpfh (FPFH + SC²).
@@ -81,6 +81,9 @@ pub struct EvalArgs {
     /// Sign of the classical path's normals: centroid (any pose), origin (sensor at the origin), none.
     #[arg(long, value_parser = ["centroid", "origin", "none"], default_value = "centroid")]
     pub normals: String,
+    /// The classical path's wider search, as `register --search`: wide, none, or generators joined by '+'.
+    #[arg(long, default_value = "wide")]
+    pub search: String,
 }
 
 /// A progress bar on stderr (hidden when stderr is not a terminal, e.g. under CI or --json pipes).
@@ -128,10 +131,11 @@ pub fn registrar(a: &EvalArgs) -> Result<Option<Registrar>, CliError> {
     let usage = |e: sgnet::Error| CliError::Usage(format!("--{e}"));
     let mut b = Registrar::builder()
         .scale(a.scale.parse().map_err(usage)?)
-        .refine(if a.refine == "icp" { Refine::Icp } else { Refine::None })
+        .refine(a.refine.parse::<Refine>().map_err(usage)?)
         .method(a.method.first().map_or(Ok(Method::Auto), |m| m.parse()).map_err(usage)?)
         .estimator(a.estimator.parse().map_err(usage)?)
-        .normals(a.normals.parse().map_err(usage)?);
+        .normals(a.normals.parse().map_err(usage)?)
+        .search(a.search.parse().map_err(usage)?);
     if let Some(w) = &a.weights {
         b = b.weights(w);
     }

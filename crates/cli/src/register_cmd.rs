@@ -32,8 +32,9 @@ pub struct RegisterArgs {
     /// that this voxel becomes the model's input voxel.
     #[arg(long)]
     pub voxel: Option<f64>,
-    /// Refine the result: `icp` runs point-to-plane ICP from the kept pose.
-    #[arg(long, value_parser = ["none", "icp"], default_value = "none")]
+    /// Refine the kept pose: `fine` (multi-scale point-to-plane ICP down to the full-resolution
+    /// clouds, kept only as a refinement), `none`, or `icp` (one ICP at the method's resolution).
+    #[arg(long, value_parser = ["fine", "none", "icp"], default_value = "fine")]
     pub refine: String,
     #[command(flatten)]
     pub m: MethodArgs,
@@ -61,6 +62,10 @@ pub struct MethodArgs {
     /// cloud's sensor at its origin: raw scans, 3DMatch fragments), none.
     #[arg(long, value_parser = ["centroid", "origin", "none"], default_value = "centroid")]
     pub normals: String,
+    /// The classical path's wider search where its first pose does not verify: wide (every
+    /// generator), none, or generators joined by '+': sc2_mutual, sc2_knn, ransac_mutual, ransac_knn.
+    #[arg(long, default_value = "wide")]
+    pub search: String,
     /// Below this confidence (the shared verification: overlap of the two clouds after the pose)
     /// the registration is reported as failed.
     #[arg(long, default_value_t = sgnet::MIN_CONFIDENCE)]
@@ -79,6 +84,7 @@ impl MethodArgs {
             .method(self.method.parse().map_err(usage)?)
             .estimator(self.estimator.parse().map_err(usage)?)
             .normals(self.normals.parse().map_err(usage)?)
+            .search(self.search.parse().map_err(usage)?)
             .min_confidence(self.min_confidence);
         if let Some(w) = &self.weights {
             b = b.weights(w);
@@ -101,7 +107,8 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
     let opts = ReadOptions { drop_non_finite: a.drop_invalid, ..Default::default() };
     let src = read_point_cloud_with(&a.src, opts)?.points;
     let tgt = read_point_cloud_with(&a.tgt, opts)?.points;
-    let b = a.m.builder()?.scale(scale).refine(if a.refine == "icp" { Refine::Icp } else { Refine::None });
+    let refine: Refine = a.refine.parse().map_err(|e: sgnet::Error| CliError::Usage(format!("--{e}")))?;
+    let b = a.m.builder()?.scale(scale).refine(refine);
     let reg = b.build()?;
     let cfg = reg.config();
     let (lo, hi) = sgnet::pipeline::SUPERPOINT_RANGE;
@@ -119,7 +126,7 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
         eprintln!("note: {m} did not run: {why}");
     }
     if let Some(why) = &r.refinement_skipped {
-        eprintln!("warning: ICP refinement skipped: {why}");
+        eprintln!("note: --refine {} kept the pose before it: {why}", a.refine);
     }
     let m = r.matrix();
     if let Some(out) = &a.out {
@@ -146,6 +153,7 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
             "status": r.status.as_str(),
             "failure_reason": r.status.reason(),
             "refinement": r.refinement,
+            "search": r.search,
             "scale": r.scale,
             "input_voxel": v0 / r.scale,
             "config": cfg.name,

@@ -1,6 +1,7 @@
 //! Correspondences from descriptors: mutual nearest neighbours in feature space (the front end of
 //! FPFH-based registration, as in SC²-PCR's and Open3D's pipelines), topped up with the best
-//! one-way matches when the mutual ones are too few, capped at the closest ones.
+//! one-way matches when the mutual ones are too few, capped at the closest ones; and the wider
+//! set of the k nearest both ways ([`match_features_knn`]).
 
 use rayon::prelude::*;
 
@@ -63,19 +64,37 @@ fn dot_block<const K: usize>(a: &[[f32; K]], b: &[[f32; K]], out: &mut [f32]) {
     }
 }
 
-/// For every row of `a`, the nearest row of `b` as (index, squared distance), and the same for
-/// every row of `b` against `a`: exhaustive (kd-trees lose to brute force in 33 dimensions), as
-/// ‖x‖² + ‖y‖² − 2⟨x, y⟩ with the inner products by blocked GEMM. Ties keep the lowest index.
-fn nearest_both_ways<const K: usize>(a: &[[f32; K]], b: &[[f32; K]]) -> (Nearest, Nearest) {
+/// Each query's `NN` nearest points, nearest first: (index, squared distance); unused slots hold
+/// `u32::MAX`.
+type Knn<const NN: usize> = Vec<[(u32, f32); NN]>;
+
+/// Inserts (j, d) into a sorted top-`NN` list (ties keep the earlier, lower index).
+#[inline]
+fn insert<const NN: usize>(best: &mut [(u32, f32); NN], j: u32, d: f32) {
+    if d < best[NN - 1].1 {
+        let mut k = NN - 1;
+        while k > 0 && d < best[k - 1].1 {
+            best[k] = best[k - 1];
+            k -= 1;
+        }
+        best[k] = (j, d);
+    }
+}
+
+/// For every row of `a`, its `NN` nearest rows of `b` as (index, squared distance), and the same
+/// for every row of `b` against `a`: exhaustive (kd-trees lose to brute force in 33 dimensions),
+/// as ‖x‖² + ‖y‖² − 2⟨x, y⟩ with the inner products by blocked GEMM. Ties keep the lowest index.
+fn knn_both_ways<const K: usize, const NN: usize>(a: &[[f32; K]], b: &[[f32; K]]) -> (Knn<NN>, Knn<NN>) {
     let m = b.len();
+    let empty = [(u32::MAX, f32::INFINITY); NN];
     let norm = |r: &[f32; K]| r.iter().map(|x| x * x).sum::<f32>();
     let bn: Vec<f32> = b.iter().map(norm).collect();
-    let parts: Vec<(Nearest, Nearest)> = a
+    let parts: Vec<(Knn<NN>, Knn<NN>)> = a
         .par_chunks(ROWS)
         .enumerate()
         .map(|(c, rows)| {
-            let mut fwd = vec![(u32::MAX, f32::INFINITY); rows.len()];
-            let mut back = vec![(u32::MAX, f32::INFINITY); m];
+            let mut fwd = vec![empty; rows.len()];
+            let mut back = vec![empty; m];
             let an: Vec<f32> = rows.iter().map(norm).collect();
             let mut g = vec![0f32; ROWS * COLS];
             for (cb, cols) in b.chunks(COLS).enumerate() {
@@ -87,12 +106,8 @@ fn nearest_both_ways<const K: usize>(a: &[[f32; K]], b: &[[f32; K]]) -> (Nearest
                     for (jj, (&dot, (&nb, back_j))) in line.iter().zip(bn[j0..].iter().zip(&mut back[j0..])).enumerate()
                     {
                         let d = (an[r] + nb - 2.0 * dot).max(0.0);
-                        if d < best.1 {
-                            *best = ((j0 + jj) as u32, d);
-                        }
-                        if d < back_j.1 {
-                            *back_j = (i, d);
-                        }
+                        insert(best, (j0 + jj) as u32, d);
+                        insert(back_j, i, d);
                     }
                 }
             }
@@ -100,18 +115,52 @@ fn nearest_both_ways<const K: usize>(a: &[[f32; K]], b: &[[f32; K]]) -> (Nearest
         })
         .collect();
     let mut fwd = Vec::with_capacity(a.len());
-    let mut back = vec![(u32::MAX, f32::INFINITY); m];
+    let mut back = vec![empty; m];
     for (f, b) in parts {
         fwd.extend(f);
         for (x, y) in back.iter_mut().zip(b) {
             // chunks come in order: ties keep the lowest index
-            if y.1 < x.1 {
-                *x = y;
+            for (j, d) in y {
+                if j != u32::MAX {
+                    insert(x, j, d);
+                }
             }
         }
     }
     (fwd, back)
 }
+
+/// [`knn_both_ways`] with one neighbour: each row's nearest.
+fn nearest_both_ways<const K: usize>(a: &[[f32; K]], b: &[[f32; K]]) -> (Nearest, Nearest) {
+    let (f, b) = knn_both_ways::<K, 1>(a, b);
+    (f.into_iter().map(|x| x[0]).collect(), b.into_iter().map(|x| x[0]).collect())
+}
+
+/// The wider correspondence set at low overlap (issue 28 §1): every source descriptor's 3
+/// nearest target descriptors and every target descriptor's 3 nearest source ones, each pair
+/// once, sorted by (distance, source index) and capped at `max_matches`. A true match that is
+/// only a second or third neighbour (common where little of the clouds overlaps) stays in.
+pub fn match_features_knn<const K: usize>(src: &[[f32; K]], tgt: &[[f32; K]], max_matches: usize) -> Vec<FeatureMatch> {
+    if src.is_empty() || tgt.is_empty() {
+        return Vec::new();
+    }
+    let (fwd, back) = knn_both_ways::<K, KNN>(src, tgt);
+    let mut all: Vec<FeatureMatch> = Vec::with_capacity(KNN * (src.len() + tgt.len()));
+    for (i, row) in fwd.iter().enumerate() {
+        all.extend(row.iter().filter(|x| x.0 != u32::MAX).map(|&(j, d2)| (i as u32, j, d2.sqrt())));
+    }
+    for (j, row) in back.iter().enumerate() {
+        all.extend(row.iter().filter(|x| x.0 != u32::MAX).map(|&(i, d2)| (i, j as u32, d2.sqrt())));
+    }
+    all.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    all.dedup_by(|a, b| (a.0, a.1) == (b.0, b.1));
+    all.sort_by(|a, b| a.2.total_cmp(&b.2).then(a.0.cmp(&b.0)).then(a.1.cmp(&b.1)));
+    all.truncate(max_matches);
+    all
+}
+
+/// Neighbours per descriptor of [`match_features_knn`], both ways.
+pub const KNN: usize = 3;
 
 /// Matches between descriptor sets, sorted by (distance, source index). Empty when either set is.
 pub fn match_features<const K: usize>(src: &[[f32; K]], tgt: &[[f32; K]], cfg: &MatchConfig) -> Vec<FeatureMatch> {
@@ -160,6 +209,22 @@ mod tests {
             let best = a.iter().map(|x| d(x, &b[j])).fold(f32::INFINITY, f32::min);
             assert!((d(&a[i as usize], &b[j]) - best).abs() <= 1e-4 * best, "target {j}");
         }
+    }
+
+    #[test]
+    fn knn_matches_hold_the_second_neighbours_both_ways_once() {
+        let src = [[0.0f32, 0.0], [1.0, 0.0], [5.0, 5.0]];
+        let tgt = [[0.1f32, 0.0], [1.1, 0.0]];
+        let m = match_features_knn(&src, &tgt, 100);
+        // every pair is within 3 neighbours one way or the other: all 6, each once
+        assert_eq!(m.len(), 6);
+        assert_eq!((m[0].0, m[0].1), (0, 0));
+        assert!(m.windows(2).all(|w| w[0].2 <= w[1].2));
+        assert_eq!(match_features_knn(&src, &tgt, 2).len(), 2);
+        // the same nearest neighbours as the one-neighbour search
+        let (f1, _) = nearest_both_ways(&src, &tgt);
+        let (f3, _) = knn_both_ways::<2, 3>(&src, &tgt);
+        assert!(f1.iter().zip(&f3).all(|(a, b)| a.0 == b[0].0));
     }
 
     #[test]

@@ -104,6 +104,33 @@ fn dense_leading(m: DMatrix<f64>) -> Vec<f64> {
 
 impl Estimator for Sc2Pcr {
     fn estimate(&self, src: &[[f32; 3]], tgt: &[[f32; 3]], weights: Option<&[f32]>) -> Result<Estimate, EstimateError> {
+        self.ranked(src, tgt, weights, 1)?
+            .into_iter()
+            .next()
+            .ok_or(EstimateError::TooFewCorrespondences { found: src.len(), needed: 3 })
+    }
+
+    /// The seeds' hypotheses by inliers, each refined by least squares, the best `max` that
+    /// differ from every better one by 5° or 2τ.
+    fn hypotheses(
+        &self,
+        src: &[[f32; 3]],
+        tgt: &[[f32; 3]],
+        weights: Option<&[f32]>,
+        max: usize,
+    ) -> Result<Vec<Estimate>, EstimateError> {
+        self.ranked(src, tgt, weights, max.max(1))
+    }
+}
+
+impl Sc2Pcr {
+    fn ranked(
+        &self,
+        src: &[[f32; 3]],
+        tgt: &[[f32; 3]],
+        weights: Option<&[f32]>,
+        max: usize,
+    ) -> Result<Vec<Estimate>, EstimateError> {
         let cfg = &self.config;
         if src.len() != tgt.len() || weights.is_some_and(|w| w.len() != src.len()) {
             return Err(EstimateError::Mismatch { src: src.len(), tgt: tgt.len() });
@@ -238,39 +265,59 @@ impl Estimator for Sc2Pcr {
                 (tr, k, q)
             })
             .collect();
-        let best = hypotheses
-            .iter()
-            .enumerate()
-            .max_by(|(ia, a), (ib, b)| a.1.cmp(&b.1).then(a.2.total_cmp(&b.2)).then(ib.cmp(ia)))
-            .map(|(_, h)| *h);
-        let Some((mut tr, _, _)) = best else {
-            return Err(EstimateError::TooFewCorrespondences { found: n, needed: 3 });
+        // by inliers, then the soft score, then the seed's rank (the first best wins a tie)
+        let mut order: Vec<usize> = (0..hypotheses.len()).collect();
+        order.sort_by(|&a, &b| {
+            let (ha, hb) = (&hypotheses[a], &hypotheses[b]);
+            hb.1.cmp(&ha.1).then(hb.2.total_cmp(&ha.2)).then(a.cmp(&b))
+        });
+        // least squares on a pose's inliers until they stop changing
+        let refine = |mut tr: Rigid| -> (Rigid, Vec<usize>) {
+            let mut inliers: Vec<usize> = (0..n).filter(|&i| residual(&tr, i) < tau).collect();
+            for _ in 0..cfg.refine_iterations {
+                if inliers.len() < 3 {
+                    break;
+                }
+                let ps: Vec<[f32; 3]> = inliers.iter().map(|&i| s[i]).collect();
+                let pt: Vec<[f32; 3]> = inliers.iter().map(|&i| t[i]).collect();
+                let next = weighted_procrustes(&ps, &pt, None);
+                let next_inliers: Vec<usize> = (0..n).filter(|&i| residual(&next, i) < tau).collect();
+                if next_inliers.len() < inliers.len() {
+                    break;
+                }
+                let same = next_inliers == inliers;
+                tr = next;
+                inliers = next_inliers;
+                if same {
+                    break;
+                }
+            }
+            (tr, inliers)
         };
-        // least squares on the inliers until they stop changing
-        let mut inliers: Vec<usize> = (0..n).filter(|&i| residual(&tr, i) < tau).collect();
-        for _ in 0..cfg.refine_iterations {
-            if inliers.len() < 3 {
+        let mut out: Vec<Estimate> = Vec::new();
+        for h in order {
+            if out.len() >= max {
                 break;
             }
-            let ps: Vec<[f32; 3]> = inliers.iter().map(|&i| s[i]).collect();
-            let pt: Vec<[f32; 3]> = inliers.iter().map(|&i| t[i]).collect();
-            let next = weighted_procrustes(&ps, &pt, None);
-            let next_inliers: Vec<usize> = (0..n).filter(|&i| residual(&next, i) < tau).collect();
-            if next_inliers.len() < inliers.len() {
-                break;
+            let raw = hypotheses[h].0;
+            let near = |e: &Estimate| {
+                let (deg, dist) = crate::finish::pose_change(&e.transform, &raw);
+                deg < 5.0 && dist < 2.0 * tau
+            };
+            if out.iter().any(near) {
+                continue;
             }
-            let same = next_inliers == inliers;
-            tr = next;
-            inliers = next_inliers;
-            if same {
-                break;
-            }
+            let (tr, inliers) = refine(raw);
+            out.push(Estimate {
+                transform: tr,
+                inliers: inliers.into_iter().map(|i| keep[i]).collect(),
+                num_correspondences: src.len(),
+            });
         }
-        Ok(Estimate {
-            transform: tr,
-            inliers: inliers.into_iter().map(|i| keep[i]).collect(),
-            num_correspondences: src.len(),
-        })
+        if out.is_empty() {
+            return Err(EstimateError::TooFewCorrespondences { found: n, needed: 3 });
+        }
+        Ok(out)
     }
 }
 

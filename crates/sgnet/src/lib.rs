@@ -37,10 +37,13 @@ mod classical;
 pub mod device;
 mod error;
 pub mod evaluate;
+mod options;
 pub mod pipeline;
 pub mod pseudo;
 pub mod reconstruct;
+mod refine;
 mod registrar;
+mod result;
 pub mod verify;
 pub mod weights;
 
@@ -49,7 +52,7 @@ pub use pipeline::{PipelineError, Timings};
 pub use reconstruct::{reconstruct, ReconstructOptions, Reconstruction};
 pub use registrar::{
     check_cloud, Candidate, Estimator, Method, Normals, Options, Refine, Refinement, Registrar, RegistrarBuilder,
-    RegistrationResult, Scale, Status, MIN_CONFIDENCE, MIN_POINTS,
+    RegistrationResult, Scale, Search, SearchReport, Status, MIN_CONFIDENCE, MIN_POINTS,
 };
 pub use sgnet_geom::Rigid;
 pub use sgnet_model::config::ModelConfig;

@@ -39,6 +39,8 @@ pub struct Timings {
     pub fpfh: f64,
     /// The shared verification of every candidate pose.
     pub verify: f64,
+    /// The refinement of the kept pose (`--refine`), its verification included.
+    pub refine: f64,
     pub total: f64,
 }
 

@@ -1,10 +1,14 @@
 //! [`Registrar`]: the registration pipeline of SPEC §6.6 behind one call — input checks, scale,
 //! input resolution, network, local-to-global registration, optional ICP, a status with reason.
 
-use crate::pipeline::{choose_scale, prepare_cloud, refine_icp, scale_points, Timings};
+use crate::pipeline::{choose_scale, prepare_cloud, scale_points, Timings};
+use crate::classical::{judge, Classical};
 use crate::verify::{Verification, Verifier};
 use crate::weights::{load_model, LoadedModel};
 use crate::{Error, Result};
+pub use crate::options::{Estimator, Method, Normals, Options, Refine, Scale, Search, MIN_CONFIDENCE};
+pub(crate) use crate::result::rows;
+pub use crate::result::{Candidate, Refinement, RegistrationResult, SearchReport, Status};
 use burn::prelude::Device;
 use sgnet_geom::Rigid;
 use sgnet_model::config::ModelConfig;
@@ -15,282 +19,6 @@ use std::time::Instant;
 
 /// The fewest points a cloud may have: the coarsest level needs a patch of neighbours.
 pub const MIN_POINTS: usize = 16;
-
-/// How the clouds are scaled before they reach the model.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Scale {
-    /// Bring them to the model's trained superpoint density (1 for data like the training data).
-    Auto,
-    /// Multiply both clouds by this factor.
-    Factor(f64),
-    /// The clouds' input resolution in their own units: scaled so that it becomes the model's
-    /// input voxel.
-    Voxel(f64),
-}
-
-/// Refinement after the network's pose.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Refine {
-    None,
-    /// Point-to-plane ICP from the network's pose on the caller's clouds.
-    Icp,
-}
-
-impl std::str::FromStr for Refine {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "none" => Ok(Refine::None),
-            "icp" => Ok(Refine::Icp),
-            other => Err(Error::InvalidInput(format!("refine {other:?}: expected \"none\" or \"icp\""))),
-        }
-    }
-}
-
-/// Which registration runs (issue 18 §3).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Method {
-    /// FPFH + SC², and unless its pose is confidently verified the network too; the pose the
-    /// shared verification scores higher is kept.
-    #[default]
-    Auto,
-    /// The paper's pipeline: SGNet / GeoTransformer, then LGR (or SC² on its correspondences).
-    Sgnet,
-    /// FPFH + SC²-PCR: no learned weights, the same at any rotation.
-    Fpfh,
-}
-
-impl Method {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Method::Auto => "auto",
-            Method::Sgnet => "sgnet",
-            Method::Fpfh => "fpfh",
-        }
-    }
-}
-
-impl std::fmt::Display for Method {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-impl std::str::FromStr for Method {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "auto" => Ok(Method::Auto),
-            "sgnet" => Ok(Method::Sgnet),
-            "fpfh" => Ok(Method::Fpfh),
-            other => Err(Error::InvalidInput(format!("method {other:?}: expected \"auto\", \"sgnet\" or \"fpfh\""))),
-        }
-    }
-}
-
-/// The estimator on the network's dense correspondences.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Estimator {
-    /// Local-to-global registration (SPEC §7): the paper's.
-    #[default]
-    Lgr,
-    /// SC²-PCR on LGR's dense correspondences.
-    Sc2,
-}
-
-impl std::str::FromStr for Estimator {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "lgr" => Ok(Estimator::Lgr),
-            "sc2" => Ok(Estimator::Sc2),
-            other => Err(Error::InvalidInput(format!("estimator {other:?}: expected \"lgr\" or \"sc2\""))),
-        }
-    }
-}
-
-/// How the classical path signs its normals (FPFH depends on the sign).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Normals {
-    /// Towards each cloud's centroid: moves with the cloud, so any pose gives the same features.
-    #[default]
-    Centroid,
-    /// Towards the origin: the sensor of raw scans and 3DMatch fragments; better there, but only
-    /// while each cloud's sensor really is at its origin.
-    Origin,
-    /// The eigen-solver's sign.
-    None,
-}
-
-impl std::str::FromStr for Normals {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "centroid" => Ok(Normals::Centroid),
-            "origin" => Ok(Normals::Origin),
-            "none" => Ok(Normals::None),
-            other => {
-                Err(Error::InvalidInput(format!("normals {other:?}: expected \"centroid\", \"origin\" or \"none\"")))
-            }
-        }
-    }
-}
-
-impl Normals {
-    pub fn orientation(self) -> sgnet_geom::Orientation {
-        match self {
-            Normals::Centroid => sgnet_geom::Orientation::TowardsCentroid,
-            Normals::Origin => sgnet_geom::Orientation::TowardsPoint([0.0; 3]),
-            Normals::None => sgnet_geom::Orientation::None,
-        }
-    }
-}
-
-impl std::str::FromStr for Scale {
-    type Err = Error;
-    /// `auto` or a positive factor.
-    fn from_str(s: &str) -> Result<Self> {
-        if s == "auto" {
-            return Ok(Scale::Auto);
-        }
-        s.parse::<f64>()
-            .ok()
-            .filter(|x| x.is_finite() && *x > 0.0)
-            .map(Scale::Factor)
-            .ok_or_else(|| Error::InvalidInput(format!("scale {s:?}: expected `auto` or a positive number")))
-    }
-}
-
-/// Options of [`Registrar::register`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Options {
-    pub method: Method,
-    pub estimator: Estimator,
-    pub normals: Normals,
-    pub scale: Scale,
-    pub refine: Refine,
-    /// Below this confidence the result's status is [`Status::Failed`].
-    pub min_confidence: f64,
-    /// `auto` skips the network when the classical pose verifies at this confidence.
-    pub accept_confidence: f64,
-}
-
-/// The default of [`Options::min_confidence`]: chosen on held-in self-pairs of the training scans
-/// at any rotation (README "Methods"): correct registrations score 0.26–1, non-overlapping and
-/// unrelated poses below 0.12; poses of symmetric scenes flipped onto themselves score high too,
-/// and no measure on the clouds can tell those apart.
-pub const MIN_CONFIDENCE: f64 = 0.2;
-
-impl Default for Options {
-    fn default() -> Self {
-        Options {
-            method: Method::Auto,
-            estimator: Estimator::Lgr,
-            normals: Normals::Centroid,
-            scale: Scale::Auto,
-            refine: Refine::None,
-            min_confidence: MIN_CONFIDENCE,
-            accept_confidence: 0.5,
-        }
-    }
-}
-
-/// Whether a registration can be trusted.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
-#[serde(tag = "status", content = "reason", rename_all = "lowercase")]
-pub enum Status {
-    Ok,
-    /// The pose is returned but should not be used; the reason says why.
-    Failed(String),
-}
-
-impl Status {
-    pub fn is_ok(&self) -> bool {
-        matches!(self, Status::Ok)
-    }
-    pub fn as_str(&self) -> &'static str {
-        match self {
-            Status::Ok => "ok",
-            Status::Failed(_) => "failed",
-        }
-    }
-    pub fn reason(&self) -> Option<&str> {
-        match self {
-            Status::Ok => None,
-            Status::Failed(r) => Some(r),
-        }
-    }
-}
-
-/// What ICP refinement did.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct Refinement {
-    pub fitness: f64,
-    pub inlier_rmse: f64,
-    pub iterations: usize,
-    pub converged: bool,
-}
-
-/// One method's pose and how it verified.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct Candidate {
-    pub method: Method,
-    #[serde(serialize_with = "rows")]
-    pub transform: Rigid,
-    pub verification: Verification,
-    pub time_s: f64,
-}
-
-pub(crate) fn rows<S: serde::Serializer>(t: &Rigid, s: S) -> std::result::Result<S::Ok, S::Error> {
-    serde::Serialize::serialize(&t.to_rows(), s)
-}
-
-/// The result of [`Registrar::register`]. Points are in the caller's units.
-#[derive(Debug, Clone)]
-pub struct RegistrationResult {
-    /// Maps the source into the target's frame.
-    pub transform: Rigid,
-    /// The shared verification of the final pose on the two clouds (0..1), the same for every
-    /// method (see [`crate::verify`]).
-    pub confidence: f64,
-    pub verification: Verification,
-    /// The method whose pose was kept.
-    pub method: Method,
-    /// Every method that ran, in order, with its pose and score (before ICP).
-    pub candidates: Vec<Candidate>,
-    /// Why a method of `auto` did not give a pose (e.g. the network refused the clouds' scale).
-    pub skipped: Vec<(Method, String)>,
-    /// Share of the winner's own correspondences its pose explains (method-specific).
-    pub inlier_ratio: f64,
-    pub status: Status,
-    /// Dense correspondences: source points and the target points they match.
-    pub src_corr_points: Vec<[f32; 3]>,
-    pub tgt_corr_points: Vec<[f32; 3]>,
-    /// The network's confidence per correspondence; for the classical path 1 for SC²'s inliers, 0
-    /// for the other mutual FPFH matches.
-    pub corr_scores: Vec<f32>,
-    pub num_superpoint_correspondences: usize,
-    /// The factor both clouds were multiplied by before the network.
-    pub scale: f64,
-    /// Points per cloud after input-resolution subsampling: (source, target).
-    pub input_points: (usize, usize),
-    /// Superpoints per cloud: (source, target).
-    pub superpoints: (usize, usize),
-    pub refinement: Option<Refinement>,
-    /// ICP was asked for but did not run (why).
-    pub refinement_skipped: Option<String>,
-    pub timings: Timings,
-}
-
-impl RegistrationResult {
-    /// The transform as a row-major 4×4 matrix.
-    pub fn matrix(&self) -> [[f64; 4]; 4] {
-        self.transform.to_rows()
-    }
-}
 
 /// Checks one input cloud: enough points, all finite.
 pub fn check_cloud(points: &[[f32; 3]], name: &str) -> Result<()> {
@@ -353,6 +81,10 @@ impl RegistrarBuilder {
     }
     pub fn normals(mut self, normals: Normals) -> Self {
         self.options.normals = normals;
+        self
+    }
+    pub fn search(mut self, search: Search) -> Self {
+        self.options.search = search;
         self
     }
     pub fn min_confidence(mut self, c: f64) -> Self {
@@ -486,8 +218,8 @@ impl Registrar {
         // cheaper than the network), the network only when that pose does not verify
         if method != Method::Sgnet {
             let clock = Instant::now();
-            match crate::classical::register_fpfh(&s_u, &t_u, verifier.voxel, self.options.normals) {
-                Ok(r) => candidates.push(self.candidate(&verifier, Method::Fpfh, clock, r, &mut verify_s)),
+            match self.classical(&s_u, &t_u, &verifier, clock, &mut verify_s) {
+                Ok(c) => candidates.push(c),
                 Err(e @ Error::Classical(_)) if method == Method::Auto => skipped.push((Method::Fpfh, e.to_string())),
                 Err(e) => return Err(e),
             }
@@ -528,35 +260,17 @@ impl Registrar {
         out.candidates = list;
         out.skipped = skipped;
         out.verification = winner.verification;
-        if self.options.refine == Refine::Icp {
-            let v0 = self.loaded.config.backbone.init_voxel_size;
-            // ICP at the network's input resolution, or at the classical voxel when the network did not run
-            let (v, sc) = if out.method == Method::Sgnet { (v0, scale) } else { (verifier.voxel, 1.0) };
-            match refine_icp(&mut out.transform, &s_u, &t_u, v, sc) {
-                Ok(res) => {
-                    out.refinement = Some(Refinement {
-                        fitness: res.fitness,
-                        inlier_rmse: res.inlier_rmse,
-                        iterations: res.iterations,
-                        converged: res.converged,
-                    });
-                    let t = Instant::now();
-                    let after = verifier.verify(&out.transform);
-                    verify_s += t.elapsed().as_secs_f64();
-                    // ICP that slid off the overlap is undone
-                    if after.confidence + 1e-9 >= out.verification.confidence {
-                        out.verification = after;
-                    } else {
-                        out.transform = winner.transform;
-                        out.refinement_skipped = Some(format!(
-                            "ICP lowered the verified confidence ({:.3} → {:.3}); kept the pose before ICP",
-                            out.verification.confidence, after.confidence
-                        ));
-                    }
-                }
-                Err(e) => out.refinement_skipped = Some(e.to_string()),
-            }
-        }
+        let t = Instant::now();
+        // the single ICP at the network's input resolution, or at the classical voxel
+        let icp_voxel = if out.method == Method::Sgnet {
+            (self.loaded.config.backbone.init_voxel_size, scale)
+        } else {
+            (verifier.voxel, 1.0)
+        };
+        // auto's poses were polished when they were scored; the other methods' were not
+        let polish = method != Method::Auto;
+        crate::refine::refine_kept(&mut out, &s_u, &t_u, &verifier, self.options.refine, icp_voxel, polish);
+        out.timings.refine = t.elapsed().as_secs_f64();
         out.confidence = out.verification.confidence;
         out.timings.verify = verify_s;
         out.timings.total = t_all.elapsed().as_secs_f64();
@@ -592,6 +306,46 @@ impl Registrar {
             Status::Ok
         };
         Ok(out)
+    }
+
+    /// The classical path as a candidate: FPFH + SC², and where that pose verifies below
+    /// [`Options::accept_confidence`] the wider search, whose best verified hypothesis replaces
+    /// it when it verifies higher.
+    fn classical(
+        &self,
+        src: &[[f32; 3]],
+        tgt: &[[f32; 3]],
+        verifier: &Verifier,
+        clock: Instant,
+        verify_s: &mut f64,
+    ) -> Result<(Candidate, RegistrationResult)> {
+        let c = Classical::new(src, tgt, verifier.voxel, self.options.normals)?;
+        let r = c.register()?;
+        let (mut cand, mut r) = self.candidate(verifier, Method::Fpfh, clock, r, verify_s);
+        let search = self.options.search;
+        if cand.verification.confidence >= self.options.accept_confidence || search == Search::NONE {
+            return Ok((cand, r));
+        }
+        let t = Instant::now();
+        // a failed generator (too few matches) leaves the standard pose standing
+        let hyps = c.hypotheses(search).unwrap_or_default();
+        // judged polished, so the standard pose is compared polished too
+        let standard = if self.options.method == Method::Auto {
+            cand.verification.confidence
+        } else {
+            verifier.polish(&cand.transform).1.confidence
+        };
+        let mut report = SearchReport { hypotheses: hyps.len(), ..Default::default() };
+        if let Some((pose, v, g, polished)) = judge(verifier, &hyps) {
+            (report.polished, report.best_generator, report.best_confidence) = (polished, Some(g), v.confidence);
+            if v.confidence > standard {
+                (cand.transform, cand.verification, r.transform, report.replaced) = (pose, v, pose, true);
+            }
+        }
+        report.time_s = t.elapsed().as_secs_f64();
+        r.search = Some(report);
+        cand.time_s = clock.elapsed().as_secs_f64();
+        Ok((cand, r))
     }
 
     /// A method's result as a candidate: its pose verified (polished first under `auto`),
@@ -650,6 +404,7 @@ impl Registrar {
             superpoints: (r.superpoints[1], r.superpoints[0]),
             refinement: None,
             refinement_skipped: None,
+            search: None,
             timings: r.timings,
         };
         if self.options.estimator == Estimator::Sc2 && out.src_corr_points.len() >= 3 {

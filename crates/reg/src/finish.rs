@@ -1,0 +1,196 @@
+//! The fine finish of a verified pose (issue 28 §2): multi-scale point-to-plane ICP ([`crate::icp`],
+//! Low 2004's linearised step) from the coarse verification voxel down to the clouds' own
+//! resolution, the way Open3D's multi-scale ICP ends finer than it starts. Level k matches within
+//! d_k = v / 2ᵏ (v: the coarse voxel) on both clouds gridded at max(d_k / 2, fine voxel), the
+//! target's normals estimated there; the last level matches within `distance_voxels` fine voxels
+//! on the (capped) full-resolution clouds. A guard keeps it a refinement: a result that moved the
+//! start by `max_deg` or `max_shift` or more is dropped, never a replacement pose.
+
+use crate::icp::{icp_point_to_plane_with_normals, IcpConfig};
+use sgnet_geom::{estimate_normals, grid_subsample, HybridSearch, Orientation, Rigid, VoxelOrder};
+
+/// A cloud at one resolution with its normals (signs free: point-to-plane does not use them).
+#[derive(Debug, Clone)]
+pub struct FineCloud {
+    pub voxel: f64,
+    pub points: Vec<[f32; 3]>,
+    pub normals: Vec<[f32; 3]>,
+}
+
+impl FineCloud {
+    /// `cloud` on a grid of `voxel`, PCA normals over 2 voxels (30 neighbours).
+    pub fn new(cloud: &[[f32; 3]], voxel: f64) -> Self {
+        let points = grid_subsample(cloud, voxel as f32, VoxelOrder::Sorted);
+        let normals = estimate_normals(&points, &HybridSearch::new(2.0 * voxel, 30), Orientation::None);
+        FineCloud { voxel, points, normals }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct FinishConfig {
+    /// The coarsest level's correspondence distance: the verification voxel.
+    pub coarse_voxel: f64,
+    /// The finest grid: the clouds' own spacing, or the voxel that caps their points.
+    pub fine_voxel: f64,
+    /// The last level's correspondence distance, in fine voxels.
+    pub distance_voxels: f64,
+    pub max_iterations: usize,
+    /// The guard: the finish may turn the start by less than this (degrees) …
+    pub max_deg: f64,
+    /// … and shift it by less than this (the clouds' units).
+    pub max_shift: f64,
+}
+
+impl FinishConfig {
+    /// Levels from `coarse_voxel` to `fine_voxel`; the guard at 2° and one coarse voxel (the
+    /// fine ICP of `sgnet reconstruct`'s edges).
+    pub fn new(coarse_voxel: f64, fine_voxel: f64) -> Self {
+        FinishConfig {
+            coarse_voxel,
+            fine_voxel: fine_voxel.min(coarse_voxel),
+            distance_voxels: 1.5,
+            max_iterations: 30,
+            max_deg: 2.0,
+            max_shift: coarse_voxel,
+        }
+    }
+
+    /// (grid voxel, correspondence distance) per level, coarse first.
+    pub fn levels(&self) -> Vec<(f64, f64)> {
+        let last = self.distance_voxels * self.fine_voxel;
+        let mut out = Vec::new();
+        let mut d = self.coarse_voxel;
+        // a level only where it is clearly coarser than the last one
+        while d > 1.5 * last {
+            out.push(((0.5 * d).max(self.fine_voxel), d));
+            d *= 0.5;
+        }
+        out.push((self.fine_voxel, last));
+        out
+    }
+}
+
+/// What one level did.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FinishLevel {
+    pub voxel: f64,
+    pub distance: f64,
+    pub points: (usize, usize),
+    pub iterations: usize,
+    pub fitness: f64,
+    pub inlier_rmse: f64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Finish {
+    /// The refined pose, or the start where the guard or ICP refused.
+    pub transform: Rigid,
+    pub levels: Vec<FinishLevel>,
+    /// Why the start was kept (ICP found no correspondences, or moved too far).
+    pub kept_start: Option<String>,
+}
+
+/// Rotation angle (degrees) and translation distance between two poses.
+pub fn pose_change(a: &Rigid, b: &Rigid) -> (f64, f64) {
+    let c = ((a.rotation.transpose() * b.rotation).trace() - 1.0) / 2.0;
+    (c.clamp(-1.0, 1.0).acos().to_degrees(), (a.translation - b.translation).norm())
+}
+
+/// Refines `init` (src → tgt) level by level; `src`, `tgt` at any resolution finer than the last
+/// level (the caller's clouds). A level that fails ends the finish with the levels before it.
+pub fn fine_finish(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg: &FinishConfig) -> Finish {
+    let mut t = *init;
+    let mut levels = Vec::new();
+    let mut failure = None;
+    for (voxel, distance) in cfg.levels() {
+        let (s, g) = (grid_subsample(src, voxel as f32, VoxelOrder::Sorted), FineCloud::new(tgt, voxel));
+        let icp = IcpConfig { max_correspondence_distance: distance as f32, max_iterations: cfg.max_iterations, ..Default::default() };
+        match icp_point_to_plane_with_normals(&s, &g.points, &g.normals, &t, &icp) {
+            Ok(r) if r.transform.rotation.iter().chain(r.transform.translation.iter()).all(|v| v.is_finite()) => {
+                levels.push(FinishLevel {
+                    voxel,
+                    distance,
+                    points: (s.len(), g.points.len()),
+                    iterations: r.iterations,
+                    fitness: r.fitness,
+                    inlier_rmse: r.inlier_rmse,
+                });
+                t = r.transform;
+            }
+            Ok(_) => {
+                failure = Some(format!("ICP at {distance:.4} gave a non-finite pose"));
+                break;
+            }
+            Err(e) => {
+                failure = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    if levels.is_empty() {
+        return Finish { transform: *init, levels, kept_start: failure };
+    }
+    let (deg, shift) = pose_change(&t, init);
+    if deg >= cfg.max_deg || shift >= cfg.max_shift {
+        let why = format!(
+            "the fine ICP moved the pose by {deg:.2}° and {shift:.4} (a refinement moves less than {:.1}° and {:.4})",
+            cfg.max_deg, cfg.max_shift
+        );
+        return Finish { transform: *init, levels, kept_start: Some(why) };
+    }
+    Finish { transform: t, levels, kept_start: None }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    /// A corner of three walls and a box, sampled densely: every direction constrained.
+    fn corner(h: f32) -> Vec<[f32; 3]> {
+        let n = (2.0 / h) as usize;
+        let mut p = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                let (a, b) = (i as f32 * h, j as f32 * h);
+                p.push([a, b, 0.0]);
+                p.push([a, 0.0, b * 0.8]);
+                p.push([0.0, a, b * 0.6]);
+                if a < 0.4 && b < 0.4 {
+                    p.push([1.0 + a, 1.0, b]);
+                    p.push([1.0 + a, 1.0 + b, 0.4]);
+                }
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn levels_go_from_coarse_to_fine() {
+        let l = FinishConfig::new(0.08, 0.01).levels();
+        assert_eq!(l.first().map(|x| x.1), Some(0.08));
+        assert_eq!(l.last(), Some(&(0.01, 0.015)));
+        assert!(l.windows(2).all(|w| w[1].1 < w[0].1 && w[1].0 <= w[0].0), "{l:?}");
+        // the fine voxel never exceeds the coarse one
+        assert_eq!(FinishConfig::new(0.01, 0.05).levels(), vec![(0.01, 0.015)]);
+    }
+
+    #[test]
+    fn refines_a_pose_a_degree_off_and_refuses_to_replace_one() {
+        let tgt = corner(0.01);
+        let gt = Rigid::from_axis_angle(Vector3::new(0.3, 1.0, -0.2), 0.4, Vector3::new(0.2, -0.1, 0.05));
+        let src = gt.inverse().apply_all(&tgt);
+        let off = Rigid::from_axis_angle(Vector3::new(1.0, 0.0, 1.0), 1f64.to_radians(), Vector3::new(0.01, 0.0, 0.0));
+        let start = off.compose(&gt);
+        let cfg = FinishConfig::new(0.05, 0.01);
+        let f = fine_finish(&src, &tgt, &start, &cfg);
+        assert!(f.kept_start.is_none(), "{:?}", f.kept_start);
+        let (deg, shift) = pose_change(&f.transform, &gt);
+        assert!(deg < 0.01 && shift < 1e-3, "{deg}° {shift}");
+        assert_eq!(f.levels.len(), cfg.levels().len());
+        // a guard smaller than the correction: the start comes back
+        let f = fine_finish(&src, &tgt, &start, &FinishConfig { max_deg: 0.5, ..cfg });
+        assert_eq!(f.transform, start);
+        assert!(f.kept_start.is_some_and(|w| w.contains("moved the pose")));
+    }
+}
