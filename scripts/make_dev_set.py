@@ -146,6 +146,17 @@ def resample(p, voxel, rng):
     return sums / counts[:, None] - off
 
 
+def coarse_voxel(p, target=5000):
+    """The voxel at which the cloud keeps about `target` points (sgnet's verification voxel)."""
+    v = spacing(p)
+    for _ in range(6):
+        n = len(np.unique(np.floor(p / v).astype(np.int64), axis=0))
+        if n <= target:
+            break
+        v *= max(np.sqrt(n / target), 1.01)
+    return v
+
+
 def random_rotation(rng):
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
@@ -173,9 +184,12 @@ def crop_pairs(shared, out, index, seed, lo, hi):
         e = np.linalg.eigh(cov)[1][:, -1]
         u = c[:, axes] @ e
         o = lo + (hi - lo) * rng.random()
-        # crops u <= q(0.5 + h) and u >= q(0.5 - h): a share 2h / (0.5 + h) = o of each in the band
+        # crops u <= q(0.5 + h) and u >= q(0.5 - h): a share 2h / (0.5 + h) = o of each in the
+        # band, counted on a coarse voxel grid (surface area: a sensor's dense near field would
+        # otherwise make the band far smaller than o of what a registration sees)
+        g = np.unique(np.floor(c / coarse_voxel(c)).astype(np.int64), axis=0, return_index=True)[1]
         h = 0.5 * o / (2.0 - o)
-        a, b = np.quantile(u, [0.5 + h, 0.5 - h])
+        a, b = np.quantile(u[g], [0.5 + h, 0.5 - h])
         tgt_raw, src_raw = p[u <= a], p[u >= b]
         v = 1.5 * spacing(p)
         tgt = resample(tgt_raw, v, rng)

@@ -62,8 +62,8 @@ pub struct MethodArgs {
     /// cloud's sensor at its origin: raw scans, 3DMatch fragments), none.
     #[arg(long, value_parser = ["centroid", "origin", "none"], default_value = "centroid")]
     pub normals: String,
-    /// The classical path's wider search where its first pose does not verify: wide (every
-    /// generator), none, or generators joined by '+': sc2_mutual, sc2_knn, ransac_mutual, ransac_knn.
+    /// The classical path's wider search where its first pose verifies below 0.25: wide (sc2_knn +
+    /// ransac_mutual + ransac_knn), none, or generators joined by '+' (those and sc2_mutual).
     #[arg(long, default_value = "wide")]
     pub search: String,
     /// Below this confidence (the shared verification: overlap of the two clouds after the pose)

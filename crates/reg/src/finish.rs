@@ -3,8 +3,9 @@
 //! resolution, the way Open3D's multi-scale ICP ends finer than it starts. Level k matches within
 //! d_k = v / 2ᵏ (v: the coarse voxel) on both clouds gridded at max(d_k / 2, fine voxel), the
 //! target's normals estimated there; the last level matches within `distance_voxels` fine voxels
-//! on the (capped) full-resolution clouds. A guard keeps it a refinement: a result that moved the
-//! start by `max_deg` or `max_shift` or more is dropped, never a replacement pose.
+//! on the (capped) full-resolution clouds. A guard keeps it a refinement: a result that turned the
+//! start by `max_deg` or more, or moved the source's points by `max_shift` or more (RMS, so that
+//! the guard does not depend on where the frame's origin lies), is dropped, never a replacement pose.
 
 use crate::icp::{icp_point_to_plane_with_normals, IcpConfig};
 use sgnet_geom::{estimate_normals, grid_subsample, HybridSearch, Orientation, Rigid, VoxelOrder};
@@ -37,21 +38,21 @@ pub struct FinishConfig {
     pub max_iterations: usize,
     /// The guard: the finish may turn the start by less than this (degrees) …
     pub max_deg: f64,
-    /// … and shift it by less than this (the clouds' units).
+    /// … and move the source's points by less than this, RMS (the clouds' units).
     pub max_shift: f64,
 }
 
 impl FinishConfig {
-    /// Levels from `coarse_voxel` to `fine_voxel`; the guard at 2° and one coarse voxel (the
-    /// fine ICP of `sgnet reconstruct`'s edges).
+    /// Levels from `coarse_voxel` to `fine_voxel`; the guard at 2.5° and 2 coarse voxels (the
+    /// coarsest level matches within one).
     pub fn new(coarse_voxel: f64, fine_voxel: f64) -> Self {
         FinishConfig {
             coarse_voxel,
             fine_voxel: fine_voxel.min(coarse_voxel),
             distance_voxels: 1.5,
             max_iterations: 30,
-            max_deg: 2.0,
-            max_shift: coarse_voxel,
+            max_deg: 2.5,
+            max_shift: 2.0 * coarse_voxel,
         }
     }
 
@@ -96,12 +97,25 @@ pub fn pose_change(a: &Rigid, b: &Rigid) -> (f64, f64) {
     (c.clamp(-1.0, 1.0).acos().to_degrees(), (a.translation - b.translation).norm())
 }
 
+/// The RMS distance between `points` moved by `a` and by `b`.
+pub fn rms_displacement(points: &[[f32; 3]], a: &Rigid, b: &Rigid) -> f64 {
+    let d2: f64 = points
+        .iter()
+        .map(|p| {
+            let (x, y) = (a.apply(p), b.apply(p));
+            (0..3).map(|k| ((x[k] - y[k]) as f64).powi(2)).sum::<f64>()
+        })
+        .sum();
+    (d2 / points.len().max(1) as f64).sqrt()
+}
+
 /// Refines `init` (src → tgt) level by level; `src`, `tgt` at any resolution finer than the last
 /// level (the caller's clouds). A level that fails ends the finish with the levels before it.
 pub fn fine_finish(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg: &FinishConfig) -> Finish {
     let mut t = *init;
     let mut levels = Vec::new();
     let mut failure = None;
+    let mut last = Vec::new();
     for (voxel, distance) in cfg.levels() {
         let (s, g) = (grid_subsample(src, voxel as f32, VoxelOrder::Sorted), FineCloud::new(tgt, voxel));
         let icp = IcpConfig { max_correspondence_distance: distance as f32, max_iterations: cfg.max_iterations, ..Default::default() };
@@ -116,6 +130,7 @@ pub fn fine_finish(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg: &Finis
                     inlier_rmse: r.inlier_rmse,
                 });
                 t = r.transform;
+                last = s;
             }
             Ok(_) => {
                 failure = Some(format!("ICP at {distance:.4} gave a non-finite pose"));
@@ -130,10 +145,12 @@ pub fn fine_finish(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg: &Finis
     if levels.is_empty() {
         return Finish { transform: *init, levels, kept_start: failure };
     }
-    let (deg, shift) = pose_change(&t, init);
+    let (deg, _) = pose_change(&t, init);
+    let shift = rms_displacement(&last, &t, init);
     if deg >= cfg.max_deg || shift >= cfg.max_shift {
         let why = format!(
-            "the fine ICP moved the pose by {deg:.2}° and {shift:.4} (a refinement moves less than {:.1}° and {:.4})",
+            "the fine ICP turned the pose by {deg:.2}° and moved the points by {shift:.4} RMS (a refinement \
+             stays within {:.1}° and {:.4})",
             cfg.max_deg, cfg.max_shift
         );
         return Finish { transform: *init, levels, kept_start: Some(why) };
@@ -191,6 +208,6 @@ mod tests {
         // a guard smaller than the correction: the start comes back
         let f = fine_finish(&src, &tgt, &start, &FinishConfig { max_deg: 0.5, ..cfg });
         assert_eq!(f.transform, start);
-        assert!(f.kept_start.is_some_and(|w| w.contains("moved the pose")));
+        assert!(f.kept_start.is_some_and(|w| w.contains("turned the pose")));
     }
 }

@@ -23,7 +23,7 @@ pub mod sc2;
 pub mod search;
 pub mod verify;
 
-pub use finish::{fine_finish, pose_change, FineCloud, Finish, FinishConfig, FinishLevel};
+pub use finish::{fine_finish, pose_change, rms_displacement, FineCloud, Finish, FinishConfig, FinishLevel};
 pub use global::{
     register_described, register_fpfh_sc2, Described, GlobalConfig, GlobalError, GlobalResult, GlobalTimings,
 };

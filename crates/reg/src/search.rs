@@ -18,7 +18,7 @@ use sgnet_geom::Rigid;
 pub enum Generator {
     /// SC²-PCR on the mutual matches (the standard path's own set).
     Sc2Mutual,
-    /// SC²-PCR on the k-nearest matches (its best-weighted 4,000).
+    /// SC²-PCR on the k-nearest matches (the closest [`SearchConfig::max_knn_matches_sc2`]).
     Sc2Knn,
     /// RANSAC on the mutual matches (Open3D's input).
     RansacMutual,
@@ -56,8 +56,10 @@ pub struct SearchConfig {
     pub generators: Vec<Generator>,
     /// Poses each generator proposes.
     pub per_generator: usize,
-    /// Most k-nearest matches kept (the closest in descriptor space).
+    /// Most k-nearest matches kept (the closest in descriptor space) for RANSAC …
     pub max_knn_matches: usize,
+    /// … and for SC² (its second-order compatibility grows as the cube of the matches).
+    pub max_knn_matches_sc2: usize,
     /// RANSAC's inlier distance, in voxels (Open3D's 1.5).
     pub ransac_threshold: f64,
     pub ransac_iterations: usize,
@@ -69,6 +71,7 @@ impl Default for SearchConfig {
             generators: Generator::ALL.to_vec(),
             per_generator: 4,
             max_knn_matches: 12_000,
+            max_knn_matches_sc2: 2_000,
             ransac_threshold: 1.5,
             ransac_iterations: 100_000,
         }
@@ -110,10 +113,12 @@ pub fn search_hypotheses(
             Generator::RansacKnn => (&knn, &ransac),
         };
         let Some((s, t, w)) = set else { continue };
-        if s.len() < 3 {
+        // the k-nearest matches are sorted by descriptor distance: SC² takes the closest
+        let n = if g == Generator::Sc2Knn { s.len().min(search.max_knn_matches_sc2) } else { s.len() };
+        if n < 3 {
             continue;
         }
-        let found = est.hypotheses(s, t, Some(w), search.per_generator)?;
+        let found = est.hypotheses(&s[..n], &t[..n], Some(&w[..n]), search.per_generator)?;
         out.extend(found.into_iter().enumerate().map(|(rank, e)| Hypothesis {
             transform: e.transform,
             generator: g,

@@ -167,7 +167,7 @@ impl std::str::FromStr for Scale {
 }
 
 /// The classical path's wider search (issue 28 §1): which hypothesis generators run when the
-/// standard FPFH + SC² pose does not verify at [`Options::accept_confidence`].
+/// standard FPFH + SC² pose verifies below [`SEARCH_BELOW`] (a low-overlap pair, or a wrong pose).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Search {
     /// SC² on the mutual matches, its best few poses (not only its best).
@@ -181,8 +181,9 @@ pub struct Search {
 }
 
 impl Search {
-    /// Every generator: the default.
-    pub const WIDE: Search = Search { sc2_mutual: true, sc2_knn: true, ransac_mutual: true, ransac_knn: true };
+    /// The default: SC² on the k-nearest matches and RANSAC on both sets (SC²'s runners-up on
+    /// the mutual matches, `sc2_mutual`, add time and no pose on the development set).
+    pub const WIDE: Search = Search { sc2_mutual: false, sc2_knn: true, ransac_mutual: true, ransac_knn: true };
     /// No wider search: the standard pose only.
     pub const NONE: Search = Search { sc2_mutual: false, sc2_knn: false, ransac_mutual: false, ransac_knn: false };
 
@@ -203,7 +204,7 @@ impl Default for Search {
 
 impl std::str::FromStr for Search {
     type Err = Error;
-    /// `wide` (every generator), `none`, or generator names joined by `+`: `sc2_mutual`,
+    /// `wide` (the default generators), `none`, or generator names joined by `+`: `sc2_mutual`,
     /// `sc2_knn`, `ransac_mutual`, `ransac_knn`.
     fn from_str(s: &str) -> Result<Self> {
         match s {
@@ -229,6 +230,11 @@ impl std::str::FromStr for Search {
         Ok(out)
     }
 }
+
+/// The wider search runs where the standard classical pose verifies below this: the correct
+/// poses of the development set's crops at 20–40 % overlap verify at 0.24–0.49, where a search
+/// that judges by overlap alone finds over-covering wrong poses (flips of table tops and floors).
+pub const SEARCH_BELOW: f64 = 0.25;
 
 /// Options of [`crate::Registrar::register`].
 #[derive(Debug, Clone, Copy, PartialEq)]

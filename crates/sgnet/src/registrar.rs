@@ -1,7 +1,7 @@
 //! [`Registrar`]: the registration pipeline of SPEC §6.6 behind one call — input checks, scale,
 //! input resolution, network, local-to-global registration, optional ICP, a status with reason.
 
-use crate::pipeline::{choose_scale, prepare_cloud, scale_points, Timings};
+use crate::pipeline::{choose_scale, prepare_cloud, scale_points};
 use crate::classical::{judge, Classical};
 use crate::verify::{Verification, Verifier};
 use crate::weights::{load_model, LoadedModel};
@@ -309,8 +309,8 @@ impl Registrar {
     }
 
     /// The classical path as a candidate: FPFH + SC², and where that pose verifies below
-    /// [`Options::accept_confidence`] the wider search, whose best verified hypothesis replaces
-    /// it when it verifies higher.
+    /// [`crate::options::SEARCH_BELOW`] the wider search, whose best verified hypothesis
+    /// replaces it when it verifies higher.
     fn classical(
         &self,
         src: &[[f32; 3]],
@@ -323,7 +323,7 @@ impl Registrar {
         let r = c.register()?;
         let (mut cand, mut r) = self.candidate(verifier, Method::Fpfh, clock, r, verify_s);
         let search = self.options.search;
-        if cand.verification.confidence >= self.options.accept_confidence || search == Search::NONE {
+        if cand.verification.confidence >= crate::options::SEARCH_BELOW || search == Search::NONE {
             return Ok((cand, r));
         }
         let t = Instant::now();

@@ -180,3 +180,52 @@ fn shared_pairs_register_with_fpfh_at_any_rotation() {
         }
     }
 }
+
+/// Two overlapping crops of a real scan (every other point each, so no point is shared), the
+/// source moved: the exact pose is known.
+fn crop_pair(scan: &[[f32; 3]]) -> (Vec<[f32; 3]>, Vec<[f32; 3]>, Rigid) {
+    let mut xs: Vec<f32> = scan.iter().map(|p| p[0]).collect();
+    xs.sort_by(f32::total_cmp);
+    let (lo, hi) = (xs[xs.len() * 35 / 100], xs[xs.len() * 65 / 100]);
+    let tgt: Vec<[f32; 3]> = scan.iter().step_by(2).filter(|p| p[0] <= hi).copied().collect();
+    let src_world: Vec<[f32; 3]> = scan.iter().skip(1).step_by(2).filter(|p| p[0] >= lo).copied().collect();
+    let motion = Rigid::from_axis_angle(Vector3::new(0.2, 0.3, 1.0), 1.9, Vector3::new(0.7, -0.4, 0.2));
+    (motion.apply_all(&src_world), tgt, motion.inverse())
+}
+
+/// The fine finish (issue 28 §2) takes a crop pair of a real scan from the verification's
+/// resolution to its exact pose; `--refine none` leaves the classical pose as it was.
+#[test]
+fn the_fine_finish_refines_a_real_crop_pair_to_its_exact_pose() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let scan = sgnet::read_cloud(s.join("data/train-scans/ethasl_apartment_cloud_0.ply")).unwrap();
+    let (src, tgt, gt) = crop_pair(&scan);
+    let reg = |refine| {
+        let r = Registrar::builder().method(Method::Fpfh).refine(refine).build().unwrap();
+        r.register(&src, &tgt).unwrap()
+    };
+    let (plain, fine) = (reg(sgnet::Refine::None), reg(sgnet::Refine::Fine));
+    let (e0, e1) = (rre(&plain.transform, &gt), rre(&fine.transform, &gt));
+    eprintln!("RRE without the finish {e0:.3}°, with it {e1:.3}° (confidence {:.3})", fine.confidence);
+    assert!(plain.refinement.is_none() && fine.refinement.is_some(), "{:?}", fine.refinement_skipped);
+    assert!(fine.status.is_ok() && e1 < 0.1 && e1 < e0, "{e0:.3}° → {e1:.3}°");
+    assert!((fine.transform.translation - gt.translation).norm() < 0.01);
+}
+
+/// Where the standard classical pose verifies low (the shared 3DLoMatch pair, 25 % overlap), the
+/// wider search runs and reports; whatever it keeps, a wrong pose is not reported ok.
+#[test]
+fn the_wider_search_runs_at_low_overlap_and_reports() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let dir = s.join("data/pairs/3dlm_kitchen_34to21_predator");
+    let (tgt, src) = sgnet::evaluate::load_pair(&dir).unwrap();
+    let gt = Rigid::from_rows(&sgnet_io::read_transform(dir.join("gt.txt")).unwrap()).orthonormalized();
+    let r = fpfh().register(&src, &tgt).unwrap();
+    let report = r.search.as_ref().expect("the standard pose verifies below 0.25: the search ran");
+    assert!(report.hypotheses > 0 && report.polished > 0, "{report:?}");
+    assert!(rre(&r.transform, &gt) < 5.0 || !r.status.is_ok(), "a wrong pose reported ok: {:?}", r.verification);
+    let none = Registrar::builder().method(Method::Fpfh).search(sgnet::Search::NONE).build().unwrap();
+    assert!(none.register(&src, &tgt).unwrap().search.is_none());
+    assert!("sc2_knn+ransac_mutual".parse::<sgnet::Search>().is_ok());
+    assert!(matches!("ransac".parse::<sgnet::Search>(), Err(Error::InvalidInput(m)) if m.contains("ransac_knn")));
+}
