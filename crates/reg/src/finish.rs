@@ -118,7 +118,11 @@ pub fn fine_finish(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg: &Finis
     let mut last = Vec::new();
     for (voxel, distance) in cfg.levels() {
         let (s, g) = (grid_subsample(src, voxel as f32, VoxelOrder::Sorted), FineCloud::new(tgt, voxel));
-        let icp = IcpConfig { max_correspondence_distance: distance as f32, max_iterations: cfg.max_iterations, ..Default::default() };
+        let icp = IcpConfig {
+            max_correspondence_distance: distance as f32,
+            max_iterations: cfg.max_iterations,
+            ..Default::default()
+        };
         match icp_point_to_plane_with_normals(&s, &g.points, &g.normals, &t, &icp) {
             Ok(r) if r.transform.rotation.iter().chain(r.transform.translation.iter()).all(|v| v.is_finite()) => {
                 levels.push(FinishLevel {

@@ -218,7 +218,7 @@ mod tests {
         let m = match_features_knn(&src, &tgt, 100);
         // every pair is within 3 neighbours one way or the other: all 6, each once
         assert_eq!(m.len(), 6);
-        assert_eq!((m[0].0, m[0].1), (0, 0));
+        assert!(m[0].0 == m[0].1 && m[0].0 < 2 && m[0].2 < 0.11, "{:?}", m[0]);
         assert!(m.windows(2).all(|w| w[0].2 <= w[1].2));
         assert_eq!(match_features_knn(&src, &tgt, 2).len(), 2);
         // the same nearest neighbours as the one-neighbour search

@@ -90,9 +90,12 @@ impl Ransac {
         if n < 3 {
             return Err(EstimateError::TooFewCorrespondences { found: n, needed: 3 });
         }
-        let (sv, tv): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = (src.iter().map(v3).collect(), tgt.iter().map(v3).collect());
+        let (sv, tv): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) =
+            (src.iter().map(v3).collect(), tgt.iter().map(v3).collect());
         let tau2 = tau * tau;
-        let count = |tr: &Rigid| sv.iter().zip(&tv).filter(|(s, t)| (tr.rotation * **s + tr.translation - **t).norm_squared() < tau2).count();
+        let count = |tr: &Rigid| {
+            sv.iter().zip(&tv).filter(|(s, t)| (tr.rotation * **s + tr.translation - **t).norm_squared() < tau2).count()
+        };
         let sim = cfg.edge_similarity;
         let edge_ok = |i: usize, j: usize| {
             let (a, b) = ((sv[i] - sv[j]).norm(), (tv[i] - tv[j]).norm());
@@ -147,8 +150,9 @@ impl Ransac {
             .into_iter()
             .map(|(mut t, mut c)| {
                 for _ in 0..2 {
-                    let idx: Vec<usize> =
-                        (0..n).filter(|&i| (t.rotation * sv[i] + t.translation - tv[i]).norm_squared() < tau2).collect();
+                    let idx: Vec<usize> = (0..n)
+                        .filter(|&i| (t.rotation * sv[i] + t.translation - tv[i]).norm_squared() < tau2)
+                        .collect();
                     if idx.len() < 3 {
                         break;
                     }
@@ -228,7 +232,8 @@ mod tests {
     }
 
     /// 5 % inliers (Open3D's RANSAC handles this with 100,000 draws); the answer is the same on
-    /// a second run (deterministic), and a second, weaker consensus comes back as another hypothesis.
+    /// a second run (deterministic), and a second, weaker consensus (4 %) comes back as another
+    /// hypothesis.
     #[test]
     fn finds_the_pose_among_ninety_five_percent_outliers_and_ranks_a_rival() {
         let gt = Rigid::from_axis_angle(Vector3::new(0.3, -0.2, 1.0), 2.5, Vector3::new(0.4, -1.0, 2.0));
@@ -240,7 +245,7 @@ mod tests {
             s.push(p);
             let q = if i % 20 == 0 {
                 gt.apply(&p)
-            } else if i % 50 == 1 {
+            } else if i % 25 == 1 {
                 rival.apply(&p)
             } else {
                 [(3.0 * lcg(&mut st)) as f32, (3.0 * lcg(&mut st)) as f32, (2.0 * lcg(&mut st)) as f32]

@@ -84,7 +84,8 @@ impl Classical {
 /// The hypothesis the shared verification scores best: all verified as proposed, the
 /// [`POLISHED`] best of those polished ([`Verifier::polish`]) and verified again.
 pub(crate) fn judge(verifier: &Verifier, hyps: &[Hypothesis]) -> Option<(Rigid, Verification, Generator, usize)> {
-    let mut raw: Vec<(usize, f64)> = hyps.iter().enumerate().map(|(i, h)| (i, verifier.verify(&h.transform).confidence)).collect();
+    let mut raw: Vec<(usize, f64)> =
+        hyps.iter().enumerate().map(|(i, h)| (i, verifier.verify(&h.transform).confidence)).collect();
     raw.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
     raw.truncate(POLISHED);
     let polished = raw.len();

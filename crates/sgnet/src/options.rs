@@ -189,10 +189,15 @@ impl Search {
 
     pub fn generators(self) -> Vec<sgnet_reg::Generator> {
         use sgnet_reg::Generator as G;
-        [(self.sc2_mutual, G::Sc2Mutual), (self.sc2_knn, G::Sc2Knn), (self.ransac_mutual, G::RansacMutual), (self.ransac_knn, G::RansacKnn)]
-            .into_iter()
-            .filter_map(|(on, g)| on.then_some(g))
-            .collect()
+        [
+            (self.sc2_mutual, G::Sc2Mutual),
+            (self.sc2_knn, G::Sc2Knn),
+            (self.ransac_mutual, G::RansacMutual),
+            (self.ransac_knn, G::RansacKnn),
+        ]
+        .into_iter()
+        .filter_map(|(on, g)| on.then_some(g))
+        .collect()
     }
 }
 

@@ -54,15 +54,8 @@ pub(crate) fn refine_kept(
             if polish {
                 (base, out.verification) = verifier.polish(&base);
             }
-            let env = |k: &str, d: f64| std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d);
-            let fine = voxel_for_points(src, tgt, env("SGNET_FP", FINE_POINTS as f64) as usize).unwrap_or(verifier.voxel);
-            let mut fc = FinishConfig::new(verifier.voxel, fine);
-            fc.distance_voxels = env("SGNET_FD", fc.distance_voxels);
-            fc.max_iterations = env("SGNET_FI", fc.max_iterations as f64) as usize;
-            let f = fine_finish(src, tgt, &base, &fc);
-            if std::env::var("SGNET_FDEBUG").is_ok() {
-                eprintln!("finish {:?} levels {:?} kept {:?}", fc, f.levels, f.kept_start);
-            }
+            let fine = voxel_for_points(src, tgt, FINE_POINTS).unwrap_or(verifier.voxel);
+            let f = fine_finish(src, tgt, &base, &FinishConfig::new(verifier.voxel, fine));
             if let Some(last) = f.levels.last() {
                 out.refinement = Some(Refinement {
                     fitness: last.fitness,

@@ -1,14 +1,14 @@
 //! [`Registrar`]: the registration pipeline of SPEC §6.6 behind one call — input checks, scale,
 //! input resolution, network, local-to-global registration, optional ICP, a status with reason.
 
-use crate::pipeline::{choose_scale, prepare_cloud, scale_points};
 use crate::classical::{judge, Classical};
+pub use crate::options::{Estimator, Method, Normals, Options, Refine, Scale, Search, MIN_CONFIDENCE};
+use crate::pipeline::{choose_scale, prepare_cloud, scale_points};
+pub(crate) use crate::result::rows;
+pub use crate::result::{Candidate, Refinement, RegistrationResult, SearchReport, Status};
 use crate::verify::{Verification, Verifier};
 use crate::weights::{load_model, LoadedModel};
 use crate::{Error, Result};
-pub use crate::options::{Estimator, Method, Normals, Options, Refine, Scale, Search, MIN_CONFIDENCE};
-pub(crate) use crate::result::rows;
-pub use crate::result::{Candidate, Refinement, RegistrationResult, SearchReport, Status};
 use burn::prelude::Device;
 use sgnet_geom::Rigid;
 use sgnet_model::config::ModelConfig;
