@@ -152,7 +152,7 @@ pub fn match_features_knn<const K: usize>(src: &[[f32; K]], tgt: &[[f32; K]], ma
     for (j, row) in back.iter().enumerate() {
         all.extend(row.iter().filter(|x| x.0 != u32::MAX).map(|&(i, d2)| (i, j as u32, d2.sqrt())));
     }
-    all.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+    all.sort_by_key(|a| (a.0, a.1));
     all.dedup_by(|a, b| (a.0, a.1) == (b.0, b.1));
     all.sort_by(|a, b| a.2.total_cmp(&b.2).then(a.0.cmp(&b.0)).then(a.1.cmp(&b.1)));
     all.truncate(max_matches);

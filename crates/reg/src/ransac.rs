@@ -134,7 +134,7 @@ impl Ransac {
             for (t, c, _) in found {
                 best.push((t, c));
             }
-            best.sort_by(|a, b| b.1.cmp(&a.1));
+            best.sort_by_key(|a| std::cmp::Reverse(a.1));
             best = distinct(best, KEEP.max(max), cfg.distinct_deg, cfg.distinct_tau * tau);
             done += size;
             if let Some(&(_, c)) = best.first() {
@@ -168,7 +168,7 @@ impl Ransac {
                 (t, c)
             })
             .collect();
-        out.sort_by(|a, b| b.1.cmp(&a.1));
+        out.sort_by_key(|a| std::cmp::Reverse(a.1));
         Ok(distinct(out, max, cfg.distinct_deg, cfg.distinct_tau * tau))
     }
 }

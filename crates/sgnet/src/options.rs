@@ -253,7 +253,9 @@ pub struct Options {
     pub search: Search,
     /// Below this confidence the result's status is [`crate::Status::Failed`].
     pub min_confidence: f64,
-    /// `auto` skips the network when the classical pose verifies at this confidence.
+    /// `auto` skips the network when the classical pose verifies at this confidence (default
+    /// [`SEARCH_BELOW`]: on the development set's crops the network's poses that out-verified a
+    /// classical pose above it were flips, 4 of 4).
     pub accept_confidence: f64,
 }
 
@@ -273,7 +275,7 @@ impl Default for Options {
             refine: Refine::Fine,
             search: Search::WIDE,
             min_confidence: MIN_CONFIDENCE,
-            accept_confidence: 0.5,
+            accept_confidence: SEARCH_BELOW,
         }
     }
 }
