@@ -850,45 +850,25 @@ fn train_synth_on_the_fly_with_validation() {
     let best = vals.lines().map(|l| rr(l, 1)).fold(0.0, f64::max);
     assert_eq!(st["best_val_rr"].as_f64(), Some(best), "{vals}");
     assert!(err.contains("validation (the network alone"), "{err}");
-    // a --val without pairs is a usage error before any training
+    // a --val without pairs, or a --val-best that names no part, is a usage error before any training
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    let (code, _, err) = sgnet(&[
-        "train",
-        "--config",
-        "small",
-        "--synth",
-        "indoor",
-        "--max-iters",
-        "1",
-        "--val",
-        empty.to_str().unwrap(),
-        "--out",
-        dir.join("r3").to_str().unwrap(),
-    ]);
-    assert_eq!(code, 2, "{err}");
-    assert!(err.contains("no pairs folders"), "{err}");
-    assert!(!dir.join("r3").exists());
-    // so is a --val-best that names no part
-    let r4 = dir.join("r4");
-    let (code, _, err) = sgnet(&[
-        "train",
-        "--config",
-        "small",
-        "--synth",
-        "indoor",
-        "--max-iters",
-        "1",
-        "--val",
-        val.to_str().unwrap(),
-        "--val-best",
-        "real",
-        "--out",
-        r4.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 2, "{err}");
-    assert!(err.contains("--val-best real") && err.contains("val"), "{err}");
-    assert!(!r4.exists());
+    for (k, (val_args, why)) in [
+        (vec![empty.to_str().unwrap()], "no pairs folders"),
+        (vec![val.to_str().unwrap(), "--val-best", "real"], "--val-best real"),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let out = dir.join(format!("bad{k}"));
+        let mut args = vec!["train", "--config", "small", "--synth", "indoor", "--max-iters", "1", "--val"];
+        args.extend(val_args);
+        args.extend(["--out", out.to_str().unwrap()]);
+        let (code, _, err) = sgnet(&args);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains(why), "{err}");
+        assert!(!out.exists());
+    }
 }
 
 /// `sgnet bench train --json`: one timed training iteration with its phases.

@@ -167,7 +167,7 @@ impl std::str::FromStr for Scale {
 }
 
 /// The classical path's wider search (issue 28 §1): which hypothesis generators run when the
-/// standard FPFH + SC² pose verifies below [`SEARCH_BELOW`] (a low-overlap pair, or a wrong pose).
+/// standard FPFH + SC² pose verifies below `SEARCH_BELOW` (0.25) (a low-overlap pair, or a wrong pose).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Search {
     /// SC² on the mutual matches, its best few poses (not only its best).
@@ -254,7 +254,7 @@ pub struct Options {
     /// Below this confidence the result's status is [`crate::Status::Failed`].
     pub min_confidence: f64,
     /// `auto` skips the network when the classical pose verifies at this confidence (default
-    /// [`SEARCH_BELOW`]: on the development set's crops the network's poses that out-verified a
+    /// `SEARCH_BELOW` (0.25): on the development set's crops the network's poses that out-verified a
     /// classical pose above it were flips, 4 of 4).
     pub accept_confidence: f64,
 }

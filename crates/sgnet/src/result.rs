@@ -69,7 +69,7 @@ pub(crate) fn rows<S: serde::Serializer>(t: &Rigid, s: S) -> std::result::Result
     serde::Serialize::serialize(&t.to_rows(), s)
 }
 
-/// The result of [`Registrar::register`]. Points are in the caller's units. It serialises
+/// The result of [`Registrar::register`](crate::Registrar::register). Points are in the caller's units. It serialises
 /// whole (serde), so a result can travel between processes.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RegistrationResult {
