@@ -89,8 +89,11 @@ def test_methods_at_a_half_turn_report_which_won():
     assert rotation_angle_deg(auto.transform, gt2) < 5.0, auto
     methods = [c["method"] for c in auto.candidates]
     assert auto.method in methods and "fpfh" in methods, auto.candidates
-    best = max(c["confidence"] for c in auto.candidates)
-    assert abs(auto.confidence - best) < 1e-9
+    # the method kept is the candidate the shared verification scored highest; the fine finish
+    # after it may move the confidence, by at most its guard's 0.02 downwards
+    best = max(auto.candidates, key=lambda c: c["confidence"])
+    assert auto.method == best["method"], auto.candidates
+    assert auto.confidence >= best["confidence"] - 0.02, (auto.confidence, best)
     with pytest.raises(ValueError):
         sgnet.Registrar(method="ransac")
 

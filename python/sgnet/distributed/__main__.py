@@ -36,7 +36,7 @@ def _registrar_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--weights", help="checkpoint file (default: the bundled weights)")
     g.add_argument("--config")
     g.add_argument("--method", default="auto", choices=["auto", "sgnet", "fpfh"])
-    g.add_argument("--refine", default="none", choices=["none", "icp"])
+    g.add_argument("--refine", default="fine", choices=["fine", "none", "icp"])
     g.add_argument("--estimator", default="lgr", choices=["lgr", "sc2"])
     g.add_argument("--normals", default="centroid", choices=["centroid", "origin", "none"])
     g.add_argument("--scale", type=float)
