@@ -189,13 +189,7 @@ pub fn json(rec: &Reconstruction, files: &[PathBuf], points: usize, voxel: f64) 
 fn print_text(rec: &Reconstruction, name: &dyn Fn(usize) -> String, points: usize, voxel: f64, out: &Path) {
     println!("{:<28} {:<28} {:<6} {:>6} {:>6}  status", "target", "source", "method", "conf", "l");
     for e in &rec.edges {
-        let status = match &e.status {
-            EdgeStatus::Kept if e.bridge => "kept (a bridge: no loop checks it)".to_string(),
-            EdgeStatus::Kept => "kept".to_string(),
-            EdgeStatus::Rejected => "rejected by the pose graph".to_string(),
-            EdgeStatus::Failed(why) => format!("failed: {why}"),
-            EdgeStatus::Outvoted(why) => format!("outvoted: {why}"),
-        };
+        let status = e.status_text();
         let status = match e.origin {
             EdgeOrigin::Registered => status,
             EdgeOrigin::GraphPose => format!("{status} (at the graph's pose)"),

@@ -104,7 +104,7 @@ fn dense_leading(m: DMatrix<f64>) -> Vec<f64> {
 
 impl Estimator for Sc2Pcr {
     fn estimate(&self, src: &[[f32; 3]], tgt: &[[f32; 3]], weights: Option<&[f32]>) -> Result<Estimate, EstimateError> {
-        self.ranked(src, tgt, weights, 1)?
+        self.hypotheses(src, tgt, weights, 1)?
             .into_iter()
             .next()
             .ok_or(EstimateError::TooFewCorrespondences { found: src.len(), needed: 3 })
@@ -119,18 +119,7 @@ impl Estimator for Sc2Pcr {
         weights: Option<&[f32]>,
         max: usize,
     ) -> Result<Vec<Estimate>, EstimateError> {
-        self.ranked(src, tgt, weights, max.max(1))
-    }
-}
-
-impl Sc2Pcr {
-    fn ranked(
-        &self,
-        src: &[[f32; 3]],
-        tgt: &[[f32; 3]],
-        weights: Option<&[f32]>,
-        max: usize,
-    ) -> Result<Vec<Estimate>, EstimateError> {
+        let max = max.max(1);
         let cfg = &self.config;
         if src.len() != tgt.len() || weights.is_some_and(|w| w.len() != src.len()) {
             return Err(EstimateError::Mismatch { src: src.len(), tgt: tgt.len() });

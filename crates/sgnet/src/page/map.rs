@@ -125,13 +125,7 @@ fn panel(rec: &Reconstruction, names: &[String]) -> String {
     }
     s.push_str("<h2>edges</h2><table><tr><th>target</th><th>source</th><th>conf</th><th>status</th></tr>");
     for e in &rec.edges {
-        let status = match &e.status {
-            EdgeStatus::Kept if e.bridge => "kept (bridge)".to_string(),
-            EdgeStatus::Kept => "kept".to_string(),
-            EdgeStatus::Rejected => "rejected by the pose graph".to_string(),
-            EdgeStatus::Failed(why) => format!("failed: {why}"),
-            EdgeStatus::Outvoted(why) => format!("outvoted: {why}"),
-        };
+        let status = e.status_text();
         let _ = write!(
             s,
             "<tr><td>{}</td><td>{}</td><td>{:.3}</td><td>{}</td></tr>",

@@ -191,6 +191,19 @@ pub struct ReconstructionEdge {
     pub information: Option<(nalgebra::Matrix6<f64>, f64)>,
 }
 
+impl ReconstructionEdge {
+    /// Its status in words, as the CLI's table and the map page say it.
+    pub fn status_text(&self) -> String {
+        match &self.status {
+            EdgeStatus::Kept if self.bridge => "kept (a bridge: no loop checks it)".to_string(),
+            EdgeStatus::Kept => "kept".to_string(),
+            EdgeStatus::Rejected => "rejected by the pose graph".to_string(),
+            EdgeStatus::Failed(why) => format!("failed: {why}"),
+            EdgeStatus::Outvoted(why) => format!("outvoted: {why}"),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct ReconstructionTimings {
     pub candidates: f64,
