@@ -13,7 +13,9 @@
 # or a run folder (copied into every arm, which continues it with --resume: the same weights,
 # Adam moments and schedule). Every arm trains on the self-pairs of the 29 held-in shared scans
 # plus assets/train-scans at relative rotations up to 180°; EXTRA-FLAGS are what one arm adds;
-# AUGMENT_ROTATION (default 0) and LR (the base rate, default 5e-4) apply to every arm.
+# AUGMENT_ROTATION (default 0), LR (the base rate, default 5e-4), EPOCH_LEN (default 100),
+# DECAY_EVERY (epochs, default 5), VAL (the validation parts, default data/val20) and VAL_BEST
+# (the parts deciding best.bpk, default all) apply to every arm.
 # Runs go to runs/ab/ARM (git-ignored); each arm's steps, PIR, loss and validations after the
 # start are summarised at the end. Needs data/val20 (runs/README.md) and ../shared/data/train-scans.
 set -euo pipefail
@@ -24,7 +26,12 @@ shift 2
 SGNET=${SGNET:-target/release/sgnet}
 T=${SGNET_SHARED:-../shared}/data/train-scans
 [ -d "$T" ] || { echo "no $T: the training scans of ../shared" >&2; exit 1; }
-[ -d data/val20 ] || { echo "no data/val20: build it as runs/README.md says" >&2; exit 1; }
+read -r -a VAL_PARTS <<<"${VAL:-data/val20}"
+for v in "${VAL_PARTS[@]}"; do
+  [ -d "$v" ] || { echo "no $v: build it as runs/README.md says" >&2; exit 1; }
+done
+BEST=()
+[ -n "${VAL_BEST:-}" ] && BEST=(--val-best "$VAL_BEST")
 [ -e "$START" ] || { echo "no $START" >&2; exit 1; }
 HELD='kitti00_000005|ethasl_apartment_cloud_1|pcl_pairwise_capture0005|scannet_scene0000_00|opencalib_l2l_0003_top'
 SCANS=$(ls "$T"/*.ply | grep -v -E "$HELD")
@@ -40,7 +47,8 @@ for arm in "$@"; do
   # shellcheck disable=SC2086
   RAYON_NUM_THREADS=1 timeout --signal=INT "${MINUTES}m" nice -n 10 "$SGNET" train --config "$config" \
     "${from[@]}" --self-pairs $SCANS assets/train-scans --self-rotation 180 \
-    --augment-rotation "${AUGMENT_ROTATION:-0}" --epoch-len 100 --val data/val20 --lr "${LR:-5e-4}" --decay-every 5 \
+    --augment-rotation "${AUGMENT_ROTATION:-0}" --epoch-len "${EPOCH_LEN:-100}" --val "${VAL_PARTS[@]}" "${BEST[@]}" \
+    --lr "${LR:-5e-4}" --decay-every "${DECAY_EVERY:-5}" \
     --max-iters 100000 --workers 1 --seed 7361 --out "$out" $extra >"$out/stdout.txt" 2>&1 &
   pids+=($!)
   echo "$name: $out ($config${extra:+, $extra})"

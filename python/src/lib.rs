@@ -449,6 +449,7 @@ fn summarize_json(kinds: Vec<String>, success: Vec<bool>, rre_deg: Vec<f64>, rte
                 status: None,
                 winner: None,
                 verification: None,
+                transform: None,
             })
         })
         .collect::<PyResult<_>>()?;

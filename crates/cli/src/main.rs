@@ -139,15 +139,21 @@ enum Command {
         config: String,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Overlap range of the synthetic pairs (fraction of source points near the target at GT).
-        #[arg(long, default_value_t = 0.1)]
-        min_overlap: f64,
-        #[arg(long, default_value_t = 0.9)]
-        max_overlap: f64,
+        /// Overlap range of the pairs (fraction of source points near the target at GT): synthetic
+        /// pairs 0.1–0.9 by default; self-pairs are kept only in the range when it is given (the
+        /// larger of the two directions' overlaps within 2 v₀), e.g. with --separation.
+        #[arg(long)]
+        min_overlap: Option<f64>,
+        #[arg(long)]
+        max_overlap: Option<f64>,
         /// Each source is then rotated about its centroid by an angle drawn uniformly from
         /// [0, DEG] about a random axis (ground truth updated): pairs at any orientation.
         #[arg(long, default_value_t = 0.0)]
         rotation: f64,
+        /// `--kind self`: distance between the two crops' centres, in crop radii, drawn from
+        /// [LO, HI] (default 0.2 0.6; about 1 gives low-overlap pairs of 20–40 %).
+        #[arg(long, num_args = 2, value_names = ["LO", "HI"])]
+        separation: Option<Vec<f64>>,
         /// Instead of pairs: one sequence of N scans of one scene from a moving sensor (indoor or
         /// outdoor), written to OUT as scan_000.ply … and poses.log (exact: scan k into scan 0's
         /// frame), ready for `sgnet reconstruct OUT` and `sgnet eval --reconstruct OUT`; each scan
@@ -294,8 +300,23 @@ fn run(cli: Cli) -> Result<(), CliError> {
             println!("{}: {} (random initialisation, seed {seed})", out.display(), cfg.name);
             Ok(())
         }
-        Command::Synth { out, num, kind, scans, config, seed, min_overlap, max_overlap, rotation, sequence } => {
+        Command::Synth {
+            out,
+            num,
+            kind,
+            scans,
+            config,
+            seed,
+            min_overlap,
+            max_overlap,
+            rotation,
+            separation,
+            sequence,
+        } => {
             use sgnet_train::synth::{synth_pair, write_pair, SceneKind, SelfPairs};
+            let self_range = (min_overlap.is_some() || max_overlap.is_some())
+                .then(|| (min_overlap.unwrap_or(0.0), max_overlap.unwrap_or(1.0)));
+            let (min_overlap, max_overlap) = (min_overlap.unwrap_or(0.1), max_overlap.unwrap_or(0.9));
             if let Some(n) = sequence {
                 return write_sequence(&out, &kind, n, seed, min_overlap);
             }
@@ -309,16 +330,47 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 let cfg = sgnet_model::config::ModelConfig::load(&config)?;
                 let mut sp = SelfPairs::from_paths(&scans, &cfg, seed)?;
                 sp.max_angle = 0.0; // the rotation below, uniform in angle, replaces the crop's own
+                if let Some(sep) = separation {
+                    if !(sep[0] >= 0.0 && sep[1] >= sep[0] && sep[1] < 2.0) {
+                        return Err(CliError::Usage(format!(
+                            "--separation {} {}: expected 0 ≤ LO ≤ HI < 2 (crop radii; 2 and more cannot overlap)",
+                            sep[0], sep[1]
+                        )));
+                    }
+                    sp.separation = (sep[0], sep[1]);
+                }
                 Some(sp)
             } else {
                 None
             };
             let k = if kind == "outdoor" { SceneKind::Outdoor } else { SceneKind::Indoor };
             let mut rng = sgnet_train::trainer::Rng(seed);
-            let mut written = 0;
+            let (mut written, mut drawn) = (0, 0);
             while written < num {
+                drawn += 1;
+                if selfp.is_some() && drawn > 100 * num.max(1) {
+                    return Err(CliError::Usage(format!(
+                        "only {written} of {num} self-pairs in the overlap range after {} draws: widen \
+                         --min-overlap/--max-overlap or change --separation",
+                        drawn - 1
+                    )));
+                }
                 let mut s = match &selfp {
-                    Some(sp) => sp.pair(written),
+                    Some(sp) => {
+                        let s = sp.pair(drawn - 1);
+                        if let Some((lo, hi)) = self_range {
+                            let r = 2.0 * sp.voxel;
+                            let ov = sgnet_train::synth::overlap(&s.src_points, &s.ref_points, &s.transform, r).max(
+                                sgnet_train::synth::overlap(&s.ref_points, &s.src_points, &s.transform.inverse(), r),
+                            );
+                            // views of like size: a sliver beside a whole crop is not a pair
+                            let (a, b) = (s.src_points.len(), s.ref_points.len());
+                            if a.min(b) < 500 || 3 * a.min(b) < a.max(b) || !(lo..=hi).contains(&ov) {
+                                continue;
+                            }
+                        }
+                        s
+                    }
                     None => match synth_pair(k, &mut rng, min_overlap, max_overlap) {
                         Some(s) => s,
                         None => continue,

@@ -5,7 +5,7 @@ use crate::CliError;
 use sgnet::evaluate::{evaluate_pairs, pair_dirs, summarize, EvalOptions};
 use sgnet_model::config::ModelConfig;
 use sgnet_train::synth::{Mixed, SceneKind, SelfPairs, SynthSource};
-use sgnet_train::trainer::{Augment, PairSource, TrainConfig, TrainHooks, Validation, ValidationPart};
+use sgnet_train::trainer::{Augment, PairSource, Reinit, TrainConfig, TrainHooks, Validation, ValidationPart};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -95,6 +95,12 @@ pub struct TrainArgs {
     /// End with success even when parameter tensors ended all zero (they are named either way).
     #[arg(long)]
     pub allow_dead: bool,
+    /// Re-initialise tensors of --init's weights as a fresh model has them, keeping the rest:
+    /// `hotr-geometry` (HOTR's angle embeddings W_k/b_k, L_self, L_cross, every HO layer's
+    /// proj_p), `dead` (every tensor that is all zero). Restarts paths that starved to zero;
+    /// ignored on --resume.
+    #[arg(long, value_delimiter = ',', value_parser = ["hotr-geometry", "dead"])]
+    pub reinit: Vec<String>,
     /// Data threads preparing pairs ahead of the model.
     #[arg(long, default_value_t = 2)]
     pub workers: usize,
@@ -207,6 +213,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         decay_mode: decay_mode(&a.decay, &cfg),
         workers: a.workers,
         pairs_per_step: a.pairs_per_step.unwrap_or(0),
+        reinit: a.reinit.iter().map(|r| if r == "dead" { Reinit::Dead } else { Reinit::HotrGeometry }).collect(),
         ..Default::default()
     };
     eprintln!(

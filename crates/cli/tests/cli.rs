@@ -1086,16 +1086,20 @@ fn reconstruct_the_five_kitchen_fragments() {
         assert!(r < 5.0 && t < 0.2, "fragment {}: {r}° {t} m", s["index"]);
     }
     let edges = v["edges"].as_array().unwrap();
+    // the wrong 21–34 pose: failed by its flat overlap since issue 28 §3, outvoted before
     assert!(
-        edges.iter().any(|e| e["target"] == 3 && e["source"] == 4 && e["status"].get("outvoted").is_some()),
-        "the wrong 21–34 pose is outvoted: {edges:?}"
+        edges.iter().any(|e| e["target"] == 3
+            && e["source"] == 4
+            && e["origin"] == "registered"
+            && (e["status"].get("outvoted").is_some() || e["status"].get("failed").is_some())),
+        "the wrong 21–34 pose is not kept: {edges:?}"
     );
     assert!(edges.iter().filter(|e| e["origin"] == "scan_to_map" && e["status"] == "kept").count() >= 2);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Issue 32: fragments 6, 21 and 34 of the kitchen without the scan-to-map stage form a chain
-/// 6–21–34 of two kept edges that no loop checks (21–34 is 126° off): both far scans are named
+/// 6–21–34 of two kept edges that no loop checks (21–34 is 126° off; kept with `--min-confidence 0.05`, as its flat overlap fails it at the default bar): both far scans are named
 /// bridge-only in the text, the JSON and the summary, and `--strict` leaves them unplaced (not in
 /// the poses or the map).
 #[test]
@@ -1120,6 +1124,11 @@ fn reconstruct_names_bridge_only_scans_and_strict_leaves_them_out() {
         assert_eq!(code, 0, "{err}");
         out
     };
+    // at the default bar the wrong 21–34 edge fails (its overlap is one plane: issue 28 §3) and
+    // 34 is unlinked; a lower bar keeps it, the unchecked chain this test is about
+    let text = run(&[]);
+    assert!(text.contains("2 of 3 scans placed") && text.contains("not linked"), "{text}");
+    let run = |extra: &[&str]| run(&[&["--min-confidence", "0.05"], extra].concat());
     let text = run(&[]);
     assert!(text.contains("3 of 3 scans placed (2 weakly: on one unchecked edge"), "{text}");
     let v: serde_json::Value = serde_json::from_str(run(&["--strict", "--json"]).trim()).unwrap();

@@ -11,6 +11,7 @@
 //! - [`procrustes`] — weighted Kabsch with the reflection fix (SPEC §7).
 //! - [`rigid`] — rigid transforms on f32 point arrays.
 //! - [`stats`] — point spacing and bounds for reports and auto-scaling.
+//! - [`visibility`] — the free space a scan's sensor saw through (a range image about its origin).
 
 mod primes;
 
@@ -24,6 +25,7 @@ pub mod procrustes;
 pub mod pyramid;
 pub mod rigid;
 pub mod stats;
+pub mod visibility;
 
 pub use features::{fpfh_inputs, local_shape_features, SHAPE_FEATURES};
 pub use fpfh::{compute_fpfh, Fpfh, FPFH_DIM};

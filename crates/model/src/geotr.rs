@@ -154,6 +154,19 @@ impl GeoTransformer {
         self.map(&mut crate::nn::FlushSubnormals)
     }
 
+    /// HOTR's triangle-geometry tensors re-initialised as a fresh model of `cfg` has them (drawn
+    /// from the device's seeded generator), everything else kept: the restart of a positional path
+    /// that starved to zero (issue 31). False when the configuration has no HOTR.
+    pub fn reinit_hotr_geometry(&mut self, cfg: &ModelConfig, device: &Device) -> bool {
+        match &mut self.hotr {
+            Some(h) => {
+                h.reinit_geometry(HighOrderTransformer::new(&cfg.sgn.hotr, cfg.geotransformer.output_dim, device));
+                true
+            }
+            None => false,
+        }
+    }
+
     /// SGN mode warm-started from a GEO-mode checkpoint of the same backbone and transformer
     /// widths (SPEC A20): backbone, transformer and α copied; the transformer's input projection
     /// gets zero rows for the HSE channels (cat[F̂, F̃]: F̂ first) and the fusion is [I | 0], so

@@ -172,6 +172,68 @@ pub fn zero_parameters<M: burn::module::Module>(m: &M) -> Vec<String> {
     z.names
 }
 
+/// `m` with every float parameter that is all exactly zero (see [`zero_parameters`]) replaced by
+/// the same-path parameter of `fresh`, a newly initialised module of the same configuration, where
+/// that one is not zero too; the names of those replaced. The restart of tensors that weight decay drove out of the network.
+pub fn reinit_zero_parameters<M: burn::module::Module>(m: M, fresh: &M) -> (M, Vec<String>) {
+    use std::collections::HashMap;
+    struct Collect {
+        path: Vec<String>,
+        values: HashMap<String, burn::tensor::TensorData>,
+    }
+    impl burn::module::ModuleVisitor for Collect {
+        fn enter_module(&mut self, name: &str, _container: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _name: &str, _container: &str) {
+            self.path.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.values.insert(self.path.join("."), param.val().into_data());
+        }
+    }
+    struct Replace {
+        path: Vec<String>,
+        values: HashMap<String, burn::tensor::TensorData>,
+        names: Vec<String>,
+    }
+    impl burn::module::ModuleMapper for Replace {
+        fn enter_module(&mut self, name: &str, _container: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _name: &str, _container: &str) {
+            self.path.pop();
+        }
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let name = self.path.join(".");
+            let v = to_vec(param.val());
+            // zero by initialisation too (LayerNorm's β, zero-initialised biases): left as they are
+            let Some(data) = self
+                .values
+                .remove(&name)
+                .filter(|d| !v.is_empty() && v.iter().all(|x| *x == 0.0) && d.iter::<f32>().any(|x| x != 0.0))
+            else {
+                return param;
+            };
+            self.names.push(name);
+            param.map(|t| {
+                let grad = t.is_require_grad();
+                let t = Tensor::<D>::from_data(data, &t.device());
+                if grad {
+                    t.require_grad()
+                } else {
+                    t
+                }
+            })
+        }
+    }
+    let mut c = Collect { path: Vec::new(), values: HashMap::new() };
+    fresh.visit(&mut c);
+    let mut r = Replace { path: Vec::new(), values: c.values, names: Vec::new() };
+    let m = m.map(&mut r);
+    (m, r.names)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -49,11 +49,15 @@ pub struct HotrConfig {
     pub sigma_a: f64,
     /// Scale σ_h of the saliency difference.
     pub sigma_h: f64,
+    /// The triangle geometry of SPEC §12.6 in the HO attention (the angle embeddings through
+    /// L_self / L_cross and each layer's proj_p). false: the HO layers attend by features alone,
+    /// the paper's ablation row without the geometric embedding; the tensors stay in the file.
+    pub geometry: bool,
 }
 
 impl Default for HotrConfig {
     fn default() -> Self {
-        HotrConfig { k: 64, blocks: 6, heads: 4, dim: 1024, out_dim: 1024, sigma_a: 15.0, sigma_h: 1.0 }
+        HotrConfig { k: 64, blocks: 6, heads: 4, dim: 1024, out_dim: 1024, sigma_a: 15.0, sigma_h: 1.0, geometry: true }
     }
 }
 

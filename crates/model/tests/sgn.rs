@@ -260,3 +260,71 @@ fn hotr_host_and_graph_positional_inputs_agree() {
         }
     }
 }
+
+/// HOTR with `geometry = false` attends by features alone: its positional tensors do not reach the
+/// output, while with geometry on they do; `reinit_geometry` gives a zeroed path fresh values and
+/// keeps every other tensor (issue 31).
+#[test]
+fn hotr_geometry_switch_and_reinit() {
+    let device = Device::flex();
+    device.seed(5);
+    let nodes: Vec<[f32; 3]> =
+        (0..20).map(|i| [(i as f32 * 0.7).sin() * 2.0, (i as f32 * 0.3).cos(), i as f32 * 0.1]).collect();
+    let h = |seed: f32| {
+        let v: Vec<f32> = (0..20 * 16).map(|i| ((i as f32 + seed) * 0.37).sin()).collect();
+        sgnet_model::nn::float_tensor(v, [20, 16], &device)
+    };
+    let idx: Vec<u32> = (0..12).collect();
+    let run = |ho: &HighOrderTransformer| {
+        let (a, b) = ho.forward(&nodes, &nodes, h(0.0), h(1.0), &idx, &idx);
+        [to_vec(a), to_vec(b)].concat()
+    };
+    let zeroed = |mut ho: HighOrderTransformer| {
+        let z = |l: &mut burn::nn::Linear| {
+            l.weight = Param::from_tensor(l.weight.val().zeros_like());
+            l.bias = l.bias.take().map(|b| Param::from_tensor(b.val().zeros_like()));
+        };
+        ho.angle_proj.iter_mut().for_each(z);
+        z(&mut ho.l_self);
+        z(&mut ho.l_cross);
+        ho.layers.iter_mut().for_each(|l| z(l.attention.attention.proj_p.as_mut().unwrap()));
+        ho
+    };
+    let diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+    for geometry in [true, false] {
+        let cfg = HotrConfig { k: 6, dim: 16, out_dim: 16, blocks: 2, geometry, ..Default::default() };
+        device.seed(5);
+        let ho = HighOrderTransformer::new(&cfg, 16, &device);
+        let live = run(&ho);
+        let mut dead = zeroed(ho.clone());
+        let at_zero = run(&dead);
+        let d = diff(&live, &at_zero);
+        if geometry {
+            assert!(d > 1e-4, "the triangle geometry does not reach HOTR's output: {d}");
+        } else {
+            assert_eq!(d, 0.0, "geometry off, yet the positional tensors change the output");
+        }
+        let kept = to_vec(dead.in_proj.weight.val());
+        dead.reinit_geometry(HighOrderTransformer::new(&cfg, 16, &device));
+        assert!(sgnet_model::nn::zero_parameters(&dead).iter().all(|n| n.contains("norm.beta")));
+        assert_eq!(to_vec(dead.in_proj.weight.val()), kept, "only the geometry is re-initialised");
+        let d = diff(&run(&dead), &at_zero);
+        assert_eq!(d > 1e-4, geometry, "re-initialised geometry moves the output only when on: {d}");
+    }
+}
+
+/// `reinit_zero_parameters` replaces exactly the all-zero tensors by the fresh module's.
+#[test]
+fn only_all_zero_tensors_are_reinitialised() {
+    let device = Device::flex();
+    device.seed(9);
+    let cfg = HotrConfig { k: 6, dim: 8, out_dim: 8, blocks: 2, ..Default::default() };
+    let mut ho = HighOrderTransformer::new(&cfg, 8, &device);
+    let fresh = HighOrderTransformer::new(&cfg, 8, &device);
+    ho.l_self.weight = Param::from_tensor(ho.l_self.weight.val().zeros_like());
+    let kept = to_vec(ho.in_proj.weight.val());
+    let (ho, names) = sgnet_model::nn::reinit_zero_parameters(ho, &fresh);
+    assert_eq!(names, vec!["l_self.weight".to_string()]);
+    assert_eq!(to_vec(ho.l_self.weight.val()), to_vec(fresh.l_self.weight.val()));
+    assert_eq!(to_vec(ho.in_proj.weight.val()), kept);
+}

@@ -33,7 +33,7 @@ pub use matching::{match_features, match_features_knn, FeatureMatch, MatchConfig
 pub use ransac::{Ransac, RansacConfig};
 pub use sc2::{Sc2Config, Sc2Pcr};
 pub use search::{search_hypotheses, Generator, Hypothesis, SearchConfig};
-pub use verify::{evaluate_overlap, Overlap};
+pub use verify::{evaluate_overlap, evaluate_overlap_inliers, Overlap};
 
 use sgnet_geom::Rigid;
 

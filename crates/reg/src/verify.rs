@@ -33,17 +33,32 @@ fn within(queries: &[[f32; 3]], index: &CloudIndex, tau2: f32) -> (usize, f64) {
 
 /// The overlap of `src` moved by `transform` with `tgt` at distance `tau` (in the clouds' units).
 pub fn evaluate_overlap(src: &[[f32; 3]], tgt: &[[f32; 3]], transform: &Rigid, tau: f64) -> Overlap {
+    evaluate_overlap_inliers(src, tgt, transform, tau).0
+}
+
+/// [`evaluate_overlap`] with the moved source and its inliers (the moved source points within τ
+/// of the target), for what else the caller reads off the overlap.
+pub fn evaluate_overlap_inliers(
+    src: &[[f32; 3]],
+    tgt: &[[f32; 3]],
+    transform: &Rigid,
+    tau: f64,
+) -> (Overlap, Vec<[f32; 3]>, Vec<[f32; 3]>) {
     let moved = transform.apply_all(src);
     let tau2 = (tau * tau) as f32;
-    let (ks, ss) = within(&moved, &CloudIndex::new(tgt), tau2);
+    let index = CloudIndex::new(tgt);
+    let (ks, ss) = within(&moved, &index, tau2);
     let (kt, st) = within(tgt, &CloudIndex::new(&moved), tau2);
+    let inliers: Vec<[f32; 3]> =
+        moved.par_iter().filter(|q| index.nearest(q).is_some_and(|(_, d2)| d2 < tau2)).copied().collect();
     let k = ks + kt;
-    Overlap {
+    let o = Overlap {
         fitness_source: ks as f64 / src.len().max(1) as f64,
         fitness_target: kt as f64 / tgt.len().max(1) as f64,
         inlier_rmse: if k > 0 { ((ss + st) / k as f64).sqrt() } else { tau },
         tau,
-    }
+    };
+    (o, moved, inliers)
 }
 
 #[cfg(test)]

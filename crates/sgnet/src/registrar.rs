@@ -271,7 +271,7 @@ impl Registrar {
         let polish = method != Method::Auto;
         crate::refine::refine_kept(&mut out, &s_u, &t_u, &verifier, self.options.refine, icp_voxel, polish);
         out.timings.refine = t.elapsed().as_secs_f64();
-        out.confidence = out.verification.confidence;
+        out.confidence = out.verification.reported();
         out.timings.verify = verify_s;
         out.timings.total = t_all.elapsed().as_secs_f64();
         let constraint = verifier.constraint();
@@ -294,14 +294,24 @@ impl Registrar {
                 crate::verify::MIN_CONSTRAINT
             ))
         } else if out.confidence < self.options.min_confidence {
-            Status::Failed(format!(
-                "confidence {:.3} below {:.3}: after the pose only {:.1}% of the clouds overlap within {:.3} \
-                 (units of the input); the clouds may not overlap",
-                out.confidence,
-                self.options.min_confidence,
-                100.0 * out.verification.fitness,
-                out.verification.overlap.tau
-            ))
+            Status::Failed(match out.verification.discount_reason() {
+                Some(why) => format!(
+                    "confidence {:.3} below {:.3}: {why} ({:.1}% of the clouds overlap within {:.3}, units of \
+                     the input)",
+                    out.confidence,
+                    self.options.min_confidence,
+                    100.0 * out.verification.fitness,
+                    out.verification.overlap.tau
+                ),
+                None => format!(
+                    "confidence {:.3} below {:.3}: after the pose only {:.1}% of the clouds overlap within {:.3} \
+                     (units of the input); the clouds may not overlap",
+                    out.confidence,
+                    self.options.min_confidence,
+                    100.0 * out.verification.fitness,
+                    out.verification.overlap.tau
+                ),
+            })
         } else {
             Status::Ok
         };

@@ -5,11 +5,20 @@
 //! taken from each side, their geometric mean) and
 //! by the inlier RMSE relative to τ (points of truly overlapping surfaces sit much closer than τ;
 //! surfaces that only cross each other spread over the whole ball).
+//!
+//! Two kinds of evidence beyond the overlap (issue 28 §3) discount it. Where the target is one
+//! view from its origin ([`sgnet_geom::visibility`]), source surfaces put in the space the
+//! target's sensor saw through contradict the pose: that discount is part of the score every
+//! hypothesis is ranked by. An overlap that is one plane (under a voxel thick) cannot fix the pose
+//! along the plane — at low overlap a pose that slides a floor onto a floor scores as high as the
+//! truth — so it discounts the confidence reported for the kept pose ([`Verification::reported`]),
+//! not the ranking (a flat overlap does not make another pose likelier).
 
 use nalgebra::{Matrix6, Vector3, Vector6};
 use sgnet_geom::normals::median_surface_variation;
+use sgnet_geom::visibility::RangeImage;
 use sgnet_geom::{estimate_normals, grid_subsample, has_normal, HybridSearch, Orientation, Rigid, VoxelOrder};
-use sgnet_reg::{evaluate_overlap, Overlap};
+use sgnet_reg::{evaluate_overlap_inliers, Overlap};
 
 /// Above this [`Verifier::surface_variation`] a cloud is no scanned surface.
 pub const MAX_SURFACE_VARIATION: f64 = 0.18;
@@ -25,15 +34,82 @@ const RMSE_RANDOM: f64 = std::f64::consts::FRAC_1_SQRT_2;
 /// Inlier RMSE / τ of a correct alignment of real scans (0.29–0.6 on held-in self-pairs).
 const RMSE_ALIGNED: f64 = 0.4;
 
+/// Thickness of the overlap (RMS, in voxels, across its flattest direction) under which it counts
+/// as one plane, and over which it counts in full; a linear discount between.
+const FLAT: (f64, f64) = (0.7, 1.0);
+/// Share of the moved source in the target's seen-through space under which a pose counts in
+/// full, and over which it is contradicted. On the development pairs (scripts/make_dev_set.py and
+/// low-overlap self-pairs, any rotation) correct poses reach 0.09 (fused fragments: their origin
+/// is one of the fused views, not every surface was seen from it) and wrong ones 0.29–0.44.
+const FREE_SPACE: (f64, f64) = (0.15, 0.30);
+/// A point is in free space when it lies nearer than the target's return by this many τ.
+const FREE_SPACE_MARGIN: f64 = 3.0;
+/// The target counts as one view from its origin when at most this share of its points hides
+/// behind a nearer return (fused fragments 0.02–0.08, LiDAR sweeps ~0.15 at the ground's grazing
+/// angles; a room in world coordinates 0.47).
+const SINGLE_VIEW: f64 = 0.2;
+
 /// How well a pose aligns the two clouds.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Verification {
-    /// The calibrated score in [0, 1] (see [`confidence_of`]).
+    /// The calibrated score in [0, 1] that ranks poses (see [`confidence_of`] and the free-space
+    /// discount of the module documentation).
     pub confidence: f64,
     /// The overlap of the two clouds ([`overlap_fitness`]).
     pub fitness: f64,
     #[serde(flatten)]
     pub overlap: Overlap,
+    /// RMS thickness of the overlap across its flattest direction, in voxels (0: no overlap).
+    #[serde(default)]
+    pub overlap_thickness: f64,
+    /// Share of the moved source points, among those the target's sensor looked along, that lie in
+    /// the space it saw through; None when the target is not one view from its origin.
+    #[serde(default)]
+    pub free_space_violation: Option<f64>,
+}
+
+impl Verification {
+    /// The confidence reported for a kept pose: [`Self::confidence`] with the flat-overlap
+    /// discount.
+    pub fn reported(&self) -> f64 {
+        self.confidence * ramp(self.overlap_thickness, FLAT)
+    }
+
+    /// Why the discounts lowered the confidence, if they did (for a failed status).
+    pub fn discount_reason(&self) -> Option<String> {
+        let mut why = Vec::new();
+        if self.overlap_thickness < FLAT.1 {
+            why.push(format!(
+                "the overlap is one plane ({:.2} voxels thick): the clouds cannot fix the pose along it",
+                self.overlap_thickness
+            ));
+        }
+        if let Some(f) = self.free_space_violation.filter(|&f| f > FREE_SPACE.0) {
+            why.push(format!(
+                "{:.0}% of the source lands in space the target's sensor saw empty (a view from its origin)",
+                100.0 * f
+            ));
+        }
+        (!why.is_empty()).then(|| why.join("; "))
+    }
+}
+
+/// 0 at or below `lo`, 1 at or above `hi`, linear between.
+fn ramp(x: f64, (lo, hi): (f64, f64)) -> f64 {
+    ((x - lo) / (hi - lo)).clamp(0.0, 1.0)
+}
+
+/// RMS spread of `points` along their flattest direction (the square root of the covariance's
+/// smallest eigenvalue); 0 for fewer than 4 points.
+fn thickness(points: &[[f32; 3]]) -> f64 {
+    if points.len() < 4 {
+        return 0.0;
+    }
+    let v = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    let c = points.iter().map(v).sum::<Vector3<f64>>() / points.len() as f64;
+    let cov = points.iter().map(|p| (v(p) - c) * (v(p) - c).transpose()).sum::<nalgebra::Matrix3<f64>>()
+        / points.len() as f64;
+    cov.symmetric_eigen().eigenvalues.min().max(0.0).sqrt()
 }
 
 /// The score of an overlap: the fitness, discounted as the inlier RMSE moves from that of an
@@ -58,6 +134,8 @@ pub struct Verifier {
     pub voxel: f64,
     src: Vec<[f32; 3]>,
     tgt: Vec<[f32; 3]>,
+    /// The target seen from its origin, when it is one view from there.
+    view: Option<RangeImage>,
 }
 
 impl Verifier {
@@ -68,7 +146,10 @@ impl Verifier {
     }
     pub fn at_voxel(src: &[[f32; 3]], tgt: &[[f32; 3]], voxel: f64) -> Self {
         let g = |p: &[[f32; 3]]| grid_subsample(p, voxel as f32, VoxelOrder::Sorted);
-        Verifier { voxel, src: g(src), tgt: g(tgt) }
+        let tgt = g(tgt);
+        let margin = (FREE_SPACE_MARGIN * OVERLAP_TAU * voxel) as f32;
+        let view = RangeImage::new(&tgt, margin).filter(|v| v.self_occlusion <= SINGLE_VIEW);
+        Verifier { voxel, src: g(src), tgt, view }
     }
     /// How well both clouds' surfaces pin a pose down, in [0, 1]: the smallest over the largest
     /// eigenvalue of the point-to-plane information matrix Σ JᵀJ, J = [(p − c)×n / r, n] (Choi et
@@ -109,8 +190,26 @@ impl Verifier {
 
     /// Scores `transform` (source → target, the caller's units).
     pub fn verify(&self, transform: &Rigid) -> Verification {
-        let overlap = evaluate_overlap(&self.src, &self.tgt, transform, OVERLAP_TAU * self.voxel);
-        Verification { confidence: confidence_of(&overlap), fitness: overlap_fitness(&overlap), overlap }
+        let tau = OVERLAP_TAU * self.voxel;
+        let (overlap, moved, inliers) = evaluate_overlap_inliers(&self.src, &self.tgt, transform, tau);
+        let overlap_thickness = thickness(&inliers) / self.voxel;
+        // too few rays along the target's view to say anything: no evidence either way
+        let free_space_violation = self.view.as_ref().and_then(|v| {
+            let (seen, inside) = v.free_space_hits(&moved, (FREE_SPACE_MARGIN * tau) as f32);
+            (seen >= 50).then(|| inside as f64 / seen as f64)
+        });
+        Verification {
+            confidence: confidence_of(&overlap) * (1.0 - free_space_violation.map_or(0.0, |f| ramp(f, FREE_SPACE))),
+            fitness: overlap_fitness(&overlap),
+            overlap,
+            overlap_thickness,
+            free_space_violation,
+        }
+    }
+
+    /// Whether the target counts as one view from its origin (the free-space evidence applies).
+    pub fn target_is_single_view(&self) -> bool {
+        self.view.is_some()
     }
 }
 
@@ -140,5 +239,55 @@ fn constraint_of(cloud: &[[f32; 3]], voxel: f64) -> f64 {
         (lo / hi).max(0.0)
     } else {
         0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The inside of a room corner seen from the origin (floor, two walls), 4 cm spacing.
+    fn corner(with_walls: bool) -> Vec<[f32; 3]> {
+        let mut p = Vec::new();
+        for i in 0..50 {
+            for j in 0..50 {
+                let (a, b) = (i as f32 * 0.04 - 1.0, j as f32 * 0.04);
+                p.push([a, b + 0.5, -1.0]);
+                if with_walls {
+                    p.push([a, 2.5, b - 1.0]);
+                    p.push([1.0, b + 0.5, a * 0.5 - 0.5]);
+                }
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn free_space_contradicts_a_pose_the_view_saw_through() {
+        let tgt = corner(true);
+        let v = Verifier::at_voxel(&tgt, &tgt, 0.05);
+        assert!(v.target_is_single_view());
+        let at = v.verify(&Rigid::identity());
+        assert!(at.free_space_violation.is_some_and(|f| f < 0.01), "{at:?}");
+        assert!(at.overlap_thickness > 2.0 && at.reported() == at.confidence && at.confidence > 0.9, "{at:?}");
+        // the same room 0.6 m nearer the sensor: its walls float in the space the view saw empty
+        let near = Rigid::new(nalgebra::Matrix3::identity(), Vector3::new(-0.6, -0.6, 0.0));
+        let off = v.verify(&near);
+        assert!(off.free_space_violation.is_some_and(|f| f > FREE_SPACE.1), "{off:?}");
+        assert_eq!(off.confidence, 0.0);
+        assert!(off.discount_reason().is_some_and(|w| w.contains("saw empty")));
+        // no view from the origin (the target seen from far away): no free-space evidence
+        let far: Vec<[f32; 3]> = tgt.iter().map(|p| [p[0] + 40.0, p[1], p[2]]).collect();
+        assert!(!Verifier::at_voxel(&far, &far, 0.05).target_is_single_view());
+    }
+
+    #[test]
+    fn a_flat_overlap_is_reported_unconfirmed_but_ranks_as_before() {
+        let floor = corner(false);
+        let v = Verifier::at_voxel(&floor, &floor, 0.05);
+        let at = v.verify(&Rigid::identity());
+        assert!(at.confidence > 0.9 && at.overlap_thickness < FLAT.0, "{at:?}");
+        assert_eq!(at.reported(), 0.0);
+        assert!(at.discount_reason().is_some_and(|w| w.contains("one plane")));
     }
 }

@@ -25,7 +25,13 @@ pub struct SelfPairs {
     pub epoch_len: usize,
     /// Largest rotation of the moved crop (radians; π: any orientation).
     pub max_angle: f64,
+    /// Range of the distance between the two crops' centres, in crop radii ([`SEPARATION`] by
+    /// default; about 1 gives pairs near 3DLoMatch's 20–40 % overlap).
+    pub separation: (f64, f64),
 }
+
+/// The default crop-centre distance in radii: partial overlap at 3DMatch's level.
+pub const SEPARATION: (f64, f64) = (0.2, 0.6);
 
 /// Per-coordinate noise of each view, as a share of v₀ (Gaussian σ).
 const VIEW_NOISE: f64 = 0.1;
@@ -69,6 +75,7 @@ impl SelfPairs {
             superpoint_voxel,
             seed,
             max_angle: std::f64::consts::PI,
+            separation: SEPARATION,
         })
     }
 
@@ -161,7 +168,7 @@ impl SelfPairs {
         let (lo, hi) = sgnet_geom::stats::bounds(pts).unwrap_or(([0.0; 3], [0.0; 3]));
         let ext = Vector3::new((hi[0] - lo[0]) as f64, (hi[1] - lo[1]) as f64, (hi[2] - lo[2]) as f64);
         // crop radius ~ 40% of the largest extent, shrunk (area ∝ r²) until a crop holds at most
-        // MAX_VIEW_SUPERPOINTS; centres 0.2–0.6 radii apart → partial overlap
+        // MAX_VIEW_SUPERPOINTS; centres `separation` radii apart → partial overlap
         let mut radius = 0.4 * ext.max();
         let c_a = Vector3::from(pts[(rng.next_u64() % pts.len() as u64) as usize]).cast::<f64>();
         let crop = |c: &Vector3<f64>, r: f64| -> Vec<[f32; 3]> {
@@ -175,7 +182,8 @@ impl SelfPairs {
             radius *= 0.95 * (MAX_VIEW_SUPERPOINTS as f64 / n as f64).sqrt();
         }
         let dir = random_unit(&mut rng);
-        let c_b = c_a + dir * radius * (0.2 + 0.4 * rng.uniform());
+        let (lo, hi) = self.separation;
+        let c_b = c_a + dir * radius * (lo + (hi - lo) * rng.uniform());
         let ref_points = self.view(crop(&c_a, radius), &mut rng);
         let src_world = self.view(crop(&c_b, radius), &mut rng);
         let angle = rng.uniform() * self.max_angle;

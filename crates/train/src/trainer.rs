@@ -85,6 +85,17 @@ pub struct TrainConfig {
     pub workers: usize,
     /// Pairs per optimizer step; fewer than the replicas (0) means one per replica.
     pub pairs_per_step: usize,
+    /// At the start of a run (not on resume), tensors re-initialised as a fresh model has them.
+    pub reinit: Vec<Reinit>,
+}
+
+/// What `TrainConfig::reinit` re-initialises (issue 31: weights whose paths starved to zero).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reinit {
+    /// HOTR's triangle geometry: W_k/b_k, L_self, L_cross and every HO layer's proj_p.
+    HotrGeometry,
+    /// Every parameter tensor that is all zero (after subnormals are flushed on load).
+    Dead,
 }
 
 impl Default for TrainConfig {
@@ -102,6 +113,7 @@ impl Default for TrainConfig {
             grad_clip: None,
             workers: 2,
             pairs_per_step: 0,
+            reinit: Vec::new(),
         }
     }
 }
@@ -425,6 +437,23 @@ pub fn train_with<D: PairSource + ?Sized>(
             },
             None => GeoTransformer::new(mcfg, &device),
         };
+        let mut model = model;
+        if cfg.reinit.contains(&Reinit::HotrGeometry) {
+            if !model.reinit_hotr_geometry(mcfg, &device) {
+                return Err(ck(format!("{} has no HOTR whose geometry could be re-initialised", mcfg.name)));
+            }
+            eprintln!("HOTR's triangle geometry re-initialised");
+        }
+        if cfg.reinit.contains(&Reinit::Dead) {
+            let (m, names) = sgnet_model::nn::reinit_zero_parameters(model, &GeoTransformer::new(mcfg, &device));
+            model = m;
+            eprintln!(
+                "{} all-zero tensor(s) re-initialised{}{}",
+                names.len(),
+                if names.is_empty() { "" } else { ": " },
+                names.join(", ")
+            );
+        }
         (model, adam(cfg), 0)
     };
     if start > 0 {

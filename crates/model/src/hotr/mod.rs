@@ -54,6 +54,7 @@ pub struct HighOrderTransformer {
     k: usize,
     sigma_a: f64,
     sigma_h: f64,
+    geometry: bool,
 }
 
 /// Triangle embeddings g_k of one cloud, k = 1..3, each (N_c², d).
@@ -76,6 +77,19 @@ impl HighOrderTransformer {
             k: cfg.k,
             sigma_a: cfg.sigma_a,
             sigma_h: cfg.sigma_h,
+            geometry: cfg.geometry,
+        }
+    }
+
+    /// The triangle-geometry tensors (W_k, b_k, L_self, L_cross, every layer's proj_p) set to
+    /// `fresh`'s, a newly initialised module of the same configuration: the restart of a path that
+    /// starved to zero (issue 31), the rest of the trained module kept.
+    pub fn reinit_geometry(&mut self, fresh: HighOrderTransformer) {
+        self.angle_proj = fresh.angle_proj;
+        self.l_self = fresh.l_self;
+        self.l_cross = fresh.l_cross;
+        for (l, f) in self.layers.iter_mut().zip(fresh.layers) {
+            l.attention.attention.proj_p = f.attention.attention.proj_p;
         }
     }
 
@@ -232,14 +246,16 @@ impl HighOrderTransformer {
         let device = ref_h.device();
         let q: Vec<[f32; 3]> = ref_idx.iter().map(|&r| ref_nodes[r as usize]).collect();
         let p: Vec<[f32; 3]> = src_idx.iter().map(|&s| src_nodes[s as usize]).collect();
-        let (anchors, kk) = farthest_anchors(&p, &q, self.k);
         // L_self and L_cross are folded into each layer's proj_p (Positional::pre), so the
         // (N_c², d) projections ḡ are never formed (SPEC §12.6 complexity note).
-        let [g_src, g_ref, delta] = if device.is_autodiff() {
-            self.positional_inputs_graph(&p, &q, &anchors, kk, &device)
-        } else {
-            self.positional_inputs_host(&p, &q, &anchors, kk, &device)
-        };
+        let geometry = self.geometry.then(|| {
+            let (anchors, kk) = farthest_anchors(&p, &q, self.k);
+            if device.is_autodiff() {
+                self.positional_inputs_graph(&p, &q, &anchors, kk, &device)
+            } else {
+                self.positional_inputs_host(&p, &q, &anchors, kk, &device)
+            }
+        });
         let lin = |l: &Linear| {
             (
                 l.weight.val(),
@@ -248,19 +264,24 @@ impl HighOrderTransformer {
         };
         let (ws, bs) = lin(&self.l_self);
         let (wc, bc) = lin(&self.l_cross);
-        let pos =
-            |xt: Tensor<3>, w: &Tensor<2>, b: &Tensor<1>| Some(Positional { xt, pre: Some((w.clone(), b.clone())) });
+        let pos = |xt: Option<&Tensor<3>>, w: &Tensor<2>, b: &Tensor<1>| {
+            xt.map(|xt| Positional { xt: xt.clone(), pre: Some((w.clone(), b.clone())) })
+        };
+        let [g_src, g_ref, delta] = match &geometry {
+            Some([a, b, c]) => [Some(a), Some(b), Some(c)],
+            None => [None, None, None],
+        };
         let ix = |v: &[u32]| int_tensor(v.iter().map(|&x| x as i64).collect(), [v.len()], &device);
         let mut xs = self.in_proj.forward(src_h.select(0, ix(src_idx)));
         let mut xr = self.in_proj.forward(ref_h.select(0, ix(ref_idx)));
         for (l, layer) in self.layers.iter().enumerate() {
             if l % 2 == 0 {
-                xs = layer.forward_positional(xs.clone(), xs, pos(g_src.clone(), &ws, &bs));
-                xr = layer.forward_positional(xr.clone(), xr, pos(g_ref.clone(), &ws, &bs));
+                xs = layer.forward_positional(xs.clone(), xs, pos(g_src, &ws, &bs));
+                xr = layer.forward_positional(xr.clone(), xr, pos(g_ref, &ws, &bs));
             } else {
                 // ref queries see −Δ: L_cross(−Δ) = −Δ·W + b
-                xr = layer.forward_positional(xr, xs.clone(), pos(delta.clone(), &(-wc.clone()), &bc));
-                xs = layer.forward_positional(xs, xr.clone(), pos(delta.clone(), &wc, &bc));
+                xr = layer.forward_positional(xr, xs.clone(), pos(delta, &(-wc.clone()), &bc));
+                xs = layer.forward_positional(xs, xr.clone(), pos(delta, &wc, &bc));
             }
         }
         (self.out_proj.forward(xr), self.out_proj.forward(xs))

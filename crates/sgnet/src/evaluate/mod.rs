@@ -91,6 +91,15 @@ pub struct PairResult {
     pub winner: Option<&'static str>,
     /// The shared verification behind the confidence.
     pub verification: Option<crate::Verification>,
+    /// The estimated pose (row-major 4×4, source → target; of the source as registered, i.e.
+    /// after `--rotate`'s turn; None when nothing was estimated).
+    pub transform: Option<[[f64; 4]; 4]>,
+}
+
+/// A pose as the row-major 4×4 of the JSON output.
+pub fn matrix_rows(t: &Rigid) -> [[f64; 4]; 4] {
+    let m = t.to_matrix4();
+    std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
 }
 
 /// How pairs are perturbed: Gaussian noise σ (model units, after scaling) and a rotation of each
@@ -257,6 +266,7 @@ pub fn evaluate_pair(
         status,
         winner,
         verification,
+        transform: est.as_ref().map(matrix_rows),
     };
     Ok((result, timings))
 }

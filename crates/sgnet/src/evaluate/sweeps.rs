@@ -79,10 +79,16 @@ pub fn non_overlapping_pairs(reg: &Registrar, dirs: &[PathBuf], seed: u64) -> Re
     let mut out = Vec::new();
     for (name, src, tgt) in cases {
         let t = Instant::now();
-        let (confidence, status, winner, verification) = match reg.register(&src, &tgt) {
-            Ok(r) => (r.confidence, r.status.as_str(), Some(r.method.as_str()), Some(r.verification)),
+        let (confidence, status, winner, verification, transform) = match reg.register(&src, &tgt) {
+            Ok(r) => (
+                r.confidence,
+                r.status.as_str(),
+                Some(r.method.as_str()),
+                Some(r.verification),
+                Some(super::matrix_rows(&r.transform)),
+            ),
             // refused outright (e.g. no superpoints at any scale): as good as failed
-            Err(Error::Pipeline(_) | Error::Pyramid(_) | Error::Classical(_)) => (0.0, "failed", None, None),
+            Err(Error::Pipeline(_) | Error::Pyramid(_) | Error::Classical(_)) => (0.0, "failed", None, None, None),
             Err(e) => return Err(e),
         };
         out.push(PairResult {
@@ -97,6 +103,7 @@ pub fn non_overlapping_pairs(reg: &Registrar, dirs: &[PathBuf], seed: u64) -> Re
             status: Some(status),
             winner,
             verification,
+            transform,
         });
     }
     Ok(out)
