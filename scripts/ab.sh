@@ -63,7 +63,8 @@ state = os.path.join(start, "state.json")
 first = json.load(open(state))["iter"] if os.path.isdir(start) else 0
 # the last entry per step: a run stopped between checkpoints logged steps it redid on resume
 def after_start(path):
-    rows = {r["iter"]: r for r in map(json.loads, open(path))} if os.path.exists(path) else {}
+    # step lines only (the epochs' health lines carry no loss)
+    rows = {r["iter"]: r for r in map(json.loads, open(path)) if "health" not in r} if os.path.exists(path) else {}
     return [rows[i] for i in sorted(rows) if i > first]
 steps, vals = after_start(f"{d}/log.jsonl"), after_start(f"{d}/val.jsonl")
 last = steps[-200:]

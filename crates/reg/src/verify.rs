@@ -47,10 +47,15 @@ pub fn evaluate_overlap_inliers(
     let moved = transform.apply_all(src);
     let tau2 = (tau * tau) as f32;
     let index = CloudIndex::new(tgt);
-    let (ks, ss) = within(&moved, &index, tau2);
+    // each moved point's squared distance to the target where within τ, summed as `within` sums
+    let near: Vec<Option<f32>> =
+        moved.par_iter().map(|q| index.nearest(q).map(|(_, d2)| d2).filter(|&d2| d2 < tau2)).collect();
+    let (ks, ss) = near
+        .chunks(1024)
+        .map(|c| c.iter().flatten().fold((0, 0.0), |a, &d| (a.0 + 1, a.1 + d as f64)))
+        .fold((0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
     let (kt, st) = within(tgt, &CloudIndex::new(&moved), tau2);
-    let inliers: Vec<[f32; 3]> =
-        moved.par_iter().filter(|q| index.nearest(q).is_some_and(|(_, d2)| d2 < tau2)).copied().collect();
+    let inliers: Vec<[f32; 3]> = moved.iter().zip(&near).filter(|(_, d)| d.is_some()).map(|(p, _)| *p).collect();
     let k = ks + kt;
     let o = Overlap {
         fitness_source: ks as f64 / src.len().max(1) as f64,
