@@ -58,7 +58,8 @@ pub(crate) struct EpochEnd<'a> {
 
 impl EpochEnd<'_> {
     /// Model and optimizer (temp file + rename: an interrupted save never leaves a truncated
-    /// checkpoint), the validation pass and the best weights, then the state.
+    /// checkpoint) and the state, then the validation pass, the best weights and the state again:
+    /// a run stopped during the validation resumes from the step its weights are at.
     pub fn checkpoint(
         &self,
         model: &GeoTransformer,
@@ -73,6 +74,7 @@ impl EpochEnd<'_> {
         optim.save(&to).map_err(|e| ck(format!("optimizer state: {e}")))?;
         std::fs::rename(&tm, run.model()).map_err(|e| ck(e.to_string()))?;
         std::fs::rename(&to, run.optim()).map_err(|e| ck(e.to_string()))?;
+        self.write_state(best)?;
         if let Some(v) = validate {
             let val = v(&run.model()).map_err(|e| ck(format!("validation: {e}")))?;
             let line = serde_json::json!({ "iter": self.iter, "epoch": self.epoch, "validation": val });
@@ -87,14 +89,19 @@ impl EpochEnd<'_> {
                 let bytes = std::fs::read(run.model()).map_err(|e| ck(e.to_string()))?;
                 sgnet_io::write_atomic(&run.0.join("best.bpk"), &bytes)?;
             }
+            self.write_state(best)?;
         }
+        Ok(())
+    }
+
+    fn write_state(&self, best: &Option<f64>) -> Result<(), TrainError> {
         let st = serde_json::json!({
             "iter": self.iter,
             "best_val_rr": best,
             "decay": self.cfg.decay_mode.name(),
             "w0_norms": self.w0,
         });
-        Ok(sgnet_io::write_atomic(&run.state(), st.to_string().as_bytes())?)
+        Ok(sgnet_io::write_atomic(&self.run.state(), st.to_string().as_bytes())?)
     }
 }
 
