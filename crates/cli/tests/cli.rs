@@ -7,6 +7,26 @@ fn bundled_weights() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors")
 }
 
+/// A safetensors file with HOTR's triangle-geometry tensors (angle embedding, L_self, L_cross,
+/// the layers' proj_p) set to zero, the rest as in `bytes`.
+fn zero_hotr_geometry(bytes: &[u8]) -> Vec<u8> {
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let mut out = bytes.to_vec();
+    let mut zeroed = 0;
+    for (k, v) in header.as_object().unwrap() {
+        let geometry = ["angle_proj", "l_self", "l_cross", "proj_p"].iter().any(|t| k.contains(t));
+        if k.starts_with("hotr.") && geometry {
+            let o = &v["data_offsets"];
+            let (a, b) = (o[0].as_u64().unwrap() as usize, o[1].as_u64().unwrap() as usize);
+            out[8 + n + a..8 + n + b].fill(0);
+            zeroed += 1;
+        }
+    }
+    assert_eq!(zeroed, 22, "W_k, b_k (3), L_self, L_cross, six proj_p: weights and biases");
+    out
+}
+
 fn sgnet(args: &[&str]) -> (i32, String, String) {
     // SGNET_TEST_BIN: a copy of the binary, where a shared target folder may be rebuilt meanwhile
     let bin = std::env::var_os("SGNET_TEST_BIN").unwrap_or_else(|| env!("CARGO_BIN_EXE_sgnet").into());
@@ -388,9 +408,30 @@ fn synth_then_train() {
     ]);
     assert_eq!(code, 1);
     assert!(err.contains("scale") && err.contains("kitti"), "{err}");
-    // one step from the bundled SGN weights: the run ends in an error that names the parameters
-    // weight decay has zeroed (HOTR's angle embedding), its files kept; --allow-dead accepts them
-    let w = bundled_weights();
+    // one step from the bundled SGN weights names no dead tensor (issue 31: HOTR's geometry alive)
+    let one = |w: &std::path::Path, out: &std::path::Path| {
+        let (w, out) = (w.to_str().unwrap(), out.to_str().unwrap());
+        sgnet(&[
+            "train",
+            "--config",
+            "sgnet-small",
+            "--init",
+            w,
+            "--data",
+            data.to_str().unwrap(),
+            "--max-iters",
+            "1",
+            "--out",
+            out,
+        ])
+    };
+    let (code, out, err) = one(&bundled_weights(), &dir.join("r4"));
+    assert_eq!(code, 0, "{err}");
+    assert!(!out.contains("all zero") && !err.contains("all zero"), "{out}{err}");
+    // weights whose HOTR positional path weight decay zeroed (the stage-2–8 files, planted): the
+    // run ends in an error that names them, its files kept; --allow-dead accepts them
+    let w = dir.join("dead.safetensors");
+    std::fs::write(&w, zero_hotr_geometry(&std::fs::read(bundled_weights()).unwrap())).unwrap();
     let r3 = dir.join("r3");
     let args = |extra: &[&str]| {
         let mut v = vec!["train", "--config", "sgnet-small", "--init", w.to_str().unwrap()];
