@@ -328,3 +328,55 @@ fn only_all_zero_tensors_are_reinitialised() {
     assert_eq!(to_vec(ho.l_self.weight.val()), to_vec(fresh.l_self.weight.val()));
     assert_eq!(to_vec(ho.in_proj.weight.val()), kept);
 }
+
+/// Issue 31 §1: in the bundled model, on the demo pair, the triangle geometry moves HOTR's
+/// attention logits. In the first HO self layer the logit of query i and key j is q_i·k_j (the
+/// feature term) plus q_i·proj_p(L_self(g_ij)) (the geometric term); only their spread over the
+/// keys j matters to the softmax. Both spreads are printed; the geometric one must not vanish
+/// (it was exactly zero in the files of stages 2–8).
+#[test]
+fn the_bundled_hotr_geometry_reaches_its_attention_logits() {
+    let Some((r, src, _)) = demo() else { return };
+    let device = Device::flex();
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
+    let cfg = ModelConfig::load("sgnet-small").unwrap();
+    let model = GeoTransformer::load(&cfg, &path, &device).unwrap();
+    let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
+    let out = model.forward(&cfg, &pyr, &device);
+    let ho = model.hotr.as_ref().unwrap();
+    let (ri, si) = (&out.node_corr.ref_indices, &out.node_corr.src_indices);
+    let p: Vec<[f32; 3]> = si.iter().map(|&s| out.src_nodes[s as usize]).collect();
+    let q: Vec<[f32; 3]> = ri.iter().map(|&r| out.ref_nodes[r as usize]).collect();
+    let (anchors, kk) = farthest_anchors(&p, &q, cfg.sgn.hotr.k);
+    let [g, _, _] = ho.positional_inputs_host(&p, &q, &anchors, kk, &device);
+    let n = p.len();
+    let d = cfg.sgn.hotr.dim;
+    let g = to_vec(g); // (n, d, n)
+    let ix = sgnet_model::nn::int_tensor(si.iter().map(|&s| s as i64).collect(), [n], &device);
+    let xs = ho.in_proj.forward(out.transformer.src_feats.clone().select(0, ix));
+    let att = &ho.layers[0].attention.attention;
+    let qv = to_vec(att.proj_q.forward(xs.clone()));
+    let kv = to_vec(att.proj_k.forward(xs));
+    let (ws, wp) = (to_vec(ho.l_self.weight.val()), to_vec(att.proj_p.as_ref().unwrap().weight.val()));
+    // y = x·W with W (d_in, d_out): q·((x·W_s)·W_p) = x·(W_s·(W_p·q)); the biases add per-query constants
+    let spread = |row: &[f32]| {
+        let m = row.iter().sum::<f32>() / row.len() as f32;
+        (row.iter().map(|x| (x - m) * (x - m)).sum::<f32>() / row.len() as f32).sqrt()
+    };
+    let (mut feat, mut geom) = (0f64, 0f64);
+    for i in 0..n {
+        let qi = &qv[i * d..(i + 1) * d];
+        let u: Vec<f32> = (0..d).map(|a| (0..d).map(|b| wp[a * d + b] * qi[b]).sum()).collect();
+        let w: Vec<f32> = (0..d).map(|a| (0..d).map(|b| ws[a * d + b] * u[b]).sum()).collect();
+        let f: Vec<f32> = (0..n).map(|j| (0..d).map(|c| qi[c] * kv[j * d + c]).sum()).collect();
+        let t: Vec<f32> = (0..n).map(|j| (0..d).map(|c| g[(i * d + c) * n + j] * w[c]).sum()).collect();
+        feat += (spread(&f) as f64).powi(2);
+        geom += (spread(&t) as f64).powi(2);
+    }
+    let (feat, geom) = ((feat / n as f64).sqrt(), (geom / n as f64).sqrt());
+    eprintln!(
+        "HO layer 0 logit spread over keys: feature term {feat:.4}, geometric term {geom:.4} ({:.3}×)",
+        geom / feat
+    );
+    assert!(feat.is_finite() && geom.is_finite() && geom > 1e-3 * feat, "{feat} {geom}");
+}
