@@ -169,6 +169,26 @@ impl RegistrationResult {
             })
             .collect()
     }
+    /// The shared verification of the kept pose: a dict with "confidence" (the ranking score),
+    /// "reported" (after the flat-overlap discount: `confidence` of the result before its status
+    /// guards), "fitness", "fitness_source", "fitness_target", "inlier_rmse", "tau",
+    /// "overlap_thickness" (voxels) and "free_space_violation" (None when the target is not one
+    /// view from its origin).
+    #[getter]
+    fn verification<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let v = &self.inner.verification;
+        let d = PyDict::new(py);
+        d.set_item("confidence", v.confidence)?;
+        d.set_item("reported", v.reported())?;
+        d.set_item("fitness", v.fitness)?;
+        d.set_item("fitness_source", v.overlap.fitness_source)?;
+        d.set_item("fitness_target", v.overlap.fitness_target)?;
+        d.set_item("inlier_rmse", v.overlap.inlier_rmse)?;
+        d.set_item("tau", v.overlap.tau)?;
+        d.set_item("overlap_thickness", v.overlap_thickness)?;
+        d.set_item("free_space_violation", v.free_space_violation)?;
+        Ok(d)
+    }
     /// "ok" or "failed".
     #[getter]
     fn status(&self) -> &'static str {

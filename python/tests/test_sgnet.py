@@ -68,6 +68,10 @@ def test_bundled_weights_register_a_real_pair():
     gt = np.loadtxt(pair / "gt.txt")
     assert rotation_angle_deg(res.transform, gt) < 5.0, res
     assert res.status == "ok" and 0.0 < res.confidence <= 1.0
+    # the evidence behind it: a fused fragment is one view from its origin, the overlap not flat
+    v = res.verification
+    assert v["overlap_thickness"] > 1.0 and v["free_space_violation"] is not None, v
+    assert v["free_space_violation"] < 0.15 and abs(v["reported"] - v["confidence"]) < 1e-12, v
 
 
 def test_methods_at_a_half_turn_report_which_won():
