@@ -145,41 +145,11 @@ impl burn::module::ModuleMapper for FlushSubnormals {
     }
 }
 
-/// Names of the float parameters (module paths, e.g. `hotr.l_self.weight`) whose values are all
-/// exactly zero: after [`FlushSubnormals`], parameters that weight decay has driven out of the
-/// network (a zero weight with a zero partner gets no gradient back).
-pub fn zero_parameters<M: burn::module::Module>(m: &M) -> Vec<String> {
-    struct Zeros {
-        path: Vec<String>,
-        names: Vec<String>,
-    }
-    impl burn::module::ModuleVisitor for Zeros {
-        fn enter_module(&mut self, name: &str, _container: &str) {
-            self.path.push(name.to_string());
-        }
-        fn exit_module(&mut self, _name: &str, _container: &str) {
-            self.path.pop();
-        }
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            let v = to_vec(param.val());
-            if !v.is_empty() && v.iter().all(|x| *x == 0.0) {
-                self.names.push(self.path.join("."));
-            }
-        }
-    }
-    let mut z = Zeros { path: Vec::new(), names: Vec::new() };
-    m.visit(&mut z);
-    z.names
-}
-
-/// `m` with every float parameter that is all exactly zero (see [`zero_parameters`]) replaced by
-/// the same-path parameter of `fresh`, a newly initialised module of the same configuration, where
-/// that one is not zero too; the names of those replaced. The restart of tensors that weight decay drove out of the network.
-pub fn reinit_zero_parameters<M: burn::module::Module>(m: M, fresh: &M) -> (M, Vec<String>) {
-    use std::collections::HashMap;
+/// Every float parameter of `m` by its module path (e.g. `hotr.l_self.weight`), with its values.
+fn named_floats<M: burn::module::Module>(m: &M) -> Vec<(String, burn::tensor::TensorData)> {
     struct Collect {
         path: Vec<String>,
-        values: HashMap<String, burn::tensor::TensorData>,
+        out: Vec<(String, burn::tensor::TensorData)>,
     }
     impl burn::module::ModuleVisitor for Collect {
         fn enter_module(&mut self, name: &str, _container: &str) {
@@ -189,12 +159,35 @@ pub fn reinit_zero_parameters<M: burn::module::Module>(m: M, fresh: &M) -> (M, V
             self.path.pop();
         }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            self.values.insert(self.path.join("."), param.val().into_data());
+            self.out.push((self.path.join("."), param.val().into_data()));
         }
     }
+    let mut c = Collect { path: Vec::new(), out: Vec::new() };
+    m.visit(&mut c);
+    c.out
+}
+
+/// Non-empty and every value exactly zero.
+fn all_zero(d: &burn::tensor::TensorData) -> bool {
+    let mut v = d.iter::<f32>().peekable();
+    v.peek().is_some() && v.all(|x| x == 0.0)
+}
+
+/// Names of the float parameters (module paths, e.g. `hotr.l_self.weight`) whose values are all
+/// exactly zero: after [`FlushSubnormals`], parameters that weight decay has driven out of the
+/// network (a zero weight with a zero partner gets no gradient back).
+pub fn zero_parameters<M: burn::module::Module>(m: &M) -> Vec<String> {
+    named_floats(m).into_iter().filter(|(_, d)| all_zero(d)).map(|(n, _)| n).collect()
+}
+
+/// `m` with every float parameter that is all exactly zero (see [`zero_parameters`]) replaced by
+/// the same-path parameter of `fresh`, a newly initialised module of the same configuration, where
+/// that one is not zero too; the names of those replaced. The restart of tensors that weight decay
+/// drove out of the network.
+pub fn reinit_zero_parameters<M: burn::module::Module>(m: M, fresh: &M) -> (M, Vec<String>) {
     struct Replace {
         path: Vec<String>,
-        values: HashMap<String, burn::tensor::TensorData>,
+        values: std::collections::HashMap<String, burn::tensor::TensorData>,
         names: Vec<String>,
     }
     impl burn::module::ModuleMapper for Replace {
@@ -206,13 +199,9 @@ pub fn reinit_zero_parameters<M: burn::module::Module>(m: M, fresh: &M) -> (M, V
         }
         fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
             let name = self.path.join(".");
-            let v = to_vec(param.val());
             // zero by initialisation too (LayerNorm's β, zero-initialised biases): left as they are
-            let Some(data) = self
-                .values
-                .remove(&name)
-                .filter(|d| !v.is_empty() && v.iter().all(|x| *x == 0.0) && d.iter::<f32>().any(|x| x != 0.0))
-            else {
+            let dead = all_zero(&param.val().into_data());
+            let Some(data) = self.values.remove(&name).filter(|d| dead && !all_zero(d)) else {
                 return param;
             };
             self.names.push(name);
@@ -227,9 +216,8 @@ pub fn reinit_zero_parameters<M: burn::module::Module>(m: M, fresh: &M) -> (M, V
             })
         }
     }
-    let mut c = Collect { path: Vec::new(), values: HashMap::new() };
-    fresh.visit(&mut c);
-    let mut r = Replace { path: Vec::new(), values: c.values, names: Vec::new() };
+    let values = named_floats(fresh).into_iter().collect();
+    let mut r = Replace { path: Vec::new(), values, names: Vec::new() };
     let m = m.map(&mut r);
     (m, r.names)
 }

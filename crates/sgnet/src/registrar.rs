@@ -294,24 +294,14 @@ impl Registrar {
                 crate::verify::MIN_CONSTRAINT
             ))
         } else if out.confidence < self.options.min_confidence {
-            Status::Failed(match out.verification.discount_reason() {
-                Some(why) => format!(
-                    "confidence {:.3} below {:.3}: {why} ({:.1}% of the clouds overlap within {:.3}, units of \
-                     the input)",
-                    out.confidence,
-                    self.options.min_confidence,
-                    100.0 * out.verification.fitness,
-                    out.verification.overlap.tau
-                ),
-                None => format!(
-                    "confidence {:.3} below {:.3}: after the pose only {:.1}% of the clouds overlap within {:.3} \
-                     (units of the input); the clouds may not overlap",
-                    out.confidence,
-                    self.options.min_confidence,
-                    100.0 * out.verification.fitness,
-                    out.verification.overlap.tau
-                ),
-            })
+            let why = out.verification.discount_reason().unwrap_or_else(|| "the clouds may not overlap".into());
+            Status::Failed(format!(
+                "confidence {:.3} below {:.3}: {why} ({:.1}% of the clouds overlap within {:.3}, units of the input)",
+                out.confidence,
+                self.options.min_confidence,
+                100.0 * out.verification.fitness,
+                out.verification.overlap.tau
+            ))
         } else {
             Status::Ok
         };
