@@ -380,3 +380,37 @@ fn the_bundled_hotr_geometry_reaches_its_attention_logits() {
     );
     assert!(feat.is_finite() && geom.is_finite() && geom > 1e-3 * feat, "{feat} {geom}");
 }
+
+/// The angle table's interpolation against the exact embedding SinEmb(θ/σ_a)·W_k + b_k (SPEC
+/// §12.6 bounds the table's error at ~1e-5): triangles (x_i, x_j, x_a) with x_i at the origin, one
+/// anchor on the x axis and x_j at angle θ, on the bundled weights; θ₁ = θ, θ₂ = θ₃ = (180° − θ)/2.
+#[test]
+fn the_angle_table_follows_the_exact_embedding() {
+    let device = Device::flex();
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
+    let cfg = ModelConfig::load("sgnet-small").unwrap();
+    let model = GeoTransformer::load(&cfg, &path, &device).unwrap();
+    let ho = model.hotr.as_ref().unwrap();
+    let d = cfg.sgn.hotr.dim;
+    let mut worst = 0f32;
+    // 1,801 angles over [0°, 180°], off the table's grid but for the ends
+    for step in 0..=1800 {
+        let theta = (step as f32 * 0.1).to_radians();
+        let x = vec![[0.0, 0.0, 0.0], [theta.cos(), theta.sin(), 0.0], [1.0, 0.0, 0.0]];
+        let anchors = vec![2u32, 2, 1];
+        let g = ho.triangle_embeddings(&x, &anchors, 1, &device);
+        let angles = sgnet_model::sgn::triangle_angles(&x, &anchors, 1);
+        // pair (i = 0, j = 1): row 1 of the (N², d) embeddings; its angles at (0·3 + 1)·3
+        for (k, gk) in g.g.iter().enumerate() {
+            let got = &to_vec(gk.clone())[d..2 * d];
+            let th = angles[3 + k] / cfg.sgn.hotr.sigma_a as f32;
+            let emb = ho.embedding.forward(sgnet_model::nn::float_tensor(vec![th], [1], &device));
+            let exact = to_vec(ho.angle_proj[k].forward(emb));
+            for (a, b) in got.iter().zip(&exact) {
+                worst = worst.max((a - b).abs());
+            }
+        }
+    }
+    eprintln!("angle table: largest difference to the exact embedding {worst:.2e}");
+    assert!(worst < 1e-5, "{worst}");
+}
