@@ -334,13 +334,19 @@ fn only_all_zero_tensors_are_reinitialised() {
 /// feature term) plus q_i·proj_p(L_self(g_ij)) (the geometric term); only their spread over the
 /// keys j matters to the softmax. Both spreads are printed; the geometric one must not vanish
 /// (it was exactly zero in the files of stages 2–8).
+/// The bundled `sgnet-small` weights with their configuration.
+fn bundled(device: &Device) -> (ModelConfig, GeoTransformer) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
+    let cfg = ModelConfig::load("sgnet-small").unwrap();
+    let model = GeoTransformer::load(&cfg, &path, device).unwrap();
+    (cfg, model)
+}
+
 #[test]
 fn the_bundled_hotr_geometry_reaches_its_attention_logits() {
     let Some((r, src, _)) = demo() else { return };
     let device = Device::flex();
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
-    let cfg = ModelConfig::load("sgnet-small").unwrap();
-    let model = GeoTransformer::load(&cfg, &path, &device).unwrap();
+    let (cfg, model) = bundled(&device);
     let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
     let out = model.forward(&cfg, &pyr, &device);
     let ho = model.hotr.as_ref().unwrap();
@@ -387,28 +393,31 @@ fn the_bundled_hotr_geometry_reaches_its_attention_logits() {
 #[test]
 fn the_angle_table_follows_the_exact_embedding() {
     let device = Device::flex();
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
-    let cfg = ModelConfig::load("sgnet-small").unwrap();
-    let model = GeoTransformer::load(&cfg, &path, &device).unwrap();
+    let (cfg, model) = bundled(&device);
     let ho = model.hotr.as_ref().unwrap();
     let d = cfg.sgn.hotr.dim;
-    let mut worst = 0f32;
-    // 1,801 angles over [0°, 180°], off the table's grid but for the ends
+    // 1,801 angles over [0°, 180°], off the table's grid but for the ends: the table's values per
+    // triangle, then the exact embedding of all their angles in one pass per kind
+    let (mut got, mut angles) = ([vec![], vec![], vec![]], [vec![], vec![], vec![]]);
     for step in 0..=1800 {
         let theta = (step as f32 * 0.1).to_radians();
         let x = vec![[0.0, 0.0, 0.0], [theta.cos(), theta.sin(), 0.0], [1.0, 0.0, 0.0]];
         let anchors = vec![2u32, 2, 1];
         let g = ho.triangle_embeddings(&x, &anchors, 1, &device);
-        let angles = sgnet_model::sgn::triangle_angles(&x, &anchors, 1);
+        let th = sgnet_model::sgn::triangle_angles(&x, &anchors, 1);
         // pair (i = 0, j = 1): row 1 of the (N², d) embeddings; its angles at (0·3 + 1)·3
-        for (k, gk) in g.g.iter().enumerate() {
-            let got = &to_vec(gk.clone())[d..2 * d];
-            let th = angles[3 + k] / cfg.sgn.hotr.sigma_a as f32;
-            let emb = ho.embedding.forward(sgnet_model::nn::float_tensor(vec![th], [1], &device));
-            let exact = to_vec(ho.angle_proj[k].forward(emb));
-            for (a, b) in got.iter().zip(&exact) {
-                worst = worst.max((a - b).abs());
-            }
+        for k in 0..3 {
+            got[k].extend_from_slice(&to_vec(g.g[k].clone())[d..2 * d]);
+            angles[k].push(th[3 + k] / cfg.sgn.hotr.sigma_a as f32);
+        }
+    }
+    let mut worst = 0f32;
+    for k in 0..3 {
+        let m = angles[k].len();
+        let emb = ho.embedding.forward(sgnet_model::nn::float_tensor(angles[k].clone(), [m], &device));
+        let exact = to_vec(ho.angle_proj[k].forward(emb));
+        for (a, b) in got[k].iter().zip(&exact) {
+            worst = worst.max((a - b).abs());
         }
     }
     eprintln!("angle table: largest difference to the exact embedding {worst:.2e}");
