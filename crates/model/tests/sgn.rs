@@ -20,6 +20,15 @@ fn demo() -> Option<Demo> {
     Some((r, src, s))
 }
 
+/// burn's seed is one per process and the tests of this file run in parallel: a test that draws
+/// weights holds this lock, so its weights are the ones its seed gives whatever else runs.
+fn seeded(device: &Device, seed: u64) -> std::sync::MutexGuard<'static, ()> {
+    static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let guard = RNG.lock().unwrap_or_else(|e| e.into_inner());
+    device.seed(seed);
+    guard
+}
+
 /// The SGN configuration with every switch off, loaded with GeoTransformer's weights, gives the
 /// reference's outputs through the same code path.
 #[test]
@@ -62,7 +71,7 @@ fn anchors_are_the_k_farthest() {
 #[test]
 fn triangle_embeddings_are_rigid_invariant_and_see_deformation() {
     let device = Device::flex();
-    device.seed(3);
+    let _rng = seeded(&device, 3);
     let cfg = HotrConfig { k: 8, dim: 16, out_dim: 16, blocks: 2, ..Default::default() };
     let ho = HighOrderTransformer::new(&cfg, 16, &device);
     let x: Vec<[f32; 3]> = (0..24)
@@ -129,7 +138,7 @@ impl ModuleVisitor for GradCheck<'_> {
 fn gradients_reach_every_new_parameter() {
     let Some((r, src, _)) = demo() else { return };
     let device = Device::flex().autodiff();
-    device.seed(11);
+    let _rng = seeded(&device, 11);
     let cfg = ModelConfig::load("sgnet-small").unwrap();
     let model = GeoTransformer::new(&cfg, &device);
     let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
@@ -149,7 +158,7 @@ fn gradients_reach_every_new_parameter() {
 fn sgn_mode_runs_end_to_end() {
     let Some((r, src, _)) = demo() else { return };
     let device = Device::flex();
-    device.seed(5);
+    let _rng = seeded(&device, 5);
     let cfg = ModelConfig::load("sgnet-small").unwrap();
     let model = GeoTransformer::new(&cfg, &device);
     let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
@@ -185,7 +194,7 @@ fn sgn_mode_runs_end_to_end() {
 #[test]
 fn hotr_host_and_graph_positional_inputs_agree() {
     let device = Device::flex();
-    device.seed(9);
+    let _rng = seeded(&device, 9);
     let cfg = HotrConfig { k: 6, dim: 16, out_dim: 16, blocks: 2, sigma_h: 0.5, ..Default::default() };
     let ho = HighOrderTransformer::new(&cfg, 16, &device);
     let p: Vec<[f32; 3]> = (0..12)
@@ -241,21 +250,27 @@ fn hotr_host_and_graph_positional_inputs_agree() {
     for k in 0..3 {
         let g = to_vec(ho_ad.angle_proj[k].weight.grad(&grads).expect("gradient of W_k"));
         for (row, col) in [(3, 5), (11, 2)] {
-            // a max of linear maps is piecewise linear: a small step switches few winners
-            let eps = 1e-3;
             let bump = |delta: f32| {
                 let mut h = ho_ad.clone();
                 let mut v = to_vec(h.angle_proj[k].weight.val());
                 v[row * 16 + col] += delta;
                 h.angle_proj[k].weight =
                     burn::module::Param::from_tensor(sgnet_model::nn::float_tensor(v, [16, 16], &ad));
-                to_vec(weigh(h.positional_inputs_host(&p, &q, &anchors, kk, &ad), &ad))[0]
+                let out: Vec<f32> =
+                    h.positional_inputs_host(&p, &q, &anchors, kk, &ad).into_iter().flat_map(to_vec).collect();
+                out.iter().zip(&r).map(|(a, b)| *a as f64 * *b as f64).sum::<f64>()
             };
-            let fd = (bump(eps) - bump(-eps)) / (2.0 * eps);
-            let an = g[row * 16 + col];
+            // a max of linear maps is piecewise linear: where a winner switches within ε of the
+            // point on one side (a kink; 1 in 360 entries over 60 seeds at ε = 1e-4, 9 at 1e-3),
+            // the difference on the other side is still exact, so one of the three must agree
+            let eps = 1e-4;
+            let (lo, mid, hi) = (bump(-eps), bump(0.0), bump(eps));
+            let e = eps as f64;
+            let fds = [(hi - lo) / (2.0 * e), (hi - mid) / e, (mid - lo) / e];
+            let an = g[row * 16 + col] as f64;
             assert!(
-                (fd - an).abs() <= 0.05 * (1.0 + an.abs()),
-                "W_{k}[{row},{col}]: autodiff {an}, finite difference {fd}"
+                fds.iter().any(|fd| (fd - an).abs() <= 0.05 * (1.0 + an.abs())),
+                "W_{k}[{row},{col}]: autodiff {an}, finite differences (central, right, left) {fds:?}"
             );
         }
     }
@@ -267,7 +282,7 @@ fn hotr_host_and_graph_positional_inputs_agree() {
 #[test]
 fn hotr_geometry_switch_and_reinit() {
     let device = Device::flex();
-    device.seed(5);
+    let _rng = seeded(&device, 5);
     let nodes: Vec<[f32; 3]> =
         (0..20).map(|i| [(i as f32 * 0.7).sin() * 2.0, (i as f32 * 0.3).cos(), i as f32 * 0.1]).collect();
     let h = |seed: f32| {
@@ -317,7 +332,7 @@ fn hotr_geometry_switch_and_reinit() {
 #[test]
 fn only_all_zero_tensors_are_reinitialised() {
     let device = Device::flex();
-    device.seed(9);
+    let _rng = seeded(&device, 9);
     let cfg = HotrConfig { k: 6, dim: 8, out_dim: 8, blocks: 2, ..Default::default() };
     let mut ho = HighOrderTransformer::new(&cfg, 8, &device);
     let fresh = HighOrderTransformer::new(&cfg, 8, &device);
