@@ -6,7 +6,6 @@
 //! [`augment`] is SGNet's salient superpoint augmentation on top (SPEC §12.3, PROPOSED "snap").
 
 use crate::neighbors::{CloudIndex, RadiusIndex};
-use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -58,29 +57,38 @@ pub struct IssResult {
 
 /// ISS analysis of `query` against the supports in `index`.
 /// `index` is built for at least `cfg.salient_radius`.
-pub fn iss_at(index: &RadiusIndex, query: &[f32; 3], cfg: &IssConfig, buf: &mut Vec<(f32, u32)>) -> IssPoint {
+pub fn iss_at(index: &RadiusIndex, query: &[f32; 3], cfg: &IssConfig) -> IssPoint {
     let r2 = cfg.salient_radius * cfg.salient_radius;
-    // the covariance and the NMS test do not depend on the supports' order: no sort
-    index.within_unsorted(query, r2, buf);
-    if buf.len() < cfg.min_neighbors.max(1) {
+    // the scatter folded as the supports come (their order does not matter), in f64 about the
+    // query: the count, Σd and Σddᵀ of d = p − q, no buffer and no second pass
+    let (n, s, m) = index.fold_within(query, r2, (0usize, [0f64; 3], [0f64; 6]), |(n, s, m), _, _, p| {
+        let d = [(p[0] - query[0]) as f64, (p[1] - query[1]) as f64, (p[2] - query[2]) as f64];
+        let s = [s[0] + d[0], s[1] + d[1], s[2] + d[2]];
+        let m = [
+            m[0] + d[0] * d[0],
+            m[1] + d[0] * d[1],
+            m[2] + d[0] * d[2],
+            m[3] + d[1] * d[1],
+            m[4] + d[1] * d[2],
+            m[5] + d[2] * d[2],
+        ];
+        (n + 1, s, m)
+    });
+    if n < cfg.min_neighbors.max(1) {
         return IssPoint::default();
     }
-    let pts = index.points();
-    let v = |j: u32| {
-        let p = pts[j as usize];
-        Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
-    };
-    let n = buf.len() as f64;
-    let mean = buf.iter().map(|&(_, j)| v(j)).sum::<Vector3<f64>>() / n;
-    let mut c = Matrix3::zeros();
-    for &(_, j) in buf.iter() {
-        let d = v(j) - mean;
-        c += d * d.transpose();
-    }
-    c /= n;
-    let mut e: Vec<f64> = SymmetricEigen::new(c).eigenvalues.iter().map(|x| x.max(0.0)).collect();
-    e.sort_by(|a, b| b.total_cmp(a));
-    let (e0, e1, e2) = (e[0], e[1], e[2]);
+    let nf = n as f64;
+    let c = [s[0] / nf, s[1] / nf, s[2] / nf];
+    // the mean-centred scatter: E[ddᵀ] − E[d]E[d]ᵀ
+    let cov = [
+        m[0] / nf - c[0] * c[0],
+        m[1] / nf - c[0] * c[1],
+        m[2] / nf - c[0] * c[2],
+        m[3] / nf - c[1] * c[1],
+        m[4] / nf - c[1] * c[2],
+        m[5] / nf - c[2] * c[2],
+    ];
+    let [e0, e1, e2] = symmetric_eigenvalues(cov).map(|x| x.max(0.0));
     let r10 = if e0 > 0.0 { Some(e1 / e0) } else { None };
     let r21 = if e1 > 0.0 { Some(e2 / e1) } else { None };
     let candidate = matches!((r10, r21), (Some(a), Some(b)) if a < cfg.gamma_10 as f64 && b < cfg.gamma_21 as f64);
@@ -89,6 +97,43 @@ pub fn iss_at(index: &RadiusIndex, query: &[f32; 3], cfg: &IssConfig, buf: &mut 
         _ => 0.0,
     };
     IssPoint { eigenvalues: [e0, e1, e2], candidate, gamma }
+}
+
+/// Eigenvalues e₀ ≥ e₁ ≥ e₂ of the symmetric 3×3 matrix (a₀₀, a₀₁, a₀₂, a₁₁, a₁₂, a₂₂), in closed
+/// form (Smith 1961: the trigonometric solution of the characteristic cubic), a few times cheaper
+/// than an iterative solver. A pair of (nearly) equal eigenvalues keeps half the digits (√ε of the
+/// largest, ~1e-8: far below what an ISS ratio or threshold resolves); where the pair is the small
+/// one, a line (e₁ < 1e-3 e₀), that would be a large share of them, so the iterative solver takes
+/// over there.
+pub fn symmetric_eigenvalues(a: [f64; 6]) -> [f64; 3] {
+    let [a00, a01, a02, a11, a12, a22] = a;
+    let off = a01 * a01 + a02 * a02 + a12 * a12;
+    let q = (a00 + a11 + a22) / 3.0;
+    let (b00, b11, b22) = (a00 - q, a11 - q, a22 - q);
+    let p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off;
+    if p2 <= f64::MIN_POSITIVE {
+        // a multiple of the identity
+        return [q; 3];
+    }
+    let p = (p2 / 6.0).sqrt();
+    // det((A − qI) / p) / 2 = cos 3φ
+    let det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02);
+    let r = (det / (2.0 * p * p * p)).clamp(-1.0, 1.0);
+    let phi = r.acos() / 3.0;
+    let e0 = q + 2.0 * p * phi.cos();
+    let e2 = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    let e1 = 3.0 * q - e0 - e2;
+    // rounding can swap e₁ with a neighbour where two are (nearly) equal
+    let mut e = [e0, e1, e2];
+    e.sort_by(|x, y| y.total_cmp(x));
+    if e[1] < 1e-3 * e[0] {
+        // a line (rare in scans, so its cost does not show)
+        let m = nalgebra::Matrix3::new(a00, a01, a02, a01, a11, a12, a02, a12, a22);
+        let v = m.symmetric_eigen().eigenvalues;
+        e = [v[0], v[1], v[2]];
+        e.sort_by(|x, y| y.total_cmp(x));
+    }
+    e
 }
 
 /// ISS over every point of `points` (each point is a query against all of them).
@@ -100,7 +145,7 @@ pub fn iss_keypoints(points: &[[f32; 3]], cfg: &IssConfig) -> IssResult {
 /// callers that query the same index again.
 pub fn iss_keypoints_in(index: &RadiusIndex, cfg: &IssConfig) -> IssResult {
     let points = index.points();
-    let per_point: Vec<IssPoint> = points.par_iter().map_init(Vec::new, |buf, q| iss_at(index, q, cfg, buf)).collect();
+    let per_point: Vec<IssPoint> = points.par_iter().map(|q| iss_at(index, q, cfg)).collect();
     let nms_index = RadiusIndex::new(points, cfg.non_max_radius);
     let saliency = |i: usize| {
         if per_point[i].candidate {
@@ -112,21 +157,21 @@ pub fn iss_keypoints_in(index: &RadiusIndex, cfg: &IssConfig) -> IssResult {
     let nms2 = cfg.non_max_radius * cfg.non_max_radius;
     let keypoints: Vec<usize> = (0..points.len())
         .into_par_iter()
-        .map_init(Vec::new, |buf, i| {
+        .filter(|&i| {
             // Open3D only suppresses among points with positive saliency; e₂ at rounding level
             // (a flat patch) is zero saliency, not a keypoint.
             let e = per_point[i].eigenvalues;
             if !per_point[i].candidate || e[2] <= e[0] * 1e-9 {
-                return None;
-            }
-            nms_index.within_unsorted(&points[i], nms2, buf);
-            if buf.len() < cfg.min_neighbors {
-                return None;
+                return false;
             }
             let mine = saliency(i);
-            buf.iter().all(|&(_, j)| saliency(j as usize) <= mine).then_some(i)
+            let (mut supports, mut highest) = (0usize, true);
+            nms_index.visit_within(&points[i], nms2, |_, j| {
+                supports += 1;
+                highest &= saliency(j as usize) <= mine;
+            });
+            supports >= cfg.min_neighbors && highest
         })
-        .flatten()
         .collect();
     IssResult { per_point, keypoints }
 }
@@ -161,9 +206,9 @@ pub fn augment(dense: &[[f32; 3]], nodes: &[[f32; 3]], cfg: &IssConfig) -> Augme
     let out: Vec<([f32; 3], f32)> = nodes
         .par_iter()
         .zip(best.par_iter())
-        .map_init(Vec::new, |buf, (p, b)| match b {
+        .map(|(p, b)| match b {
             Some((g, kp)) => (dense[*kp], *g),
-            None => (*p, iss_at(&dense_index, p, cfg, buf).gamma),
+            None => (*p, iss_at(&dense_index, p, cfg).gamma),
         })
         .collect();
     Augmented {
@@ -226,10 +271,59 @@ mod tests {
         // γ is high on an edge and near zero in the middle of a face. (At the trihedral corner
         // itself the scatter is symmetric, e₁ = e₂, so ISS does not fire there: by design.)
         let index = RadiusIndex::new(&pts, cfg.salient_radius);
-        let edge = iss_at(&index, &[0.0, 0.25, 0.0], &cfg, &mut Vec::new());
-        let face = iss_at(&index, &[0.3, 0.3, 0.0], &cfg, &mut Vec::new());
+        let edge = iss_at(&index, &[0.0, 0.25, 0.0], &cfg);
+        let face = iss_at(&index, &[0.3, 0.3, 0.0], &cfg);
         assert!(edge.candidate && edge.gamma > 0.3, "edge {edge:?}");
         assert!(!face.candidate && face.gamma < 0.05, "face {face:?}");
+    }
+
+    #[test]
+    fn closed_form_eigenvalues_match_an_iterative_solver() {
+        // random scatters, and the degenerate ones: a plane, a line, a sphere, repeated values
+        let mut seed = 12345u64;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut made = 0usize;
+        let mut cases_made = move || {
+            made += 1;
+            made
+        };
+        let mut cases: Vec<[f64; 6]> = (0..3000)
+            .map(|_| {
+                let v: Vec<[f64; 3]> = (0..3).map(|_| [rnd(), rnd(), rnd()]).collect();
+                // a volume, a line, a plane
+                let w = match cases_made() % 3 {
+                    0 => [rnd().abs(), rnd().abs(), rnd().abs()],
+                    1 => [rnd().abs(), rnd().abs() * 1e-3, rnd().abs() * 1e-7],
+                    _ => [1.0, 1.0 - 1e-6 * rnd().abs(), rnd().abs() * 1e-7],
+                };
+                let mut a = [0f64; 6];
+                for (k, (i, j)) in [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)].into_iter().enumerate() {
+                    a[k] = (0..3).map(|t| w[t] * v[t][i] * v[t][j]).sum();
+                }
+                a
+            })
+            .collect();
+        cases.extend([
+            [1.0, 0.0, 0.0, 1.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0, 1.0, 0.0, 1.0],
+            [2.0, 1.0, 0.0, 2.0, 0.0, 3.0],
+            [1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+            [0.0; 6],
+            [4.0, 0.0, 0.0, 1.0, 0.0, 1.0],
+        ]);
+        for a in cases {
+            let m = nalgebra::Matrix3::new(a[0], a[1], a[2], a[1], a[3], a[4], a[2], a[4], a[5]);
+            let mut want: Vec<f64> = m.symmetric_eigen().eigenvalues.iter().copied().collect();
+            want.sort_by(|x, y| y.total_cmp(x));
+            let got = symmetric_eigenvalues(a);
+            let scale = want[0].abs().max(want[2].abs()).max(1e-300);
+            for k in 0..3 {
+                assert!((got[k] - want[k]).abs() <= 2e-8 * scale, "{a:?}: {got:?} vs {want:?}");
+            }
+        }
     }
 
     #[test]

@@ -135,11 +135,24 @@ impl<'a> RadiusIndex<'a> {
         }
     }
 
-    /// Calls `f(d², j)` for every point with d² < r2 (r2 at most the build radius squared).
-    fn visit_within(&self, q: &[f32; 3], r2: f32, f: impl FnMut(f32, u32)) {
+    /// Calls `f(d², j)` for every point with d² < r2 (r2 at most the build radius squared),
+    /// unsorted: for callers that fold the supports as they come (no buffer).
+    pub fn visit_within(&self, q: &[f32; 3], r2: f32, mut f: impl FnMut(f32, u32)) {
+        self.fold_within(q, r2, (), |(), d, j, _| f(d, j))
+    }
+
+    /// Folds `f(acc, d², j, point j)` over every point with d² < r2 (r2 at most the build radius
+    /// squared), unsorted. The accumulator passes by value, so a fold of sums (a scatter matrix)
+    /// stays in registers where a closure over `&mut` sums would go through memory at every hit.
+    pub fn fold_within<A>(&self, q: &[f32; 3], r2: f32, init: A, mut f: impl FnMut(A, f32, u32, [f32; 3]) -> A) -> A {
         match &self.0 {
-            Search::Grid(g) => g.visit_within(q, r2, f),
-            Search::Tree(t) => t.visit_within(q, r2, f),
+            Search::Grid(g) => g.fold_within(q, r2, init, f),
+            Search::Tree(t) => {
+                let pts = t.points();
+                let mut acc = Some(init);
+                t.visit_within(q, r2, |d, j| acc = acc.take().map(|a| f(a, d, j, pts[j as usize])));
+                acc.expect("the fold's state is put back after every hit")
+            }
         }
     }
 
@@ -177,9 +190,12 @@ struct CellGrid<'a> {
     origin: [f64; 3],
     inv_cell: f64,
     dims: [i64; 3],
-    /// starts[c]..starts[c + 1] indexes `order` for cell c.
+    /// starts[c]..starts[c + 1] indexes `order` and `sorted` for cell c.
     starts: Vec<u32>,
     order: Vec<u32>,
+    /// The points' coordinates in cell order, one array per axis: a query scans its rows of
+    /// cells as contiguous memory, eight distances at a time.
+    sorted: [Vec<f32>; 3],
 }
 
 /// Above this many cells (16 MB of offsets) the kd-tree is used instead.
@@ -215,6 +231,7 @@ impl<'a> CellGrid<'a> {
             dims,
             starts: vec![0; n_cells as usize + 1],
             order: vec![0; points.len()],
+            sorted: Default::default(),
         };
         let cells: Vec<u32> = points.iter().map(|p| g.cell_of(p)).collect();
         for &c in &cells {
@@ -228,6 +245,7 @@ impl<'a> CellGrid<'a> {
             g.order[fill[c as usize] as usize] = i as u32;
             fill[c as usize] += 1;
         }
+        g.sorted = [0, 1, 2].map(|k| g.order.iter().map(|&j| points[j as usize][k]).collect());
         Some(g)
     }
 
@@ -245,7 +263,7 @@ impl<'a> CellGrid<'a> {
         (c[0] + self.dims[0] * (c[1] + self.dims[1] * c[2])) as u32
     }
 
-    fn visit_within(&self, q: &[f32; 3], r2: f32, mut f: impl FnMut(f32, u32)) {
+    fn fold_within<A>(&self, q: &[f32; 3], r2: f32, mut acc: A, mut f: impl FnMut(A, f32, u32, [f32; 3]) -> A) -> A {
         let c = self.coords(q);
         let range = |k: usize| (c[k] - 1).max(0)..=(c[k] + 1).min(self.dims[k] - 1);
         for z in range(2) {
@@ -255,18 +273,58 @@ impl<'a> CellGrid<'a> {
                 if xs.is_empty() {
                     continue;
                 }
-                // cells x−1..x+1 are contiguous in `order`
+                // cells x−1..x+1 are contiguous in `order` and `sorted`
                 let a = self.starts[(row + xs.start()) as usize] as usize;
                 let b = self.starts[(row + xs.end()) as usize + 1] as usize;
-                for &j in &self.order[a..b] {
-                    let d = squared_distance(q, &self.points[j as usize]);
-                    if d < r2 {
-                        f(d, j);
-                    }
-                }
+                let [xs, ys, zs] = &self.sorted;
+                acc = scan(q, r2, [&xs[a..b], &ys[a..b], &zs[a..b]], &self.order[a..b], acc, &mut f);
             }
         }
+        acc
     }
+}
+
+/// Folds `f(acc, d², ids[k], point k)` over every k with d² = |q − point k|² < r2, the points
+/// given per axis: the distances of eight candidates at a time (vectorised; [`squared_distance`]'s
+/// arithmetic, so the same hits), then the hits among them in order.
+#[inline]
+fn scan<A>(
+    q: &[f32; 3],
+    r2: f32,
+    [xs, ys, zs]: [&[f32]; 3],
+    ids: &[u32],
+    mut acc: A,
+    f: &mut impl FnMut(A, f32, u32, [f32; 3]) -> A,
+) -> A {
+    const W: usize = 8;
+    let n = ids.len();
+    let (xs, ys, zs) = (&xs[..n], &ys[..n], &zs[..n]);
+    let full = n - n % W;
+    for (((x, y), z), id) in xs.chunks_exact(W).zip(ys.chunks_exact(W)).zip(zs.chunks_exact(W)).zip(ids.chunks_exact(W))
+    {
+        let mut d = [0f32; W];
+        for l in 0..W {
+            let (dx, dy, dz) = (q[0] - x[l], q[1] - y[l], q[2] - z[l]);
+            d[l] = dx * dx + dy * dy + dz * dz;
+        }
+        let mut hits = 0u32;
+        for (l, &dl) in d.iter().enumerate() {
+            hits |= ((dl < r2) as u32) << l;
+        }
+        while hits != 0 {
+            let l = hits.trailing_zeros() as usize;
+            acc = f(acc, d[l], id[l], [x[l], y[l], z[l]]);
+            hits &= hits - 1;
+        }
+    }
+    for k in full..n {
+        let p = [xs[k], ys[k], zs[k]];
+        let d = squared_distance(q, &p);
+        if d < r2 {
+            acc = f(acc, d, ids[k], p);
+        }
+    }
+    acc
 }
 
 /// `radius_search(queries, supports, r, limit)` of the reference on stacked batches: cloud c of the
