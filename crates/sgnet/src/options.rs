@@ -253,7 +253,8 @@ pub struct Options {
     pub search: Search,
     /// Below this confidence the result's status is [`crate::Status::Failed`].
     pub min_confidence: f64,
-    /// `auto` skips the network when the classical pose verifies at this confidence (default
+    /// `auto` skips the network when the classical pose is settled at this confidence
+    /// ([`crate::Verification::settled`]: it verifies there with no evidence against it; default
     /// `SEARCH_BELOW` (0.25): on the development set's crops the network's poses that out-verified a
     /// classical pose above it were flips, 4 of 4).
     pub accept_confidence: f64,

@@ -224,8 +224,7 @@ impl Registrar {
                 Err(e) => return Err(e),
             }
         }
-        let accepted =
-            candidates.first().is_some_and(|(c, _)| c.verification.confidence >= self.options.accept_confidence);
+        let accepted = candidates.first().is_some_and(|(c, _)| c.verification.settled(self.options.accept_confidence));
         if method == Method::Sgnet || (method == Method::Auto && !accepted) {
             let clock = Instant::now();
             match self.register_network(&s_sc, &t_sc, scale) {

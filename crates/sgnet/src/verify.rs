@@ -42,6 +42,12 @@ const FLAT: (f64, f64) = (0.7, 1.0);
 /// low-overlap self-pairs, any rotation) correct poses reach 0.09 (fused fragments: their origin
 /// is one of the fused views, not every surface was seen from it) and wrong ones 0.29–0.44.
 const FREE_SPACE: (f64, f64) = (0.15, 0.30);
+/// Above this share in the seen-through space a pose that verifies well is still in doubt, and
+/// `auto` asks the network too: correct poses of the development pairs reach 0.09, and a wrong
+/// classical pose that out-verified the wider search sat at 0.146 (the network's, the truth, at
+/// 0.01). Not a trigger of the wider search: judged by the overlap, that search's best above
+/// 0.25 is an over-covering flip more often than the truth.
+const FREE_SPACE_DOUBT: f64 = 0.10;
 /// A point is in free space when it lies nearer than the target's return by this many τ.
 const FREE_SPACE_MARGIN: f64 = 3.0;
 /// The target counts as one view from its origin when at most this share of its points hides
@@ -73,6 +79,13 @@ impl Verification {
     /// discount.
     pub fn reported(&self) -> f64 {
         self.confidence * ramp(self.overlap_thickness, FLAT)
+    }
+
+    /// Whether the pose can be taken without a second opinion at `bar`: it ranks at `bar` or
+    /// above and no free-space evidence is against it. A pose in doubt is compared with what the
+    /// other method finds (the shared verification chooses), not failed for it.
+    pub fn settled(&self, bar: f64) -> bool {
+        self.confidence >= bar && self.free_space_violation.is_none_or(|f| f <= FREE_SPACE_DOUBT)
     }
 
     /// Why the discounts lowered the confidence, if they did (for a failed status).
@@ -289,5 +302,18 @@ mod tests {
         assert!(at.confidence > 0.9 && at.overlap_thickness < FLAT.0, "{at:?}");
         assert_eq!(at.reported(), 0.0);
         assert!(at.discount_reason().is_some_and(|w| w.contains("one plane")));
+    }
+
+    #[test]
+    fn a_pose_with_evidence_against_it_is_not_settled() {
+        let tgt = corner(true);
+        let v = Verifier::at_voxel(&tgt, &tgt, 0.05);
+        let at = v.verify(&Rigid::identity());
+        assert!(at.settled(0.25) && !at.settled(at.confidence + 0.01), "{at:?}");
+        // the same ranking score with a tenth of the source seen through: a second look
+        let doubted = Verification { free_space_violation: Some(0.12), ..at };
+        assert!(doubted.confidence == at.confidence && !doubted.settled(0.25));
+        // without a view from the origin there is no evidence either way
+        assert!(Verification { free_space_violation: None, ..at }.settled(0.25));
     }
 }
