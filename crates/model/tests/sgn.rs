@@ -20,11 +20,17 @@ fn demo() -> Option<Demo> {
     Some((r, src, s))
 }
 
-/// burn's seed is one per process and the tests of this file run in parallel: a test that draws
-/// weights holds this lock, so its weights are the ones its seed gives whatever else runs.
-fn seeded(device: &Device, seed: u64) -> std::sync::MutexGuard<'static, ()> {
+/// burn's RNG is one per process and the tests of this file run in parallel: every test that
+/// draws from it (a seeded model, or a load, which initialises before it overwrites) holds this
+/// lock meanwhile, so a seeded test's weights are the ones its seed gives whatever else runs.
+fn rng_lock() -> std::sync::MutexGuard<'static, ()> {
     static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let guard = RNG.lock().unwrap_or_else(|e| e.into_inner());
+    RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// [`rng_lock`], then the seed.
+fn seeded(device: &Device, seed: u64) -> std::sync::MutexGuard<'static, ()> {
+    let guard = rng_lock();
     device.seed(seed);
     guard
 }
@@ -41,9 +47,11 @@ fn all_switches_off_is_geotransformer() {
     cfg.sgn.use_hotr = false;
     cfg.geotransformer.input_dim = cfg.backbone.coarse_dim();
     cfg.validate().unwrap();
+    let rng = rng_lock();
     let m = GeoTransformer::load(&cfg, &s.join("ref/small/small_model.pth.tar"), &device).unwrap();
     let geo_cfg = ModelConfig::load("small").unwrap();
     let g = GeoTransformer::load(&geo_cfg, &s.join("ref/small/small_model.pth.tar"), &device).unwrap();
+    drop(rng);
     let (pyr, _) = sgnet_geom::build_pyramid(&r, &src, &cfg.pyramid()).unwrap();
     let a = m.forward(&cfg, &pyr, &device);
     let b = g.forward(&geo_cfg, &pyr, &device);
@@ -353,7 +361,10 @@ fn only_all_zero_tensors_are_reinitialised() {
 fn bundled(device: &Device) -> (ModelConfig, GeoTransformer) {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
     let cfg = ModelConfig::load("sgnet-small").unwrap();
-    let model = GeoTransformer::load(&cfg, &path, device).unwrap();
+    let model = {
+        let _rng = rng_lock();
+        GeoTransformer::load(&cfg, &path, device).unwrap()
+    };
     (cfg, model)
 }
 
