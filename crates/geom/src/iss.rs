@@ -285,16 +285,11 @@ mod tests {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
         };
-        let mut made = 0usize;
-        let mut cases_made = move || {
-            made += 1;
-            made
-        };
         let mut cases: Vec<[f64; 6]> = (0..3000)
-            .map(|_| {
+            .map(|i| {
                 let v: Vec<[f64; 3]> = (0..3).map(|_| [rnd(), rnd(), rnd()]).collect();
                 // a volume, a line, a plane
-                let w = match cases_made() % 3 {
+                let w = match i % 3 {
                     0 => [rnd().abs(), rnd().abs(), rnd().abs()],
                     1 => [rnd().abs(), rnd().abs() * 1e-3, rnd().abs() * 1e-7],
                     _ => [1.0, 1.0 - 1e-6 * rnd().abs(), rnd().abs() * 1e-7],

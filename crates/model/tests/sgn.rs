@@ -352,11 +352,6 @@ fn only_all_zero_tensors_are_reinitialised() {
     assert_eq!(to_vec(ho.in_proj.weight.val()), kept);
 }
 
-/// Issue 31 §1: in the bundled model, on the demo pair, the triangle geometry moves HOTR's
-/// attention logits. In the first HO self layer the logit of query i and key j is q_i·k_j (the
-/// feature term) plus q_i·proj_p(L_self(g_ij)) (the geometric term); only their spread over the
-/// keys j matters to the softmax. Both spreads are printed; the geometric one must not vanish
-/// (it was exactly zero in the files of stages 2–8).
 /// The bundled `sgnet-small` weights with their configuration.
 fn bundled(device: &Device) -> (ModelConfig, GeoTransformer) {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/weights/sgnet-small.safetensors");
@@ -368,6 +363,11 @@ fn bundled(device: &Device) -> (ModelConfig, GeoTransformer) {
     (cfg, model)
 }
 
+/// Issue 31 §1: in the bundled model, on the demo pair, the triangle geometry moves HOTR's
+/// attention logits. In the first HO self layer the logit of query i and key j is q_i·k_j (the
+/// feature term) plus q_i·proj_p(L_self(g_ij)) (the geometric term); only their spread over the
+/// keys j matters to the softmax. Both spreads are printed; the geometric one must not vanish
+/// (it was exactly zero in the files of stages 2–8).
 #[test]
 fn the_bundled_hotr_geometry_reaches_its_attention_logits() {
     let Some((r, src, _)) = demo() else { return };
