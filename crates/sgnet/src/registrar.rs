@@ -248,11 +248,14 @@ impl Registrar {
             .ok_or_else(|| Error::InvalidInput("no registration method ran".into()))?;
         let list: Vec<Candidate> = candidates.iter().map(|(c, _)| c.clone()).collect();
         // stage times of every method that ran
-        let network_times = candidates.iter().find(|(c, _)| c.method == Method::Sgnet).map(|(_, r)| r.timings.clone());
+        let network =
+            candidates.iter().find(|(c, _)| c.method == Method::Sgnet).map(|(_, r)| (r.timings.clone(), r.superpoints));
         let fpfh_time = candidates.iter().find(|(c, _)| c.method == Method::Fpfh).map_or(0.0, |(c, _)| c.time_s);
         let (winner, mut out) = candidates.swap_remove(best);
-        if let Some(t) = network_times {
+        // the network's stage times and superpoints also where the classical pose won
+        if let Some((t, superpoints)) = network {
             out.timings = t;
+            out.superpoints = superpoints;
         }
         out.timings.fpfh = fpfh_time;
         out.method = winner.method;

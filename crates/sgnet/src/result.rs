@@ -100,7 +100,8 @@ pub struct RegistrationResult {
     pub scale: f64,
     /// Points per cloud after input-resolution subsampling: (source, target).
     pub input_points: (usize, usize),
-    /// Superpoints per cloud: (source, target).
+    /// The network's superpoints per cloud, where it ran (whichever pose was kept): (source,
+    /// target); (0, 0) where it did not run.
     pub superpoints: (usize, usize),
     pub refinement: Option<Refinement>,
     /// The refinement was asked for but did not run or was undone (why).

@@ -160,6 +160,16 @@ fn auto_keeps_the_better_verified_pose_and_reports_both() {
     let best = r.candidates.iter().map(|c| c.verification.confidence).fold(0.0, f64::max);
     assert!((r.candidates.iter().find(|c| c.method == r.method).unwrap().verification.confidence - best).abs() < 1e-12);
     assert!(r.candidates.iter().any(|c| c.method == Method::Fpfh));
+    // the network asked whatever the classical pose: its superpoints are reported also where the
+    // classical pose is kept (the CLI's trained-range warning reads them)
+    // (a part of the source, so that the classical pose verifies below 1)
+    let part: Vec<[f32; 3]> = src.iter().step_by(3).copied().collect();
+    let mut always = reg.clone();
+    always.set_options(sgnet::Options { accept_confidence: 1.0, ..*reg.options() }).unwrap();
+    let r = always.register(&part, &tgt).unwrap();
+    assert_eq!(r.candidates.len(), 2, "{:?} {:?}", r.skipped, r.candidates);
+    assert_eq!(r.method, Method::Fpfh);
+    assert!(r.superpoints.0 > 0 && r.superpoints.1 > 0, "{:?}", r.superpoints);
 }
 
 #[test]
