@@ -301,7 +301,6 @@ const REFERENCE_TRAIN_S: f64 = 10.26;
 /// replica (see `sgnet_train::replicas`); `pairs_per_s` is pairs over the step's time (collation
 /// excluded: the trainer's data threads collate ahead of the model).
 pub fn train(config: &str, runs: usize, json: bool, backend: &str, replicas: usize) -> Result<(), CliError> {
-    use burn::optim::GradientsParams;
     use sgnet_train::losses::CircleLossConfig;
     let cfg = sgnet_model::config::ModelConfig::load(config)?;
     let reps = sgnet::device::replicas(backend, replicas)?;
@@ -329,7 +328,7 @@ pub fn train(config: &str, runs: usize, json: bool, backend: &str, replicas: usi
             let loss = c + f;
             let _ = sgnet_model::nn::to_vec(loss.clone()); // forward done
             let t2 = std::time::Instant::now();
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            let grads = model.gradients(loss, &out);
             let t3 = std::time::Instant::now();
             model = optim.step(tcfg.lr, model, grads);
             (t2, t3)

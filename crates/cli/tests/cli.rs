@@ -428,6 +428,19 @@ fn synth_then_train() {
     let (code, out, err) = one(&bundled_weights(), &dir.join("r4"));
     assert_eq!(code, 0, "{err}");
     assert!(!out.contains("all zero") && !err.contains("all zero"), "{out}{err}");
+    // the angle projections learn through the training form's host backward of the tables
+    let health_of = |run: &std::path::Path| -> serde_json::Value {
+        let log = std::fs::read_to_string(run.join("log.jsonl")).unwrap();
+        log.lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .find(|v| v["health"].is_array())
+            .unwrap()
+    };
+    let h4 = health_of(&dir.join("r4"));
+    for k in 0..3 {
+        let g = h4["health"].as_array().unwrap().iter().find(|g| g["group"] == format!("hotr.angle_proj.{k}")).cloned();
+        assert!(g.as_ref().and_then(|g| g["grad_norm"].as_f64()).is_some_and(|x| x > 0.0), "angle_proj.{k}: {g:?}");
+    }
     // weights whose HOTR positional path weight decay zeroed (the stage-2–8 files, planted): the
     // run ends in an error that names them, its files kept; --allow-dead accepts them
     let w = dir.join("dead.safetensors");
@@ -452,12 +465,7 @@ fn synth_then_train() {
     );
     assert!(r3.join("model.bpk").exists(), "the run is kept");
     // the step's parameter health: the dead group with its zero norm, a live one with its gradient
-    let log = std::fs::read_to_string(r3.join("log.jsonl")).unwrap();
-    let health: serde_json::Value = log
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .find(|v| v["health"].is_array())
-        .unwrap();
+    let health = health_of(&r3);
     let group = |n: &str| health["health"].as_array().unwrap().iter().find(|g| g["group"] == n).cloned().unwrap();
     assert_eq!(group("hotr.angle_proj.0")["w_norm"].as_f64(), Some(0.0), "{health}");
     assert!(group("hotr.in_proj")["grad_norm"].as_f64().unwrap() > 0.0, "{health}");

@@ -81,6 +81,9 @@ pub struct GeoOutput {
     /// Salient scores γ per superpoint (AUG on).
     pub ref_gamma: Option<Vec<f32>>,
     pub src_gamma: Option<Vec<f32>>,
+    /// Training form on an autodiff device with HOTR's geometry: the backward of its leaf
+    /// positional inputs, applied by [`GeoTransformer::gradients`].
+    pub hotr_tape: Option<crate::hotr::PositionalTape>,
     pub times: StageTimes,
 }
 
@@ -330,16 +333,19 @@ impl GeoTransformer {
 
         // HOTR (SPEC §12.6–12.7): high-order features of the candidates, fused into F̂
         let t = Instant::now();
+        let mut hotr_tape = None;
         let coarse = match (&self.hotr, &self.fusion) {
             (Some(hotr), Some(fusion)) if !node_corr.ref_indices.is_empty() => {
-                let (fo_r, fo_s) = hotr.forward(
-                    &ref_nodes,
-                    &src_nodes,
-                    tr.ref_feats.clone(),
-                    tr.src_feats.clone(),
-                    &node_corr.ref_indices,
-                    &node_corr.src_indices,
-                );
+                let (rh, sh) = (tr.ref_feats.clone(), tr.src_feats.clone());
+                let (ri, si) = (&node_corr.ref_indices, &node_corr.src_indices);
+                // training: the positional inputs as leaves, their backward on the host
+                let (fo_r, fo_s) = if train.is_some() {
+                    let (r, s, tape) = hotr.forward_taped(&ref_nodes, &src_nodes, rh, sh, ri, si);
+                    hotr_tape = tape;
+                    (r, s)
+                } else {
+                    hotr.forward(&ref_nodes, &src_nodes, rh, sh, ri, si)
+                };
                 let fr = fusion.forward(rfc, fo_r, &node_corr.ref_indices);
                 let fs = fusion.forward(sfc, fo_s, &node_corr.src_indices);
                 Tensor::cat(vec![fr, fs], 0)
@@ -470,7 +476,20 @@ impl GeoTransformer {
             src_nodes,
             ref_gamma,
             src_gamma,
+            hotr_tape,
             times,
         }
+    }
+
+    /// The gradients of `loss`, a function of `out` (this model's training forward): the backward
+    /// pass, and HOTR's positional backward where `out` has one (without it W_k, b_k would get
+    /// none).
+    pub fn gradients(&self, loss: Tensor<1>, out: &GeoOutput) -> burn::optim::GradientsParams {
+        let mut grads = loss.backward();
+        let mut params = burn::optim::GradientsParams::from_module(&mut grads, self);
+        if let Some(tape) = &out.hotr_tape {
+            tape.register(&grads, &mut params);
+        }
+        params
     }
 }

@@ -449,3 +449,49 @@ fn the_angle_table_follows_the_exact_embedding() {
     eprintln!("angle table: largest difference to the exact embedding {worst:.2e}");
     assert!(worst < 1e-5, "{worst}");
 }
+
+/// Training's leaf positional inputs with the host backward (`positional_inputs_taped` and its
+/// tape) give the graph form's values and, for any loss on them, its gradients to W_k and b_k.
+#[test]
+fn hotr_taped_positional_inputs_match_the_graph_form() {
+    let ad = Device::flex().autodiff();
+    let _rng = seeded(&ad, 13);
+    let cfg = HotrConfig { k: 5, dim: 16, out_dim: 16, blocks: 2, sigma_h: 0.7, ..Default::default() };
+    let ho = HighOrderTransformer::new(&cfg, 16, &ad);
+    let pt = |i: usize, a: f32, b: f32| {
+        let t = i as f32;
+        [(t * a).sin() + b, (t * 0.37).cos(), t * 0.13 - b]
+    };
+    let p: Vec<[f32; 3]> = (0..11).map(|i| pt(i, 1.0, 0.0)).collect();
+    let q: Vec<[f32; 3]> = (0..11).map(|i| pt(i, 0.6, 1.5)).collect();
+    let (anchors, kk) = farthest_anchors(&p, &q, 5);
+    let n = p.len();
+    let r: Vec<f32> = (0..n * 5 * 16 * n).map(|i| ((i * 7919) % 17) as f32 / 17.0 - 0.5).collect();
+    let weigh = |t: [Tensor<3>; 3]| {
+        let [a, b, c] = t;
+        let flat = Tensor::cat(vec![a.reshape([n * 16 * n]), b.reshape([n * 16 * n]), c.reshape([n * 48 * n])], 0);
+        (flat * sgnet_model::nn::float_tensor(r.clone(), [n * 5 * 16 * n], &ad)).sum()
+    };
+    let graph = ho.positional_inputs_graph(&p, &q, &anchors, kk, &ad);
+    let (leaves, tape) = ho.positional_inputs_taped(&p, &q, &anchors, kk, &ad);
+    for (k, (a, b)) in graph.iter().zip(&leaves).enumerate() {
+        let (a, b) = (to_vec(a.clone()), to_vec(b.clone()));
+        let e = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        assert!(e <= 1e-6, "values of output {k}: {e}");
+    }
+    let want = burn::optim::GradientsParams::from_grads(weigh(graph).backward(), &ho);
+    let grads = weigh(leaves).backward();
+    let mut got = burn::optim::GradientsParams::new();
+    tape.register(&grads, &mut got);
+    for (k, l) in ho.angle_proj.iter().enumerate() {
+        let (w, g) = (to_vec(want.get::<2>(l.weight.id).unwrap()), to_vec(got.get::<2>(l.weight.id).unwrap()));
+        let scale = w.iter().map(|x| x.abs()).fold(0.0, f32::max);
+        let e = w.iter().zip(&g).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        assert!(scale > 0.0 && e <= 1e-4 * scale, "W_{k}: max error {e} of {scale}");
+        let b = l.bias.as_ref().unwrap().id;
+        let (w, g) = (to_vec(want.get::<1>(b).unwrap()), to_vec(got.get::<1>(b).unwrap()));
+        let scale = w.iter().map(|x| x.abs()).fold(0.0, f32::max);
+        let e = w.iter().zip(&g).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        assert!(scale > 0.0 && e <= 1e-4 * scale, "b_{k}: max error {e} of {scale}");
+    }
+}

@@ -233,7 +233,7 @@ pub fn pair_gradients(
     let (cv, fv) = (to_vec(c.clone())[0] as f64, to_vec(f.clone())[0] as f64);
     let pir = patch_inlier_ratio(&out);
     let loss = c + f;
-    (GradientsParams::from_grads(loss.backward(), model), cv, fv, pir)
+    (model.gradients(loss, &out), cv, fv, pir)
 }
 
 /// The mean of the replicas' gradients, parameter by parameter (a parameter one replica has no

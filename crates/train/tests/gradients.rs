@@ -61,7 +61,7 @@ fn grad_norms(which: &str) -> Option<Vec<(String, f64)>> {
     let out = model.forward_train(&mcfg, &pyr, &pair.transform, 1, &device);
     let (c, f) = training_losses(&out, &mcfg, &pair.transform, &CircleLossConfig::default(), &device);
     let loss = if which == "coarse" { c } else { f };
-    let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &model);
+    let grads = model.gradients(loss, &out);
     let mut v = Norms { grads: &grads, path: Vec::new(), out: Vec::new() };
     model.visit(&mut v);
     Some(v.out)
@@ -146,7 +146,7 @@ fn fine_grads(host: bool) -> Option<Vec<(String, Vec<f32>)>> {
         )
     };
     eprintln!("fine loss ({}): {}", if host { "host VJP" } else { "graph" }, to_vec(loss.clone())[0]);
-    let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &model);
+    let grads = model.gradients(loss, &out);
     let mut v = All { grads: &grads, path: Vec::new(), out: Vec::new() };
     model.visit(&mut v);
     Some(v.out)

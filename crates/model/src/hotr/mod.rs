@@ -12,8 +12,10 @@ use rayon::prelude::*;
 use sgnet_geom::squared_distance;
 
 mod kernels;
+mod tape;
 use kernels::{angle_lookup, block_table, PosKernel, TrainKernel};
 pub use kernels::{atan2_upper, triangle_angles, vector_angle};
+pub use tape::PositionalTape;
 
 pub use crate::sgn::HotrConfig;
 
@@ -243,14 +245,49 @@ impl HighOrderTransformer {
         ref_idx: &[u32],
         src_idx: &[u32],
     ) -> (Tensor<2>, Tensor<2>) {
+        let (r, s, _) = self.forward_inner(ref_nodes, src_nodes, ref_h, src_h, ref_idx, src_idx, false);
+        (r, s)
+    }
+
+    /// [`Self::forward`] for training: on an autodiff device the positional inputs enter as leaves
+    /// ([`Self::positional_inputs_taped`]), and the returned tape must be applied after the
+    /// backward ([`PositionalTape::register`]) for W_k, b_k to get their gradient.
+    pub fn forward_taped(
+        &self,
+        ref_nodes: &[[f32; 3]],
+        src_nodes: &[[f32; 3]],
+        ref_h: Tensor<2>,
+        src_h: Tensor<2>,
+        ref_idx: &[u32],
+        src_idx: &[u32],
+    ) -> (Tensor<2>, Tensor<2>, Option<PositionalTape>) {
+        self.forward_inner(ref_nodes, src_nodes, ref_h, src_h, ref_idx, src_idx, true)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn forward_inner(
+        &self,
+        ref_nodes: &[[f32; 3]],
+        src_nodes: &[[f32; 3]],
+        ref_h: Tensor<2>,
+        src_h: Tensor<2>,
+        ref_idx: &[u32],
+        src_idx: &[u32],
+        taped: bool,
+    ) -> (Tensor<2>, Tensor<2>, Option<PositionalTape>) {
         let device = ref_h.device();
         let q: Vec<[f32; 3]> = ref_idx.iter().map(|&r| ref_nodes[r as usize]).collect();
         let p: Vec<[f32; 3]> = src_idx.iter().map(|&s| src_nodes[s as usize]).collect();
         // L_self and L_cross are folded into each layer's proj_p (Positional::pre), so the
         // (N_c², d) projections ḡ are never formed (SPEC §12.6 complexity note).
+        let mut tape = None;
         let geometry = self.geometry.then(|| {
             let (anchors, kk) = farthest_anchors(&p, &q, self.k);
-            if device.is_autodiff() {
+            if device.is_autodiff() && taped {
+                let (x, t) = self.positional_inputs_taped(&p, &q, &anchors, kk, &device);
+                tape = Some(t);
+                x
+            } else if device.is_autodiff() {
                 self.positional_inputs_graph(&p, &q, &anchors, kk, &device)
             } else {
                 self.positional_inputs_host(&p, &q, &anchors, kk, &device)
@@ -284,6 +321,6 @@ impl HighOrderTransformer {
                 xs = layer.forward_positional(xs, xr.clone(), pos(delta, &wc, &bc));
             }
         }
-        (self.out_proj.forward(xr), self.out_proj.forward(xs))
+        (self.out_proj.forward(xr), self.out_proj.forward(xs), tape)
     }
 }

@@ -1,0 +1,191 @@
+//! The training form of HOTR's positional inputs with a host backward (SPEC §12.6, issue 31 §5):
+//! the values of [`HighOrderTransformer::positional_inputs_graph`] computed on the host and handed
+//! to the graph as leaves, and their gradient carried to the angle projections W_k, b_k by hand
+//! after the backward pass. The graph form gathers 4 × N²·3d table entries and its backward
+//! scatters them one by one (burn-flex's N-d select update divides per element); here the
+//! gradient of each table entry is summed on the host in parallel and the projection's
+//! gradient is one small product, ∂W_k = Embᵀ·∂T_k, ∂b_k = Σ_rows ∂T_k.
+
+use super::kernels::{block_table, TrainKernel};
+use super::HighOrderTransformer;
+use crate::nn::{float_tensor, to_vec};
+use burn::module::ParamId;
+use burn::optim::GradientsParams;
+use burn::prelude::*;
+use burn::tensor::Gradients;
+use rayon::prelude::*;
+
+/// What the backward of the leaf positional inputs needs: the leaves, each cloud's winning table
+/// entry and weight per (i, k, channel, j), and the angle embedding of the table grid.
+#[derive(Debug, Clone)]
+pub struct PositionalTape {
+    /// Σ_k g^src_k, Σ_k g^ref_k, cat_k (g^src_k − g^ref_k)/σ_h: (N, d, N), (N, d, N), (N, 3d, N).
+    leaves: [Tensor<3>; 3],
+    /// Per cloud (src, ref): flat index into the stacked tables (3·rows, d) of the lower row, and
+    /// the interpolation weight, in the (i, k, c, j) order of the (N, 3d, N) layout.
+    winners: [(Vec<i64>, Vec<f32>); 2],
+    n: usize,
+    d: usize,
+    rows: usize,
+    inv_h: f32,
+    /// SinEmb of the grid (rows, e), the input of every W_k.
+    emb: Vec<f32>,
+    /// (W_k, b_k) of k = 1..3.
+    params: Vec<(ParamId, Option<ParamId>)>,
+}
+
+impl HighOrderTransformer {
+    /// [`Self::positional_inputs_graph`]'s values as leaves of the graph (their own gradients
+    /// retained) and the tape that takes those gradients on to W_k, b_k
+    /// ([`PositionalTape::register`]). Without the tape's step the angle projections get no
+    /// gradient.
+    pub fn positional_inputs_taped(
+        &self,
+        p: &[[f32; 3]],
+        q: &[[f32; 3]],
+        anchors: &[u32],
+        kk: usize,
+        device: &Device,
+    ) -> ([Tensor<3>; 3], PositionalTape) {
+        let n = p.len();
+        let (tables, rows) = self.angle_tables(device);
+        let d = tables[0].dims()[1];
+        let host: Vec<f32> = tables.iter().flat_map(|t| to_vec(t.clone().detach())).collect();
+        let blocked: Vec<Vec<f32>> =
+            (0..3).map(|t| block_table(&host[t * rows * d..(t + 1) * rows * d], rows, d)).collect();
+        let inv_h = (1.0 / self.sigma_h) as f32;
+        let winners = |x: &[[f32; 3]]| -> (Vec<i64>, Vec<f32>) {
+            let mut ix = vec![0i64; n * 3 * d * n];
+            let mut w = vec![0f32; n * 3 * d * n];
+            if n > 0 && kk > 0 {
+                let k = TrainKernel { x, anchors, kk, rows, d, blocked: &blocked };
+                ix.par_chunks_mut(3 * d * n)
+                    .zip(w.par_chunks_mut(3 * d * n))
+                    .enumerate()
+                    .for_each_init(Vec::new, |look, (i, (ix_i, w_i))| k.row(i, look, ix_i, w_i));
+            }
+            (ix, w)
+        };
+        let (ws, wr) = (winners(p), winners(q));
+        let mut gs = vec![0f32; n * d * n];
+        let mut gr = vec![0f32; n * d * n];
+        let mut dl = vec![0f32; n * 3 * d * n];
+        if n > 0 && kk > 0 {
+            // value + slope·w with slope = T[r + 1] − T[r]: the graph form's arithmetic
+            let at = |(ix, w): &(Vec<i64>, Vec<f32>), o: usize| {
+                let r = ix[o] as usize;
+                host[r] + (host[r + d] - host[r]) * w[o]
+            };
+            gs.par_chunks_mut(d * n)
+                .zip(gr.par_chunks_mut(d * n))
+                .zip(dl.par_chunks_mut(3 * d * n))
+                .enumerate()
+                .for_each(|(i, ((gs_i, gr_i), dl_i))| {
+                    for t in 0..3 {
+                        for m in 0..d * n {
+                            let o = i * 3 * d * n + t * d * n + m;
+                            let (es, er) = (at(&ws, o), at(&wr, o));
+                            gs_i[m] += es;
+                            gr_i[m] += er;
+                            dl_i[t * d * n + m] = (es - er) * inv_h;
+                        }
+                    }
+                });
+        }
+        let grid: Vec<f32> =
+            (0..rows).map(|b| b as f32 * super::ANGLE_STEP_DEG * (1.0 / self.sigma_a) as f32).collect();
+        let emb = to_vec(self.embedding.forward(float_tensor(grid, [rows], device)).detach());
+        let leaf = |v: Vec<f32>, e: usize| float_tensor(v, [n, e, n], device).require_grad();
+        let leaves = [leaf(gs, d), leaf(gr, d), leaf(dl, 3 * d)];
+        let params = self.angle_proj.iter().map(|l| (l.weight.id, l.bias.as_ref().map(|b| b.id))).collect();
+        let tape = PositionalTape { leaves: leaves.clone(), winners: [ws, wr], n, d, rows, inv_h, emb, params };
+        (leaves, tape)
+    }
+}
+
+impl PositionalTape {
+    /// ∂T of the three stacked tables (3·rows·d, f64) from the leaves' gradients in `grads`;
+    /// None when no leaf got one (the positional inputs did not reach the loss).
+    pub fn table_gradient(&self, grads: &Gradients) -> Option<Vec<f64>> {
+        let g: Vec<Option<Vec<f32>>> = self.leaves.iter().map(|l| l.grad(grads).map(to_vec)).collect();
+        if g.iter().all(Option::is_none) {
+            return None;
+        }
+        let (n, d, rows, h) = (self.n, self.d, self.rows, self.inv_h);
+        let zero = |len: usize| vec![0f32; len];
+        let gs = g[0].clone().unwrap_or_else(|| zero(n * d * n));
+        let gr = g[1].clone().unwrap_or_else(|| zero(n * d * n));
+        let gd = g[2].clone().unwrap_or_else(|| zero(n * 3 * d * n));
+        let len = 3 * rows * d;
+        // one accumulator per thread's share of the query rows, summed at the end
+        let parts = rayon::current_num_threads().clamp(1, n.max(1));
+        let chunk = n.div_ceil(parts).max(1);
+        let acc = (0..n.div_ceil(chunk))
+            .into_par_iter()
+            .map(|c| {
+                let mut acc = vec![0f64; len];
+                for i in c * chunk..((c + 1) * chunk).min(n) {
+                    for t in 0..3 {
+                        for m in 0..d * n {
+                            let o = i * 3 * d * n + t * d * n + m;
+                            let delta = (gd[o] * h) as f64;
+                            let base = i * d * n + m;
+                            for (cloud, ge) in [(0, gs[base] as f64 + delta), (1, gr[base] as f64 - delta)] {
+                                let (ix, w) = &self.winners[cloud];
+                                let (r, w) = (ix[o] as usize, w[o] as f64);
+                                // value T[r] and slope T[r + 1] − T[r], weighted 1 and w
+                                acc[r] += ge * (1.0 - w);
+                                acc[r + d] += ge * w;
+                            }
+                        }
+                    }
+                }
+                acc
+            })
+            .reduce_with(|mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            })?;
+        Some(acc)
+    }
+
+    /// Adds ∂W_k = Embᵀ·∂T_k and ∂b_k = Σ_rows ∂T_k to `params` (the gradients of the backward
+    /// that produced `grads`).
+    pub fn register(&self, grads: &Gradients, params: &mut GradientsParams) {
+        let Some(dt) = self.table_gradient(grads) else { return };
+        let Some(device) = self.leaves.iter().find_map(|l| l.grad(grads)).map(|g| g.device()) else { return };
+        let (d, rows) = (self.d, self.rows);
+        let e = self.emb.len() / rows;
+        for (t, &(w_id, b_id)) in self.params.iter().enumerate() {
+            let dt_t = &dt[t * rows * d..(t + 1) * rows * d];
+            let mut dw = vec![0f64; e * d];
+            for r in 0..rows {
+                let (er, g) = (&self.emb[r * e..(r + 1) * e], &dt_t[r * d..(r + 1) * d]);
+                for (a, &x) in er.iter().enumerate() {
+                    let x = x as f64;
+                    dw[a * d..(a + 1) * d].iter_mut().zip(g).for_each(|(o, &gc)| *o += x * gc);
+                }
+            }
+            let add = |params: &mut GradientsParams, id: ParamId, v: Vec<f64>, shape: Vec<usize>| {
+                let v: Vec<f32> = v.into_iter().map(|x| x as f32).collect();
+                let new = Tensor::<1>::from_data(TensorData::new(v, [shape.iter().product::<usize>()]), &device);
+                match shape.as_slice() {
+                    [a, b] => {
+                        let new = new.reshape([*a, *b]);
+                        let sum = params.remove::<2>(id).map_or(new.clone(), |old| old + new);
+                        params.register(id, sum);
+                    }
+                    _ => {
+                        let sum = params.remove::<1>(id).map_or(new.clone(), |old| old + new);
+                        params.register(id, sum);
+                    }
+                }
+            };
+            add(params, w_id, dw, vec![e, d]);
+            if let Some(b_id) = b_id {
+                let db: Vec<f64> = (0..d).map(|c| (0..rows).map(|r| dt_t[r * d + c]).sum()).collect();
+                add(params, b_id, db, vec![d]);
+            }
+        }
+    }
+}
