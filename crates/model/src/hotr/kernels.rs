@@ -243,8 +243,8 @@ impl PosKernel<'_> {
 
 /// Training form of the positional inputs of one cloud: per query row i, key j, angle kind t and
 /// channel c, the flat index ((t·rows + lo)·d + c) into the three stacked tables of the winning
-/// anchor's lower row and its interpolation weight (first maximum on ties, as the strict `>` of
-/// the inference kernel). Written in the (i, t, c, j) order of the transposed (N, 3d, N) layout, so
+/// anchor's lower row, its interpolation weight (first maximum on ties, as the strict `>` of
+/// the inference kernel) and the value there (value + slope·w, the graph form's arithmetic). Written in the (i, t, c, j) order of the transposed (N, 3d, N) layout, so
 /// the rows gathered in the graph are the layer's positional input without a transpose. The
 /// angles are computed per (i, j) as they are needed, never stored.
 pub(crate) struct TrainKernel<'a> {
@@ -258,36 +258,51 @@ pub(crate) struct TrainKernel<'a> {
 }
 
 impl TrainKernel<'_> {
+    /// Every query row's winners: (index, weight, value), each N·3d·N in the (i, t, c, j) order.
+    pub fn winners(&self) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
+        let (n, d) = (self.x.len(), self.d);
+        let len = n * 3 * d * n;
+        let (mut ix, mut w, mut val) = (vec![0u32; len], vec![0f32; len], vec![0f32; len]);
+        if n > 0 && self.kk > 0 {
+            ix.par_chunks_mut(3 * d * n)
+                .zip(w.par_chunks_mut(3 * d * n))
+                .zip(val.par_chunks_mut(3 * d * n))
+                .enumerate()
+                .for_each_init(Vec::new, |look, (i, ((ix_i, w_i), v_i))| self.row(i, look, ix_i, w_i, v_i));
+        }
+        (ix, w, val)
+    }
+
     /// Row i: `ix` and `w` are its (3, d, N) slices.
-    pub fn row(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [i64], w: &mut [f32]) {
+    pub fn row(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u32], w: &mut [f32], val: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
                 // SAFETY: the feature was detected at run time.
-                return unsafe { self.row_avx512(i, look, ix, w) };
+                return unsafe { self.row_avx512(i, look, ix, w, val) };
             }
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the feature was detected at run time.
-                return unsafe { self.row_avx2(i, look, ix, w) };
+                return unsafe { self.row_avx2(i, look, ix, w, val) };
             }
         }
-        self.row_generic(i, look, ix, w)
+        self.row_generic(i, look, ix, w, val)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn row_avx512(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [i64], w: &mut [f32]) {
-        self.row_generic(i, look, ix, w)
+    fn row_avx512(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u32], w: &mut [f32], val: &mut [f32]) {
+        self.row_generic(i, look, ix, w, val)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn row_avx2(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [i64], w: &mut [f32]) {
-        self.row_generic(i, look, ix, w)
+    fn row_avx2(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u32], w: &mut [f32], val: &mut [f32]) {
+        self.row_generic(i, look, ix, w, val)
     }
 
     #[inline(always)]
-    fn row_generic(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [i64], w: &mut [f32]) {
+    fn row_generic(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u32], w: &mut [f32], val: &mut [f32]) {
         let (x, kk, d, rows) = (self.x, self.kk, self.d, self.rows);
         let n = x.len();
         let anchors = &self.anchors[i * kk..(i + 1) * kk];
@@ -295,30 +310,30 @@ impl TrainKernel<'_> {
         // table at a time so that its rows stay in L2 while every key reads them
         look.resize(3 * n * kk, (0, 0.0));
         row_lookups(x, i, anchors, rows, look);
+        // per key the block's maxima and winning anchors, stored key-major (two vector stores),
+        // then written channel by channel as contiguous runs of the (N, 3d, N) layout
+        let (mut tile_v, mut tile_s) = (vec![0f32; n * CB], vec![0u32; n * CB]);
         for t in 0..3 {
             // channel blocks of the (value, slope) table: fixed-width loops that vectorise
             for b in 0..d.div_ceil(CB) {
                 let tab = &self.blocked[t][b * rows * 2 * CB..(b + 1) * rows * 2 * CB];
-                for j in 0..n {
-                    let lk = &look[(t * n + j) * kk..][..kk];
-                    let mut v = [f32::NEG_INFINITY; CB];
-                    let mut best = [0u32; CB];
-                    for (s, &(lo, wt)) in lk.iter().enumerate() {
-                        let r: &[f32; 2 * CB] = tab[lo as usize * 2 * CB..][..2 * CB].try_into().expect("block row");
-                        let code = s as u32;
-                        for c in 0..CB {
-                            let e = r[c] + r[CB + c] * wt;
-                            let m = e > v[c];
-                            v[c] = if m { e } else { v[c] };
-                            best[c] = if m { code } else { best[c] };
-                        }
-                    }
-                    for c in 0..CB.min(d - b * CB) {
-                        let ch = b * CB + c;
-                        let (lo, wt) = lk[best[c] as usize];
-                        let o = (t * d + ch) * n + j;
-                        ix[o] = ((t * rows + lo as usize) * d + ch) as i64;
-                        w[o] = wt;
+                let lk_t = &look[t * n * kk..(t + 1) * n * kk];
+                for ((lk, tv), ts) in
+                    lk_t.chunks_exact(kk).zip(tile_v.chunks_exact_mut(CB)).zip(tile_s.chunks_exact_mut(CB))
+                {
+                    let (v, best) = arg_max_over(tab, lk);
+                    tv.copy_from_slice(&v);
+                    ts.copy_from_slice(&best);
+                }
+                for c in 0..CB.min(d - b * CB) {
+                    let ch = b * CB + c;
+                    let o = (t * d + ch) * n;
+                    let runs = ix[o..o + n].iter_mut().zip(&mut w[o..o + n]).zip(&mut val[o..o + n]);
+                    for (j, ((ix, w), val)) in runs.enumerate() {
+                        let (lo, wt) = lk_t[j * kk + tile_s[j * CB + c] as usize];
+                        *ix = ((t * rows + lo as usize) * d + ch) as u32;
+                        *w = wt;
+                        *val = tile_v[j * CB + c];
                     }
                 }
             }
@@ -326,9 +341,59 @@ impl TrainKernel<'_> {
     }
 }
 
+/// Channel-wise max over the anchors of one channel block with the first anchor reaching it
+/// (strict `>`: the first maximum on ties, as the graph form's gather expects).
+#[inline(always)]
+fn arg_max_over(tab: &[f32], lk: &[(u32, f32)]) -> ([f32; CB], [u32; CB]) {
+    let mut v = [f32::NEG_INFINITY; CB];
+    let mut best = [0u32; CB];
+    for (s, &(lo, wt)) in lk.iter().enumerate() {
+        let r: &[f32; 2 * CB] = tab[lo as usize * 2 * CB..][..2 * CB].try_into().expect("block row");
+        let code = s as u32;
+        for c in 0..CB {
+            let e = r[c] + r[CB + c] * wt;
+            let m = e > v[c];
+            v[c] = if m { e } else { v[c] };
+            best[c] = if m { code } else { best[c] };
+        }
+    }
+    (v, best)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The arg-max is the first maximum, ties included (repeated anchors tie exactly; the first
+    /// one must win, as the graph form's gather expects).
+    #[test]
+    fn the_interleaved_arg_max_keeps_the_first_maximum() {
+        let rows = 40;
+        let t: Vec<f32> = (0..rows * CB).map(|i| ((i * 7919 % 101) as f32 / 101.0 - 0.5) * ((i % 3) as f32)).collect();
+        let tab = block_table(&t, rows, CB);
+        let mut st = 3u64;
+        for kk in [1, 3, 4, 7, 9, 32] {
+            let lk: Vec<(u32, f32)> = (0..kk)
+                .map(|_| {
+                    st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    // few distinct rows and weights: many exact ties
+                    (((st >> 33) % 5) as u32 * 7, ((st >> 20) % 3) as f32 * 0.25)
+                })
+                .collect();
+            let (v, best) = arg_max_over(&tab, &lk);
+            for c in 0..CB {
+                let e: Vec<f32> = lk
+                    .iter()
+                    .map(|&(lo, w)| {
+                        let r = &tab[lo as usize * 2 * CB..];
+                        r[c] + r[CB + c] * w
+                    })
+                    .collect();
+                let first = (0..kk).fold(0, |b, s| if e[s] > e[b] { s } else { b });
+                assert_eq!((v[c], best[c] as usize), (e[first], first), "K = {kk}, channel {c}");
+            }
+        }
+    }
 
     #[test]
     fn the_polynomial_atan2_follows_libm() {

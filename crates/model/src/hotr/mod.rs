@@ -178,15 +178,9 @@ impl HighOrderTransformer {
         .reshape([3 * rows * d]);
         let values = stacked.reshape([3 * rows * d]);
         let per_cloud = |x: &[[f32; 3]]| -> Tensor<4> {
-            let mut ix = vec![0i64; n * 3 * d * n];
-            let mut w = vec![0f32; n * 3 * d * n];
-            let k = TrainKernel { x, anchors, kk, rows, d, blocked: &blocked };
-            ix.par_chunks_mut(3 * d * n)
-                .zip(w.par_chunks_mut(3 * d * n))
-                .enumerate()
-                .for_each_init(Vec::new, |look, (i, (ix_i, w_i))| k.row(i, look, ix_i, w_i));
+            let (ix, w, _) = TrainKernel { x, anchors, kk, rows, d, blocked: &blocked }.winners();
             let shape = [n * 3 * d * n];
-            let ix = int_tensor(ix, shape, device);
+            let ix = int_tensor(ix.into_iter().map(i64::from).collect(), shape, device);
             let w = float_tensor(w, shape, device);
             // value + slope·w, the host kernels' arithmetic
             (values.clone().select(0, ix.clone()) + slopes.clone().select(0, ix) * w).reshape([n, 3, d, n])

@@ -23,7 +23,7 @@ pub struct PositionalTape {
     leaves: [Tensor<3>; 3],
     /// Per cloud (src, ref): flat index into the stacked tables (3·rows, d) of the lower row, and
     /// the interpolation weight, in the (i, k, c, j) order of the (N, 3d, N) layout.
-    winners: [(Vec<i64>, Vec<f32>); 2],
+    winners: [(Vec<u32>, Vec<f32>); 2],
     n: usize,
     d: usize,
     rows: usize,
@@ -50,55 +50,39 @@ impl HighOrderTransformer {
         let n = p.len();
         let (tables, rows) = self.angle_tables(device);
         let d = tables[0].dims()[1];
-        let host: Vec<f32> = tables.iter().flat_map(|t| to_vec(t.clone().detach())).collect();
-        let blocked: Vec<Vec<f32>> =
-            (0..3).map(|t| block_table(&host[t * rows * d..(t + 1) * rows * d], rows, d)).collect();
+        let blocked: Vec<Vec<f32>> = tables.iter().map(|t| block_table(&to_vec(t.clone().detach()), rows, d)).collect();
         let inv_h = (1.0 / self.sigma_h) as f32;
-        let winners = |x: &[[f32; 3]]| -> (Vec<i64>, Vec<f32>) {
-            let mut ix = vec![0i64; n * 3 * d * n];
-            let mut w = vec![0f32; n * 3 * d * n];
-            if n > 0 && kk > 0 {
-                let k = TrainKernel { x, anchors, kk, rows, d, blocked: &blocked };
-                ix.par_chunks_mut(3 * d * n)
-                    .zip(w.par_chunks_mut(3 * d * n))
-                    .enumerate()
-                    .for_each_init(Vec::new, |look, (i, (ix_i, w_i))| k.row(i, look, ix_i, w_i));
-            }
-            (ix, w)
-        };
-        let (ws, wr) = (winners(p), winners(q));
+        let (ws, wr) = (
+            TrainKernel { x: p, anchors, kk, rows, d, blocked: &blocked }.winners(),
+            TrainKernel { x: q, anchors, kk, rows, d, blocked: &blocked }.winners(),
+        );
         let mut gs = vec![0f32; n * d * n];
         let mut gr = vec![0f32; n * d * n];
         let mut dl = vec![0f32; n * 3 * d * n];
-        if n > 0 && kk > 0 {
-            // value + slope·w with slope = T[r + 1] − T[r]: the graph form's arithmetic
-            let at = |(ix, w): &(Vec<i64>, Vec<f32>), o: usize| {
-                let r = ix[o] as usize;
-                host[r] + (host[r + d] - host[r]) * w[o]
-            };
-            gs.par_chunks_mut(d * n)
-                .zip(gr.par_chunks_mut(d * n))
-                .zip(dl.par_chunks_mut(3 * d * n))
-                .enumerate()
-                .for_each(|(i, ((gs_i, gr_i), dl_i))| {
-                    for t in 0..3 {
-                        for m in 0..d * n {
-                            let o = i * 3 * d * n + t * d * n + m;
-                            let (es, er) = (at(&ws, o), at(&wr, o));
-                            gs_i[m] += es;
-                            gr_i[m] += er;
-                            dl_i[t * d * n + m] = (es - er) * inv_h;
-                        }
+        gs.par_chunks_mut(d * n).zip(gr.par_chunks_mut(d * n)).zip(dl.par_chunks_mut(3 * d * n)).enumerate().for_each(
+            |(i, ((gs_i, gr_i), dl_i))| {
+                for t in 0..3 {
+                    let o = i * 3 * d * n + t * d * n;
+                    let (es, er) = (&ws.2[o..o + d * n], &wr.2[o..o + d * n]);
+                    for m in 0..d * n {
+                        gs_i[m] += es[m];
+                        gr_i[m] += er[m];
+                        dl_i[t * d * n + m] = (es[m] - er[m]) * inv_h;
                     }
-                });
-        }
+                }
+            },
+        );
         let grid: Vec<f32> =
             (0..rows).map(|b| b as f32 * super::ANGLE_STEP_DEG * (1.0 / self.sigma_a) as f32).collect();
         let emb = to_vec(self.embedding.forward(float_tensor(grid, [rows], device)).detach());
         let leaf = |v: Vec<f32>, e: usize| float_tensor(v, [n, e, n], device).require_grad();
         let leaves = [leaf(gs, d), leaf(gr, d), leaf(dl, 3 * d)];
         let params = self.angle_proj.iter().map(|l| (l.weight.id, l.bias.as_ref().map(|b| b.id))).collect();
-        let tape = PositionalTape { leaves: leaves.clone(), winners: [ws, wr], n, d, rows, inv_h, emb, params };
+        // no anchors: zero inputs no table entry produced, so nothing to differentiate
+        let live =
+            |(ix, w, _): (Vec<u32>, Vec<f32>, Vec<f32>)| if kk == 0 { (Vec::new(), Vec::new()) } else { (ix, w) };
+        let tape =
+            PositionalTape { leaves: leaves.clone(), winners: [live(ws), live(wr)], n, d, rows, inv_h, emb, params };
         (leaves, tape)
     }
 }
@@ -108,7 +92,7 @@ impl PositionalTape {
     /// None when no leaf got one (the positional inputs did not reach the loss).
     pub fn table_gradient(&self, grads: &Gradients) -> Option<Vec<f64>> {
         let g: Vec<Option<Vec<f32>>> = self.leaves.iter().map(|l| l.grad(grads).map(to_vec)).collect();
-        if g.iter().all(Option::is_none) {
+        if g.iter().all(Option::is_none) || self.winners[0].0.is_empty() {
             return None;
         }
         let (n, d, rows, h) = (self.n, self.d, self.rows, self.inv_h);
