@@ -339,13 +339,9 @@ impl GeoTransformer {
                 let (rh, sh) = (tr.ref_feats.clone(), tr.src_feats.clone());
                 let (ri, si) = (&node_corr.ref_indices, &node_corr.src_indices);
                 // training: the positional inputs as leaves, their backward on the host
-                let (fo_r, fo_s) = if train.is_some() {
-                    let (r, s, tape) = hotr.forward_taped(&ref_nodes, &src_nodes, rh, sh, ri, si);
-                    hotr_tape = tape;
-                    (r, s)
-                } else {
-                    hotr.forward(&ref_nodes, &src_nodes, rh, sh, ri, si)
-                };
+                let (fo_r, fo_s, tape) =
+                    hotr.forward_with_tape(&ref_nodes, &src_nodes, rh, sh, ri, si, train.is_some());
+                hotr_tape = tape;
                 let fr = fusion.forward(rfc, fo_r, &node_corr.ref_indices);
                 let fs = fusion.forward(sfc, fo_s, &node_corr.src_indices);
                 Tensor::cat(vec![fr, fs], 0)

@@ -239,27 +239,15 @@ impl HighOrderTransformer {
         ref_idx: &[u32],
         src_idx: &[u32],
     ) -> (Tensor<2>, Tensor<2>) {
-        let (r, s, _) = self.forward_inner(ref_nodes, src_nodes, ref_h, src_h, ref_idx, src_idx, false);
+        let (r, s, _) = self.forward_with_tape(ref_nodes, src_nodes, ref_h, src_h, ref_idx, src_idx, false);
         (r, s)
     }
 
-    /// [`Self::forward`] for training: on an autodiff device the positional inputs enter as leaves
-    /// ([`Self::positional_inputs_taped`]), and the returned tape must be applied after the
-    /// backward ([`PositionalTape::register`]) for W_k, b_k to get their gradient.
-    pub fn forward_taped(
-        &self,
-        ref_nodes: &[[f32; 3]],
-        src_nodes: &[[f32; 3]],
-        ref_h: Tensor<2>,
-        src_h: Tensor<2>,
-        ref_idx: &[u32],
-        src_idx: &[u32],
-    ) -> (Tensor<2>, Tensor<2>, Option<PositionalTape>) {
-        self.forward_inner(ref_nodes, src_nodes, ref_h, src_h, ref_idx, src_idx, true)
-    }
-
+    /// [`Self::forward`], and with `taped` on an autodiff device (training) the positional inputs
+    /// enter as leaves ([`Self::positional_inputs_taped`]): the returned tape must then be applied
+    /// after the backward ([`PositionalTape::register`]) for W_k, b_k to get their gradient.
     #[allow(clippy::too_many_arguments)]
-    fn forward_inner(
+    pub fn forward_with_tape(
         &self,
         ref_nodes: &[[f32; 3]],
         src_nodes: &[[f32; 3]],
