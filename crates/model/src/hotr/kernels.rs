@@ -221,19 +221,27 @@ impl PosKernel<'_> {
         row_lookups(self.q, i, anchors, rows, lr);
         // one (block, angle kind) table at a time: its 230 KB of (value, slope) rows stay in L2
         // while every key j reads them (all three at once would not fit)
+        // per key the block's maxima, key-major (vector stores), then each channel's keys written
+        // as one contiguous run of the transposed layout
+        let (mut ts, mut tr) = (vec![0f32; n * CB], vec![0f32; n * CB]);
         for b in 0..d.div_ceil(CB) {
             let (c0, width) = (b * CB, CB.min(d - b * CB));
             for t in 0..3 {
                 let tab = &self.tables[t][b * rows * 2 * CB..][..rows * 2 * CB];
-                for j in 0..n {
-                    let vs = max_over(tab, &look[(t * n + j) * kk..][..kk]);
-                    let vr = max_over(tab, &look[((3 + t) * n + j) * kk..][..kk]);
-                    for c in 0..width {
-                        let o = (c0 + c) * n + j;
+                for (j, (vs, vr)) in ts.chunks_exact_mut(CB).zip(tr.chunks_exact_mut(CB)).enumerate() {
+                    vs.copy_from_slice(&max_over(tab, &look[(t * n + j) * kk..][..kk]));
+                    vr.copy_from_slice(&max_over(tab, &look[((3 + t) * n + j) * kk..][..kk]));
+                }
+                for c in 0..width {
+                    let o = (c0 + c) * n;
+                    let od = (t * d + c0 + c) * n;
+                    let runs = gs[o..o + n].iter_mut().zip(&mut gr[o..o + n]).zip(&mut dl[od..od + n]);
+                    for (j, ((gs, gr), dl)) in runs.enumerate() {
+                        let (vs, vr) = (ts[j * CB + c], tr[j * CB + c]);
                         // Σ_t in the order ((0 + g₁) + g₂) + g₃ (the outputs start at zero)
-                        gs[o] += vs[c];
-                        gr[o] += vr[c];
-                        dl[(t * d + c0 + c) * n + j] = (vs[c] - vr[c]) * self.inv_h;
+                        *gs += vs;
+                        *gr += vr;
+                        *dl = (vs - vr) * self.inv_h;
                     }
                 }
             }
