@@ -220,9 +220,8 @@ impl PosKernel<'_> {
         row_lookups(self.p, i, anchors, rows, ls);
         row_lookups(self.q, i, anchors, rows, lr);
         // one (block, angle kind) table at a time: its 230 KB of (value, slope) rows stay in L2
-        // while every key j reads them (all three at once would not fit)
-        // per key the block's maxima, key-major (vector stores), then each channel's keys written
-        // as one contiguous run of the transposed layout
+        // while every key j reads them (all three at once would not fit); per key the block's
+        // maxima go to a key-major tile, then each channel's keys are one contiguous run
         let (mut ts, mut tr) = (vec![0f32; n * CB], vec![0f32; n * CB]);
         for b in 0..d.div_ceil(CB) {
             let (c0, width) = (b * CB, CB.min(d - b * CB));
@@ -252,8 +251,9 @@ impl PosKernel<'_> {
 /// Training form of the positional inputs of one cloud: per query row i, key j, angle kind t and
 /// channel c, the flat index ((t·rows + lo)·d + c) into the three stacked tables of the winning
 /// anchor's lower row, its interpolation weight (first maximum on ties, as the strict `>` of
-/// the inference kernel) and the value there (value + slope·w, the graph form's arithmetic). Written in the (i, t, c, j) order of the transposed (N, 3d, N) layout, so
-/// the rows gathered in the graph are the layer's positional input without a transpose. The
+/// the inference kernel) and the value there (value + slope·w, the graph form's arithmetic).
+/// Written in the (i, t, c, j) order of the transposed (N, 3d, N) layout, so the rows gathered in
+/// the graph are the layer's positional input without a transpose. The
 /// angles are computed per (i, j) as they are needed, never stored.
 pub(crate) struct TrainKernel<'a> {
     pub x: &'a [[f32; 3]],
@@ -375,7 +375,7 @@ mod tests {
     /// The arg-max is the first maximum, ties included (repeated anchors tie exactly; the first
     /// one must win, as the graph form's gather expects).
     #[test]
-    fn the_interleaved_arg_max_keeps_the_first_maximum() {
+    fn the_arg_max_keeps_the_first_maximum_on_ties() {
         let rows = 40;
         let t: Vec<f32> = (0..rows * CB).map(|i| ((i * 7919 % 101) as f32 / 101.0 - 0.5) * ((i % 3) as f32)).collect();
         let tab = block_table(&t, rows, CB);

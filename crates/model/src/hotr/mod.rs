@@ -95,14 +95,22 @@ impl HighOrderTransformer {
         }
     }
 
-    /// The three angle tables T_k = SinEmb(θ/σ_a)·W_k + b_k on the θ grid of [`ANGLE_STEP_DEG`],
-    /// each (rows, d).
-    fn angle_tables(&self, device: &Device) -> (Vec<Tensor<2>>, usize) {
+    /// SinEmb(θ/σ_a) on the θ grid of [`ANGLE_STEP_DEG`]: (rows, d), the input of every W_k.
+    fn angle_embedding(&self, device: &Device) -> (Tensor<2>, usize) {
         let rows = (180.0 / ANGLE_STEP_DEG).round() as usize + 2;
         let scale = (1.0 / self.sigma_a) as f32;
         let grid: Vec<f32> = (0..rows).map(|b| b as f32 * ANGLE_STEP_DEG * scale).collect();
-        let emb = self.embedding.forward(float_tensor(grid, [rows], device));
-        ((0..3).map(|t| self.angle_proj[t].forward(emb.clone())).collect(), rows)
+        (self.embedding.forward(float_tensor(grid, [rows], device)), rows)
+    }
+
+    /// The three angle tables T_k = SinEmb(θ/σ_a)·W_k + b_k on that grid, each (rows, d).
+    fn angle_tables(&self, device: &Device) -> (Vec<Tensor<2>>, usize) {
+        let (emb, rows) = self.angle_embedding(device);
+        (self.tables_of(&emb), rows)
+    }
+
+    fn tables_of(&self, emb: &Tensor<2>) -> Vec<Tensor<2>> {
+        self.angle_proj.iter().map(|l| l.forward(emb.clone())).collect()
     }
 
     /// g_k(i, j) = max_{a ∈ A(i)} [SinEmb(θ_k/σ_a)·W_k + b_k] by table interpolation, each

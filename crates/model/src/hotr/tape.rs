@@ -48,7 +48,8 @@ impl HighOrderTransformer {
         device: &Device,
     ) -> ([Tensor<3>; 3], PositionalTape) {
         let n = p.len();
-        let (tables, rows) = self.angle_tables(device);
+        let (emb, rows) = self.angle_embedding(device);
+        let tables = self.tables_of(&emb);
         let d = tables[0].dims()[1];
         let blocked: Vec<Vec<f32>> = tables.iter().map(|t| block_table(&to_vec(t.clone().detach()), rows, d)).collect();
         let inv_h = (1.0 / self.sigma_h) as f32;
@@ -72,9 +73,7 @@ impl HighOrderTransformer {
                 }
             },
         );
-        let grid: Vec<f32> =
-            (0..rows).map(|b| b as f32 * super::ANGLE_STEP_DEG * (1.0 / self.sigma_a) as f32).collect();
-        let emb = to_vec(self.embedding.forward(float_tensor(grid, [rows], device)).detach());
+        let emb = to_vec(emb.detach());
         let leaf = |v: Vec<f32>, e: usize| float_tensor(v, [n, e, n], device).require_grad();
         let leaves = [leaf(gs, d), leaf(gr, d), leaf(dl, 3 * d)];
         let params = self.angle_proj.iter().map(|l| (l.weight.id, l.bias.as_ref().map(|b| b.id))).collect();
@@ -91,15 +90,14 @@ impl PositionalTape {
     /// ∂T of the three stacked tables (3·rows·d, f64) from the leaves' gradients in `grads`;
     /// None when no leaf got one (the positional inputs did not reach the loss).
     pub fn table_gradient(&self, grads: &Gradients) -> Option<Vec<f64>> {
-        let g: Vec<Option<Vec<f32>>> = self.leaves.iter().map(|l| l.grad(grads).map(to_vec)).collect();
-        if g.iter().all(Option::is_none) || self.winners[0].0.is_empty() {
+        let [gs, gr, gd] = self.leaves.each_ref().map(|l| l.grad(grads).map(to_vec));
+        if (gs.is_none() && gr.is_none() && gd.is_none()) || self.winners[0].0.is_empty() {
             return None;
         }
         let (n, d, rows, h) = (self.n, self.d, self.rows, self.inv_h);
-        let zero = |len: usize| vec![0f32; len];
-        let gs = g[0].clone().unwrap_or_else(|| zero(n * d * n));
-        let gr = g[1].clone().unwrap_or_else(|| zero(n * d * n));
-        let gd = g[2].clone().unwrap_or_else(|| zero(n * 3 * d * n));
+        let gs = gs.unwrap_or_else(|| vec![0f32; n * d * n]);
+        let gr = gr.unwrap_or_else(|| vec![0f32; n * d * n]);
+        let gd = gd.unwrap_or_else(|| vec![0f32; n * 3 * d * n]);
         let len = 3 * rows * d;
         // one accumulator per thread's share of the query rows, summed at the end
         let parts = rayon::current_num_threads().clamp(1, n.max(1));
@@ -150,26 +148,18 @@ impl PositionalTape {
                     dw[a * d..(a + 1) * d].iter_mut().zip(g).for_each(|(o, &gc)| *o += x * gc);
                 }
             }
-            let add = |params: &mut GradientsParams, id: ParamId, v: Vec<f64>, shape: Vec<usize>| {
-                let v: Vec<f32> = v.into_iter().map(|x| x as f32).collect();
-                let new = Tensor::<1>::from_data(TensorData::new(v, [shape.iter().product::<usize>()]), &device);
-                match shape.as_slice() {
-                    [a, b] => {
-                        let new = new.reshape([*a, *b]);
-                        let sum = params.remove::<2>(id).map_or(new.clone(), |old| old + new);
-                        params.register(id, sum);
-                    }
-                    _ => {
-                        let sum = params.remove::<1>(id).map_or(new.clone(), |old| old + new);
-                        params.register(id, sum);
-                    }
-                }
-            };
-            add(params, w_id, dw, vec![e, d]);
+            let f32s = |v: Vec<f64>| -> Vec<f32> { v.into_iter().map(|x| x as f32).collect() };
+            add_gradient(params, w_id, float_tensor(f32s(dw), [e, d], &device));
             if let Some(b_id) = b_id {
                 let db: Vec<f64> = (0..d).map(|c| (0..rows).map(|r| dt_t[r * d + c]).sum()).collect();
-                add(params, b_id, db, vec![d]);
+                add_gradient(params, b_id, float_tensor(f32s(db), [d], &device));
             }
         }
     }
+}
+
+/// `g` added to the gradient `params` holds for `id` (registered when it holds none).
+fn add_gradient<const D: usize>(params: &mut GradientsParams, id: ParamId, g: Tensor<D>) {
+    let sum = params.remove::<D>(id).map_or_else(|| g.clone(), |old| old + g.clone());
+    params.register(id, sum);
 }
