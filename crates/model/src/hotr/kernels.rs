@@ -131,8 +131,12 @@ pub(crate) fn block_table(t: &[f32], rows: usize, d: usize) -> Vec<f32> {
 #[inline]
 pub(crate) fn angle_lookup(theta: f32, rows: usize) -> (u32, f32) {
     let u = theta / ANGLE_STEP_DEG;
-    let lo = (u.floor() as usize).min(rows - 2);
-    (lo as u32, u - lo as f32)
+    // clamped as a float, so that the conversion is one vector instruction: `as usize` saturates
+    // with scalar code, which was a sixth of the kernel (same row for every u, NaN included)
+    let lo = u.floor().max(0.0).min((rows - 2) as f32);
+    // SAFETY: lo is finite and within [0, rows − 2], which a u32 (and an i32) holds.
+    let row = unsafe { lo.to_int_unchecked::<i32>() } as u32;
+    (row, u - lo)
 }
 
 /// Channel-wise max over the anchors of the interpolated table rows of one channel block.
@@ -249,9 +253,9 @@ impl PosKernel<'_> {
 }
 
 /// Training form of the positional inputs of one cloud: per query row i, key j, angle kind t and
-/// channel c, the flat index ((t·rows + lo)·d + c) into the three stacked tables of the winning
-/// anchor's lower row, its interpolation weight (first maximum on ties, as the strict `>` of
-/// the inference kernel) and the value there (value + slope·w, the graph form's arithmetic).
+/// channel c, the winning anchor's lower table row `lo` (u16: the tables have 1,801 rows), its
+/// interpolation weight (first maximum on ties, as the strict `>` of the inference kernel) and
+/// the value there (value + slope·w, the graph form's arithmetic).
 /// Written in the (i, t, c, j) order of the transposed (N, 3d, N) layout, so the rows gathered in
 /// the graph are the layer's positional input without a transpose. The
 /// angles are computed per (i, j) as they are needed, never stored.
@@ -266,11 +270,13 @@ pub(crate) struct TrainKernel<'a> {
 }
 
 impl TrainKernel<'_> {
-    /// Every query row's winners: (index, weight, value), each N·3d·N in the (i, t, c, j) order.
-    pub fn winners(&self) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
+    /// Every query row's winners: (lower row, weight, value), each N·3d·N in the (i, t, c, j)
+    /// order.
+    pub fn winners(&self) -> (Vec<u16>, Vec<f32>, Vec<f32>) {
         let (n, d) = (self.x.len(), self.d);
+        assert!(self.rows <= usize::from(u16::MAX), "angle tables of {} rows", self.rows);
         let len = n * 3 * d * n;
-        let (mut ix, mut w, mut val) = (vec![0u32; len], vec![0f32; len], vec![0f32; len]);
+        let (mut ix, mut w, mut val) = (vec![0u16; len], vec![0f32; len], vec![0f32; len]);
         if n > 0 && self.kk > 0 {
             ix.par_chunks_mut(3 * d * n)
                 .zip(w.par_chunks_mut(3 * d * n))
@@ -282,7 +288,7 @@ impl TrainKernel<'_> {
     }
 
     /// Row i: `ix` and `w` are its (3, d, N) slices.
-    pub fn row(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u32], w: &mut [f32], val: &mut [f32]) {
+    pub fn row(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u16], w: &mut [f32], val: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
@@ -299,18 +305,18 @@ impl TrainKernel<'_> {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn row_avx512(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u32], w: &mut [f32], val: &mut [f32]) {
+    fn row_avx512(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u16], w: &mut [f32], val: &mut [f32]) {
         self.row_generic(i, look, ix, w, val)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn row_avx2(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u32], w: &mut [f32], val: &mut [f32]) {
+    fn row_avx2(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u16], w: &mut [f32], val: &mut [f32]) {
         self.row_generic(i, look, ix, w, val)
     }
 
     #[inline(always)]
-    fn row_generic(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u32], w: &mut [f32], val: &mut [f32]) {
+    fn row_generic(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u16], w: &mut [f32], val: &mut [f32]) {
         let (x, kk, d, rows) = (self.x, self.kk, self.d, self.rows);
         let n = x.len();
         let anchors = &self.anchors[i * kk..(i + 1) * kk];
@@ -339,7 +345,7 @@ impl TrainKernel<'_> {
                     let runs = ix[o..o + n].iter_mut().zip(&mut w[o..o + n]).zip(&mut val[o..o + n]);
                     for (j, ((ix, w), val)) in runs.enumerate() {
                         let (lo, wt) = lk_t[j * kk + tile_s[j * CB + c] as usize];
-                        *ix = ((t * rows + lo as usize) * d + ch) as u32;
+                        *ix = lo as u16;
                         *w = wt;
                         *val = tile_v[j * CB + c];
                     }
@@ -401,6 +407,26 @@ mod tests {
                 assert_eq!((v[c], best[c] as usize), (e[first], first), "K = {kk}, channel {c}");
             }
         }
+    }
+
+    /// The float clamp of `angle_lookup` picks the row and weight the saturating integer form did,
+    /// at bin edges, the ends of [0°, 180°], beyond them and for NaN.
+    #[test]
+    fn the_angle_lookup_clamps_as_the_integer_form() {
+        let rows = (180.0 / ANGLE_STEP_DEG).round() as usize + 1;
+        let integer = |theta: f32| {
+            let u = theta / ANGLE_STEP_DEG;
+            let lo = (u.floor() as usize).min(rows - 2);
+            (lo as u32, u - lo as f32)
+        };
+        let mut thetas: Vec<f32> = (0..=1_800_000).map(|i| i as f32 * 1e-4).collect();
+        thetas.extend((0..rows).map(|r| r as f32 * ANGLE_STEP_DEG));
+        thetas.extend([-1.0, -0.0, 180.0, 180.05, 200.0, 1e9, f32::INFINITY]);
+        for theta in thetas {
+            assert_eq!(angle_lookup(theta, rows), integer(theta), "θ = {theta}");
+        }
+        let (lo, w) = angle_lookup(f32::NAN, rows);
+        assert!(lo == 0 && w.is_nan());
     }
 
     #[test]

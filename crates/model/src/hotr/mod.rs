@@ -186,9 +186,14 @@ impl HighOrderTransformer {
         .reshape([3 * rows * d]);
         let values = stacked.reshape([3 * rows * d]);
         let per_cloud = |x: &[[f32; 3]]| -> Tensor<4> {
-            let (ix, w, _) = TrainKernel { x, anchors, kk, rows, d, blocked: &blocked }.winners();
+            let (lo, w, _) = TrainKernel { x, anchors, kk, rows, d, blocked: &blocked }.winners();
             let shape = [n * 3 * d * n];
-            let ix = int_tensor(ix.into_iter().map(i64::from).collect(), shape, device);
+            // flat index ((t·rows + lo)·d + c) into the stacked tables, from the (i, t, c, j) order
+            let flat = lo.iter().enumerate().map(|(o, &lo)| {
+                let (t, c) = (o / (d * n) % 3, o / n % d);
+                ((t * rows + usize::from(lo)) * d + c) as i64
+            });
+            let ix = int_tensor(flat.collect(), shape, device);
             let w = float_tensor(w, shape, device);
             // value + slope·w, the host kernels' arithmetic
             (values.clone().select(0, ix.clone()) + slopes.clone().select(0, ix) * w).reshape([n, 3, d, n])

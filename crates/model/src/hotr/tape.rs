@@ -21,9 +21,9 @@ use rayon::prelude::*;
 pub struct PositionalTape {
     /// Σ_k g^src_k, Σ_k g^ref_k, cat_k (g^src_k − g^ref_k)/σ_h: (N, d, N), (N, d, N), (N, 3d, N).
     leaves: [Tensor<3>; 3],
-    /// Per cloud (src, ref): flat index into the stacked tables (3·rows, d) of the lower row, and
-    /// the interpolation weight, in the (i, k, c, j) order of the (N, 3d, N) layout.
-    winners: [(Vec<u32>, Vec<f32>); 2],
+    /// Per cloud (src, ref): the lower table row and the interpolation weight, in the
+    /// (i, k, c, j) order of the (N, 3d, N) layout.
+    winners: [(Vec<u16>, Vec<f32>); 2],
     n: usize,
     d: usize,
     rows: usize,
@@ -79,7 +79,7 @@ impl HighOrderTransformer {
         let params = self.angle_proj.iter().map(|l| (l.weight.id, l.bias.as_ref().map(|b| b.id))).collect();
         // no anchors: zero inputs no table entry produced, so nothing to differentiate
         let live =
-            |(ix, w, _): (Vec<u32>, Vec<f32>, Vec<f32>)| if kk == 0 { (Vec::new(), Vec::new()) } else { (ix, w) };
+            |(ix, w, _): (Vec<u16>, Vec<f32>, Vec<f32>)| if kk == 0 { (Vec::new(), Vec::new()) } else { (ix, w) };
         let tape =
             PositionalTape { leaves: leaves.clone(), winners: [live(ws), live(wr)], n, d, rows, inv_h, emb, params };
         (leaves, tape)
@@ -98,8 +98,9 @@ impl PositionalTape {
         let gs = gs.unwrap_or_else(|| vec![0f32; n * d * n]);
         let gr = gr.unwrap_or_else(|| vec![0f32; n * d * n]);
         let gd = gd.unwrap_or_else(|| vec![0f32; n * 3 * d * n]);
-        let len = 3 * rows * d;
-        // one accumulator per thread's share of the query rows, summed at the end
+        // one accumulator per thread's share of the query rows, summed at the end; channel-major
+        // (kind, channel, row), so that the rows one channel's keys hit (14 KB of f64) stay in L1
+        let len = 3 * d * rows;
         let parts = rayon::current_num_threads().clamp(1, n.max(1));
         let chunk = n.div_ceil(parts).max(1);
         let acc = (0..n.div_ceil(chunk))
@@ -108,16 +109,23 @@ impl PositionalTape {
                 let mut acc = vec![0f64; len];
                 for i in c * chunk..((c + 1) * chunk).min(n) {
                     for t in 0..3 {
-                        for m in 0..d * n {
-                            let o = i * 3 * d * n + t * d * n + m;
-                            let delta = (gd[o] * h) as f64;
-                            let base = i * d * n + m;
-                            for (cloud, ge) in [(0, gs[base] as f64 + delta), (1, gr[base] as f64 - delta)] {
-                                let (ix, w) = &self.winners[cloud];
-                                let (r, w) = (ix[o] as usize, w[o] as f64);
-                                // value T[r] and slope T[r + 1] − T[r], weighted 1 and w
-                                acc[r] += ge * (1.0 - w);
-                                acc[r + d] += ge * w;
+                        for ch in 0..d {
+                            let o = ((i * 3 + t) * d + ch) * n;
+                            let b = (i * d + ch) * n;
+                            let acc_tc = &mut acc[(t * d + ch) * rows..][..rows];
+                            let [(lo_s, w_s), (lo_r, w_r)] =
+                                self.winners.each_ref().map(|(lo, w)| (&lo[o..o + n], &w[o..o + n]));
+                            let grads = gs[b..b + n].iter().zip(&gr[b..b + n]).zip(&gd[o..o + n]);
+                            for (j, ((&gs, &gr), &gd)) in grads.enumerate() {
+                                let delta = (gd * h) as f64;
+                                for (ge, r, w) in
+                                    [(gs as f64 + delta, lo_s[j], w_s[j]), (gr as f64 - delta, lo_r[j], w_r[j])]
+                                {
+                                    let (r, w) = (usize::from(r), w as f64);
+                                    // value T[r] and slope T[r + 1] − T[r], weighted 1 and w
+                                    acc_tc[r] += ge * (1.0 - w);
+                                    acc_tc[r + 1] += ge * w;
+                                }
                             }
                         }
                     }
@@ -128,7 +136,16 @@ impl PositionalTape {
                 a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
                 a
             })?;
-        Some(acc)
+        // (kind, channel, row) → the stacked tables' (kind·rows + row, channel)
+        let mut out = vec![0f64; len];
+        for t in 0..3 {
+            for ch in 0..d {
+                for (r, &x) in acc[(t * d + ch) * rows..][..rows].iter().enumerate() {
+                    out[(t * rows + r) * d + ch] = x;
+                }
+            }
+        }
+        Some(out)
     }
 
     /// Adds ∂W_k = Embᵀ·∂T_k and ∂b_k = Σ_rows ∂T_k to `params` (the gradients of the backward
