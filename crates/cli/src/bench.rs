@@ -36,7 +36,7 @@ pub fn bench_pair() -> (Pair, sgnet_geom::Rigid, String) {
 }
 
 /// The median (0 for no values: a stage that was not timed).
-fn median(mut v: Vec<f64>) -> f64 {
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
@@ -287,132 +287,6 @@ pub fn components(config: &str, runs: usize, json: bool) -> Result<(), CliError>
         );
         if let Some(r) = rss {
             println!("  peak RSS {r:.0} MB");
-        }
-    }
-    Ok(())
-}
-
-/// shared/ref/README.md: one PyTorch training iteration of the full 3DMatch config, 2 threads.
-const REFERENCE_TRAIN_S: f64 = 10.26;
-
-/// `sgnet bench train`: one training iteration (training forward with GT targets and both losses,
-/// backward, Adam step) on the benchmark pair (`bench_pair`) with its ground truth; median of `runs` after a warm-up.
-/// With `replicas` > 1 each timed step is one data-parallel optimizer step over one pair per
-/// replica (see `sgnet_train::replicas`); `pairs_per_s` is pairs over the step's time (collation
-/// excluded: the trainer's data threads collate ahead of the model).
-pub fn train(config: &str, runs: usize, json: bool, backend: &str, replicas: usize) -> Result<(), CliError> {
-    use sgnet_train::losses::CircleLossConfig;
-    let cfg = sgnet_model::config::ModelConfig::load(config)?;
-    let reps = sgnet::device::replicas(backend, replicas)?;
-    let device = reps.main().clone();
-    device.seed(7351);
-    let mut model = sgnet_model::geotr::GeoTransformer::new(&cfg, &device);
-    let ((ref_points, src_points), gt, _) = bench_pair();
-    let sample = sgnet_train::trainer::Sample { name: "demo".into(), ref_points, src_points, transform: gt };
-    let tcfg = sgnet_train::trainer::TrainConfig::default();
-    let mut optim = sgnet_train::trainer::adam(&tcfg);
-    let circle = CircleLossConfig::default();
-    let mut rows: Vec<[f64; 5]> = Vec::new();
-    let mut stage_times: Vec<sgnet_model::geotr::StageTimes> = Vec::new();
-    let mut gpu: Option<f64> = None;
-    for run in 0..=runs.max(1) {
-        let t0 = std::time::Instant::now();
-        let pyr = sgnet_train::trainer::collate(&cfg, &sample)?;
-        let t1 = std::time::Instant::now();
-        let (t2, t3) = if reps.len() == 1 {
-            let out = model.forward_train(&cfg, &pyr, &sample.transform, run as u64, &device);
-            let (c, f) = sgnet_train::trainer::training_losses(&out, &cfg, &sample.transform, &circle, &device);
-            if run > 0 {
-                stage_times.push(out.times.clone());
-            }
-            let loss = c + f;
-            let _ = sgnet_model::nn::to_vec(loss.clone()); // forward done
-            let t2 = std::time::Instant::now();
-            let grads = model.gradients(loss, &out);
-            let t3 = std::time::Instant::now();
-            model = optim.step(tcfg.lr, model, grads);
-            (t2, t3)
-        } else {
-            let pairs: Vec<_> = (0..reps.len()).map(|i| (&sample, &pyr, (run * reps.len() + i) as u64)).collect();
-            let (grads, _) = reps.gradients(&model, &cfg, &pairs, &circle);
-            let t3 = std::time::Instant::now();
-            model = optim.step(tcfg.lr, model, grads);
-            (t1, t3) // forward and backward of the replicas overlap: all of it counts as backward
-        };
-        let _ = sgnet_model::nn::to_vec(model.backbone.encoder1_1.kpconv.weights.val().slice(0..1)); // step done
-        let t4 = std::time::Instant::now();
-        gpu = match (gpu, device_memory_mb(&device)) {
-            (Some(a), Some(b)) => Some(a.max(b)),
-            (a, b) => a.or(b),
-        };
-        let s = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64();
-        if run > 0 {
-            rows.push([s(t0, t1), s(t1, t2), s(t2, t3), s(t3, t4), s(t0, t4)]);
-        }
-    }
-    let med = |k: usize| median(rows.iter().map(|r| r[k]).collect());
-    let (prep, fwd, bwd, step, total) = (med(0), med(1), med(2), med(3), med(4));
-    let step_s = median(rows.iter().map(|r| r[4] - r[0]).collect());
-    let pairs_per_s = reps.len() as f64 / step_s;
-    let rss = peak_rss_mb();
-    // forward stages (lazy backends attribute work to the stage that forces it)
-    let st = |f: fn(&sgnet_model::geotr::StageTimes) -> f64| median(stage_times.iter().map(f).collect());
-    let stages = [
-        ("backbone", st(|t| t.backbone)),
-        ("AUG", st(|t| t.aug)),
-        ("HSE", st(|t| t.hse)),
-        ("geometric_embedding", st(|t| t.geometric_embedding)),
-        ("attention", st(|t| t.attention)),
-        ("HOTR", st(|t| t.hotr)),
-        ("decoder", st(|t| t.decoder)),
-        ("matching", st(|t| t.matching)),
-        ("sinkhorn", st(|t| t.sinkhorn)),
-    ];
-    let stages_json: serde_json::Map<String, serde_json::Value> =
-        stages.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect();
-    if json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "config": cfg.name, "backend": backend, "replicas": reps.len(),
-                "reduction": format!("{:?}", reps.reduction()), "pairs_per_s": pairs_per_s, "step_s": step_s,
-                "total_s": total, "forward_stages_s": stages_json, "collate_s": prep, "forward_s": (reps.len() == 1).then_some(fwd),
-                "backward_s": (reps.len() == 1).then_some(bwd), "gradients_s": fwd + bwd,
-                "optimizer_s": step, "peak_rss_mb": rss, "device_memory_mb": gpu, "runs": runs.max(1),
-                "reference_s": REFERENCE_TRAIN_S, "ratio_to_reference": total / REFERENCE_TRAIN_S,
-            })
-        );
-    } else {
-        println!(
-            "training-step benchmark: config {}, backend {backend}, {} replica(s) ({:?}), benchmark pair with GT, median of {}:",
-            cfg.name,
-            reps.len(),
-            reps.reduction(),
-            runs.max(1)
-        );
-        println!("  collate      {prep:8.3} s");
-        if reps.len() == 1 {
-            println!("  forward+loss {fwd:8.3} s");
-        } else {
-            println!("  forward+loss+backward of {} pairs {bwd:8.3} s", reps.len());
-        }
-        for (k, v) in stages.iter().filter(|s| s.1 > 0.0) {
-            println!("    {k:<20} {v:8.3} s");
-        }
-        if reps.len() == 1 {
-            println!("  backward     {bwd:8.3} s");
-        }
-        println!("  Adam step    {step:8.3} s");
-        println!(
-            "  total        {total:8.3} s  ({:.2}× the PyTorch reference's {REFERENCE_TRAIN_S} s)",
-            total / REFERENCE_TRAIN_S
-        );
-        println!("  pairs/s      {pairs_per_s:8.3}  (step without collation: {step_s:.3} s)");
-        if let Some(r) = rss {
-            println!("  peak RSS     {r:8.0} MB");
-        }
-        if let Some(g) = gpu {
-            println!("  device memory {g:7.0} MB reserved");
         }
     }
     Ok(())

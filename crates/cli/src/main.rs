@@ -20,6 +20,7 @@ fn keep_freed_pages() {
 }
 
 mod bench;
+mod bench_train;
 mod demo;
 mod eval_cmd;
 mod html_cmd;
@@ -202,6 +203,11 @@ enum BenchWhat {
     Train {
         #[arg(long, default_value = "3dmatch")]
         config: String,
+        /// A second configuration stepped in turn with CONFIG (the order alternating): the step
+        /// ratio per repetition and its median, from one process (e.g. --config sgnet-small
+        /// --against small).
+        #[arg(long)]
+        against: Option<String>,
         #[arg(long, default_value_t = 2)]
         runs: usize,
         /// Print a JSON object with `pairs_per_s`, `total_s`, stage times and peak memory.
@@ -278,8 +284,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Bench { what: Some(BenchWhat::Prep { pair, runs, json }), .. } => {
             bench::prep(pair.as_deref(), runs, json)
         }
-        Command::Bench { what: Some(BenchWhat::Train { config, runs, json, backend, replicas }), .. } => {
-            bench::train(&config, runs, json, &backend, replicas)
+        Command::Bench { what: Some(BenchWhat::Train { config, against, runs, json, backend, replicas }), .. } => {
+            bench_train::train(&config, against.as_deref(), runs, json, &backend, replicas)
         }
         Command::Bench { what: None, config, runs, json, components: false, backend, weights } => {
             bench::network(&config, weights.as_deref(), runs, json, &backend)

@@ -920,10 +920,12 @@ fn train_synth_on_the_fly_with_validation() {
     }
 }
 
-/// `sgnet bench train --json`: one timed training iteration with its phases.
+/// `sgnet bench train --json`: one timed training iteration with its phases, and with `--against`
+/// the other configuration's step interleaved and the ratio of the two.
 #[test]
 fn bench_train_json() {
-    let (code, out, err) = sgnet(&["bench", "train", "--config", "small", "--runs", "1", "--json"]);
+    let (code, out, err) =
+        sgnet(&["bench", "train", "--config", "small", "--against", "small", "--runs", "1", "--json"]);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     for k in ["total_s", "forward_s", "backward_s", "optimizer_s", "collate_s"] {
@@ -933,6 +935,13 @@ fn bench_train_json() {
         ["collate_s", "forward_s", "backward_s", "optimizer_s"].iter().map(|k| v[*k].as_f64().unwrap()).sum::<f64>();
     assert!((parts - v["total_s"].as_f64().unwrap()).abs() < 0.05 * parts, "{v}");
     assert_eq!(v["reference_s"], 10.26);
+    let b = &v["against"];
+    assert_eq!(b["config"], "small", "{v}");
+    let ratios = b["step_ratios"].as_array().unwrap();
+    assert_eq!(ratios.len(), 1, "{v}");
+    let expect = v["step_s"].as_f64().unwrap() / b["step_s"].as_f64().unwrap();
+    assert!((ratios[0].as_f64().unwrap() - expect).abs() < 1e-9 * expect, "{v}");
+    assert_eq!(b["median_step_ratio"], ratios[0], "{v}");
 }
 
 /// Self-pairs cut from a real 3DMatch scan train end to end.
