@@ -32,14 +32,12 @@ struct StepBench {
 }
 
 impl StepBench {
-    fn new(config: &str, backend: &str, replicas: usize) -> Result<Self, CliError> {
+    fn new(config: &str, backend: &str, replicas: usize, sample: Sample) -> Result<Self, CliError> {
         let cfg = sgnet_model::config::ModelConfig::load(config)?;
         let reps = sgnet::device::replicas(backend, replicas)?;
         let device = reps.main().clone();
         device.seed(7351);
         let model = GeoTransformer::new(&cfg, &device);
-        let ((ref_points, src_points), gt, _) = bench_pair();
-        let sample = Sample { name: "demo".into(), ref_points, src_points, transform: gt };
         let tcfg = TrainConfig::default();
         let optim = sgnet_train::trainer::adam(&tcfg);
         Ok(StepBench {
@@ -191,8 +189,10 @@ pub fn train(
     backend: &str,
     replicas: usize,
 ) -> Result<(), CliError> {
-    let mut a = StepBench::new(config, backend, replicas)?;
-    let mut b = against.map(|c| StepBench::new(c, backend, replicas)).transpose()?;
+    let ((ref_points, src_points), gt, _) = bench_pair();
+    let sample = Sample { name: "demo".into(), ref_points, src_points, transform: gt };
+    let mut b = against.map(|c| StepBench::new(c, backend, replicas, sample.clone())).transpose()?;
+    let mut a = StepBench::new(config, backend, replicas, sample)?;
     for run in 0..=runs.max(1) {
         let timed = run > 0;
         // the order alternates, so that neither configuration always follows the other

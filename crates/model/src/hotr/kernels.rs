@@ -276,47 +276,47 @@ impl TrainKernel<'_> {
         let (n, d) = (self.x.len(), self.d);
         assert!(self.rows <= usize::from(u16::MAX), "angle tables of {} rows", self.rows);
         let len = n * 3 * d * n;
-        let (mut ix, mut w, mut val) = (vec![0u16; len], vec![0f32; len], vec![0f32; len]);
+        let (mut lo, mut w, mut val) = (vec![0u16; len], vec![0f32; len], vec![0f32; len]);
         if n > 0 && self.kk > 0 {
-            ix.par_chunks_mut(3 * d * n)
+            lo.par_chunks_mut(3 * d * n)
                 .zip(w.par_chunks_mut(3 * d * n))
                 .zip(val.par_chunks_mut(3 * d * n))
                 .enumerate()
-                .for_each_init(Vec::new, |look, (i, ((ix_i, w_i), v_i))| self.row(i, look, ix_i, w_i, v_i));
+                .for_each_init(Vec::new, |look, (i, ((lo_i, w_i), v_i))| self.row(i, look, lo_i, w_i, v_i));
         }
-        (ix, w, val)
+        (lo, w, val)
     }
 
-    /// Row i: `ix` and `w` are its (3, d, N) slices.
-    pub fn row(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u16], w: &mut [f32], val: &mut [f32]) {
+    /// Row i: `lo`, `w` and `val` are its (3, d, N) slices.
+    pub fn row(&self, i: usize, look: &mut Vec<(u32, f32)>, lo: &mut [u16], w: &mut [f32], val: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
                 // SAFETY: the feature was detected at run time.
-                return unsafe { self.row_avx512(i, look, ix, w, val) };
+                return unsafe { self.row_avx512(i, look, lo, w, val) };
             }
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the feature was detected at run time.
-                return unsafe { self.row_avx2(i, look, ix, w, val) };
+                return unsafe { self.row_avx2(i, look, lo, w, val) };
             }
         }
-        self.row_generic(i, look, ix, w, val)
+        self.row_generic(i, look, lo, w, val)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    fn row_avx512(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u16], w: &mut [f32], val: &mut [f32]) {
-        self.row_generic(i, look, ix, w, val)
+    fn row_avx512(&self, i: usize, look: &mut Vec<(u32, f32)>, lo: &mut [u16], w: &mut [f32], val: &mut [f32]) {
+        self.row_generic(i, look, lo, w, val)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn row_avx2(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u16], w: &mut [f32], val: &mut [f32]) {
-        self.row_generic(i, look, ix, w, val)
+    fn row_avx2(&self, i: usize, look: &mut Vec<(u32, f32)>, lo: &mut [u16], w: &mut [f32], val: &mut [f32]) {
+        self.row_generic(i, look, lo, w, val)
     }
 
     #[inline(always)]
-    fn row_generic(&self, i: usize, look: &mut Vec<(u32, f32)>, ix: &mut [u16], w: &mut [f32], val: &mut [f32]) {
+    fn row_generic(&self, i: usize, look: &mut Vec<(u32, f32)>, lo: &mut [u16], w: &mut [f32], val: &mut [f32]) {
         let (x, kk, d, rows) = (self.x, self.kk, self.d, self.rows);
         let n = x.len();
         let anchors = &self.anchors[i * kk..(i + 1) * kk];
@@ -342,10 +342,10 @@ impl TrainKernel<'_> {
                 for c in 0..CB.min(d - b * CB) {
                     let ch = b * CB + c;
                     let o = (t * d + ch) * n;
-                    let runs = ix[o..o + n].iter_mut().zip(&mut w[o..o + n]).zip(&mut val[o..o + n]);
-                    for (j, ((ix, w), val)) in runs.enumerate() {
-                        let (lo, wt) = lk_t[j * kk + tile_s[j * CB + c] as usize];
-                        *ix = lo as u16;
+                    let runs = lo[o..o + n].iter_mut().zip(&mut w[o..o + n]).zip(&mut val[o..o + n]);
+                    for (j, ((lo, w), val)) in runs.enumerate() {
+                        let (row, wt) = lk_t[j * kk + tile_s[j * CB + c] as usize];
+                        *lo = row as u16;
                         *w = wt;
                         *val = tile_v[j * CB + c];
                     }

@@ -79,7 +79,7 @@ impl HighOrderTransformer {
         let params = self.angle_proj.iter().map(|l| (l.weight.id, l.bias.as_ref().map(|b| b.id))).collect();
         // no anchors: zero inputs no table entry produced, so nothing to differentiate
         let live =
-            |(ix, w, _): (Vec<u16>, Vec<f32>, Vec<f32>)| if kk == 0 { (Vec::new(), Vec::new()) } else { (ix, w) };
+            |(lo, w, _): (Vec<u16>, Vec<f32>, Vec<f32>)| if kk == 0 { (Vec::new(), Vec::new()) } else { (lo, w) };
         let tape =
             PositionalTape { leaves: leaves.clone(), winners: [live(ws), live(wr)], n, d, rows, inv_h, emb, params };
         (leaves, tape)
@@ -177,6 +177,9 @@ impl PositionalTape {
 
 /// `g` added to the gradient `params` holds for `id` (registered when it holds none).
 fn add_gradient<const D: usize>(params: &mut GradientsParams, id: ParamId, g: Tensor<D>) {
-    let sum = params.remove::<D>(id).map_or_else(|| g.clone(), |old| old + g.clone());
+    let sum = match params.remove::<D>(id) {
+        Some(old) => old + g,
+        None => g,
+    };
     params.register(id, sum);
 }
