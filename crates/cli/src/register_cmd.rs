@@ -69,7 +69,8 @@ pub struct MethodArgs {
     #[arg(long, value_parser = ["centroid", "origin", "none"], default_value = "centroid")]
     pub normals: String,
     /// The classical path's wider search where its first pose verifies below 0.25: wide (sc2_knn +
-    /// ransac_mutual + ransac_knn), none, or generators joined by '+' (those and sc2_mutual).
+    /// ransac_mutual + ransac_knn), none, or generators joined by '+' (those, sc2_mutual, and MAC's
+    /// maximal cliques: mac_mutual, mac_knn).
     #[arg(long, default_value = "wide")]
     pub search: String,
     /// Below this confidence (the shared verification: overlap of the two clouds after the pose)

@@ -79,17 +79,9 @@ impl Ransac {
     /// (pose, inliers) of the best poses, best first, at most `max` and pairwise distinct.
     fn search(&self, src: &[[f32; 3]], tgt: &[[f32; 3]], max: usize) -> Result<Vec<(Rigid, usize)>, EstimateError> {
         let cfg = &self.config;
-        if src.len() != tgt.len() {
-            return Err(EstimateError::Mismatch { src: src.len(), tgt: tgt.len() });
-        }
         let tau = cfg.inlier_threshold;
-        if !(tau.is_finite() && tau > 0.0) {
-            return Err(EstimateError::Config(format!("inlier threshold {tau}: expected a positive number")));
-        }
+        crate::check_input(src, tgt, None, tau)?;
         let n = src.len();
-        if n < 3 {
-            return Err(EstimateError::TooFewCorrespondences { found: n, needed: 3 });
-        }
         let (sv, tv): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) =
             (src.iter().map(v3).collect(), tgt.iter().map(v3).collect());
         let tau2 = tau * tau;
@@ -189,10 +181,7 @@ fn distinct(sorted: Vec<(Rigid, usize)>, max: usize, deg: f64, dist: f64) -> Vec
 
 impl Estimator for Ransac {
     fn estimate(&self, src: &[[f32; 3]], tgt: &[[f32; 3]], weights: Option<&[f32]>) -> Result<Estimate, EstimateError> {
-        self.hypotheses(src, tgt, weights, 1)?
-            .into_iter()
-            .next()
-            .ok_or(EstimateError::TooFewCorrespondences { found: 0, needed: 3 })
+        crate::first_hypothesis(self.hypotheses(src, tgt, weights, 1), 0)
     }
 
     /// The best `max` distinct poses; weights are not used (every correspondence is drawn alike,
@@ -226,10 +215,7 @@ impl Estimator for Ransac {
 mod tests {
     use super::*;
 
-    fn lcg(state: &mut u64) -> f64 {
-        *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (*state >> 11) as f64 / (1u64 << 53) as f64
-    }
+    use crate::testing::lcg;
 
     /// 5 % inliers (Open3D's RANSAC handles this with 100,000 draws); the answer is the same on
     /// a second run (deterministic), and a second, weaker consensus (4 %) comes back as another

@@ -104,10 +104,7 @@ fn dense_leading(m: DMatrix<f64>) -> Vec<f64> {
 
 impl Estimator for Sc2Pcr {
     fn estimate(&self, src: &[[f32; 3]], tgt: &[[f32; 3]], weights: Option<&[f32]>) -> Result<Estimate, EstimateError> {
-        self.hypotheses(src, tgt, weights, 1)?
-            .into_iter()
-            .next()
-            .ok_or(EstimateError::TooFewCorrespondences { found: src.len(), needed: 3 })
+        crate::first_hypothesis(self.hypotheses(src, tgt, weights, 1), src.len())
     }
 
     /// The seeds' hypotheses by inliers, each refined by least squares, the best `max` that
@@ -121,26 +118,9 @@ impl Estimator for Sc2Pcr {
     ) -> Result<Vec<Estimate>, EstimateError> {
         let max = max.max(1);
         let cfg = &self.config;
-        if src.len() != tgt.len() || weights.is_some_and(|w| w.len() != src.len()) {
-            return Err(EstimateError::Mismatch { src: src.len(), tgt: tgt.len() });
-        }
         let tau = cfg.inlier_threshold;
-        if !(tau.is_finite() && tau > 0.0) {
-            return Err(EstimateError::Config(format!("inlier threshold {tau}: expected a positive number")));
-        }
-        if src.len() < 3 {
-            return Err(EstimateError::TooFewCorrespondences { found: src.len(), needed: 3 });
-        }
-        // keep the best-weighted correspondences when there are too many
-        let mut keep: Vec<u32> = (0..src.len() as u32).collect();
-        if let (Some(w), true) = (weights, src.len() > cfg.max_correspondences) {
-            keep.sort_by(|&a, &b| w[b as usize].total_cmp(&w[a as usize]).then(a.cmp(&b)));
-            keep.truncate(cfg.max_correspondences);
-            keep.sort_unstable();
-        } else if src.len() > cfg.max_correspondences {
-            let step = src.len() as f64 / cfg.max_correspondences as f64;
-            keep = (0..cfg.max_correspondences).map(|i| (i as f64 * step) as u32).collect();
-        }
+        crate::check_input(src, tgt, weights, tau)?;
+        let keep = crate::keep_correspondences(src.len(), weights, cfg.max_correspondences);
         let s: Vec<[f32; 3]> = keep.iter().map(|&i| src[i as usize]).collect();
         let t: Vec<[f32; 3]> = keep.iter().map(|&i| tgt[i as usize]).collect();
         let n = s.len();
@@ -314,27 +294,10 @@ impl Estimator for Sc2Pcr {
 mod tests {
     use super::*;
 
-    /// A deterministic generator for test data.
-    fn lcg(state: &mut u64) -> f64 {
-        *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (*state >> 11) as f64 / (1u64 << 53) as f64
-    }
-
     #[test]
     fn finds_the_pose_among_ninety_percent_outliers() {
         let gt = Rigid::from_axis_angle(Vector3::new(0.3, -0.2, 1.0), 2.5, Vector3::new(0.4, -1.0, 2.0));
-        let mut st = 7u64;
-        let (mut s, mut t) = (Vec::new(), Vec::new());
-        for i in 0..1000 {
-            let p = [(3.0 * lcg(&mut st)) as f32, (3.0 * lcg(&mut st)) as f32, (2.0 * lcg(&mut st)) as f32];
-            s.push(p);
-            if i % 10 == 0 {
-                let q = gt.apply(&p);
-                t.push([q[0] + 0.005 * (lcg(&mut st) as f32 - 0.5), q[1], q[2]]);
-            } else {
-                t.push([(3.0 * lcg(&mut st)) as f32, (3.0 * lcg(&mut st)) as f32, (2.0 * lcg(&mut st)) as f32]);
-            }
-        }
+        let (s, t) = crate::testing::outlier_set(&gt, 10, 0.005, 7);
         let est =
             Sc2Pcr::new(Sc2Config { inlier_threshold: 0.05, ..Default::default() }).estimate(&s, &t, None).unwrap();
         assert!((est.transform.rotation - gt.rotation).abs().max() < 1e-2, "{:?}", est.transform);

@@ -178,14 +178,32 @@ pub struct Search {
     pub ransac_mutual: bool,
     /// RANSAC on the 3 nearest descriptors both ways.
     pub ransac_knn: bool,
+    /// MAC (maximal cliques of the compatibility graph) on the mutual matches.
+    pub mac_mutual: bool,
+    /// MAC on the 3 nearest descriptors both ways.
+    pub mac_knn: bool,
 }
 
 impl Search {
     /// The default: SC² on the k-nearest matches and RANSAC on both sets (SC²'s runners-up on
     /// the mutual matches, `sc2_mutual`, add time and no pose on the development set).
-    pub const WIDE: Search = Search { sc2_mutual: false, sc2_knn: true, ransac_mutual: true, ransac_knn: true };
+    pub const WIDE: Search = Search {
+        sc2_mutual: false,
+        sc2_knn: true,
+        ransac_mutual: true,
+        ransac_knn: true,
+        mac_mutual: false,
+        mac_knn: false,
+    };
     /// No wider search: the standard pose only.
-    pub const NONE: Search = Search { sc2_mutual: false, sc2_knn: false, ransac_mutual: false, ransac_knn: false };
+    pub const NONE: Search = Search {
+        sc2_mutual: false,
+        sc2_knn: false,
+        ransac_mutual: false,
+        ransac_knn: false,
+        mac_mutual: false,
+        mac_knn: false,
+    };
 
     pub fn generators(self) -> Vec<sgnet_reg::Generator> {
         use sgnet_reg::Generator as G;
@@ -194,6 +212,8 @@ impl Search {
             (self.sc2_knn, G::Sc2Knn),
             (self.ransac_mutual, G::RansacMutual),
             (self.ransac_knn, G::RansacKnn),
+            (self.mac_mutual, G::MacMutual),
+            (self.mac_knn, G::MacKnn),
         ]
         .into_iter()
         .filter_map(|(on, g)| on.then_some(g))
@@ -210,7 +230,7 @@ impl Default for Search {
 impl std::str::FromStr for Search {
     type Err = Error;
     /// `wide` (the default generators), `none`, or generator names joined by `+`: `sc2_mutual`,
-    /// `sc2_knn`, `ransac_mutual`, `ransac_knn`.
+    /// `sc2_knn`, `ransac_mutual`, `ransac_knn`, `mac_mutual`, `mac_knn`.
     fn from_str(s: &str) -> Result<Self> {
         match s {
             "wide" => return Ok(Search::WIDE),
@@ -224,10 +244,12 @@ impl std::str::FromStr for Search {
                 "sc2_knn" => out.sc2_knn = true,
                 "ransac_mutual" => out.ransac_mutual = true,
                 "ransac_knn" => out.ransac_knn = true,
+                "mac_mutual" => out.mac_mutual = true,
+                "mac_knn" => out.mac_knn = true,
                 other => {
                     return Err(Error::InvalidInput(format!(
                         "search {other:?}: expected \"wide\", \"none\" or generators joined by '+' \
-                         (sc2_mutual, sc2_knn, ransac_mutual, ransac_knn)"
+                         (sc2_mutual, sc2_knn, ransac_mutual, ransac_knn, mac_mutual, mac_knn)"
                     )))
                 }
             }

@@ -236,6 +236,12 @@ fn the_wider_search_runs_at_low_overlap_and_reports() {
     let standard = none.register(&src, &tgt).unwrap();
     assert!(standard.search.is_none());
     assert!(wide.candidates[0].verification.confidence >= standard.candidates[0].verification.confidence - 1e-9);
+    // MAC alone as the search: its poses are the only ones judged
+    let mac = Registrar::builder().method(Method::Fpfh).search("mac_mutual+mac_knn".parse().unwrap()).build().unwrap();
+    let r = mac.register(&src, &tgt).unwrap();
+    let report = r.search.as_ref().expect("the search ran");
+    assert!(report.hypotheses > 0, "{report:?}");
+    assert!(report.best_generator.is_some_and(|g| g.as_str().starts_with("mac_")), "{report:?}");
     assert!("sc2_knn+ransac_mutual".parse::<sgnet::Search>().is_ok());
     assert!(matches!("ransac".parse::<sgnet::Search>(), Err(Error::InvalidInput(m)) if m.contains("ransac_knn")));
 }
