@@ -14,8 +14,14 @@ use sgnet_geom::Rigid;
 use sgnet_model::config::ModelConfig;
 use sgnet_model::geotr::GeoTransformer;
 use sgnet_reg::{Estimator as _, Sc2Config, Sc2Pcr};
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+type Point = [f32; 3];
+type Cloud = Vec<Point>;
+/// What evaluation does to both scaled clouds before a registration (its noise).
+pub(crate) type Perturb<'a> = dyn FnMut(&mut [Point]) + 'a;
 
 /// The fewest points a cloud may have: the coarsest level needs a patch of neighbours.
 pub const MIN_POINTS: usize = 16;
@@ -186,7 +192,7 @@ impl Registrar {
     /// Registers `src` onto `tgt`: the transform mapping `src` into `tgt`'s frame. A pose the
     /// correspondences do not support comes back with [`Status::Failed`]; invalid input is an error.
     pub fn register(&self, src: &[[f32; 3]], tgt: &[[f32; 3]]) -> Result<RegistrationResult> {
-        self.register_perturbed(src, tgt, |_| {})
+        self.register_perturbed(src, tgt, None)
     }
 
     /// [`register`](Self::register) where `perturb` sees both scaled clouds (source first) before
@@ -195,19 +201,31 @@ impl Registrar {
         &self,
         src: &[[f32; 3]],
         tgt: &[[f32; 3]],
-        mut perturb: impl FnMut(&mut [[f32; 3]]),
+        perturb: Option<&mut Perturb<'_>>,
     ) -> Result<RegistrationResult> {
         check_cloud(src, "source")?;
         check_cloud(tgt, "target")?;
         let t_all = Instant::now();
-        let scale = self.scale_for(src, tgt);
-        let (mut s_sc, mut t_sc) = (scale_points(src, scale), scale_points(tgt, scale));
-        perturb(&mut s_sc);
-        perturb(&mut t_sc);
-        // the (perturbed) clouds in the caller's units: the classical path, verification and ICP
-        let (s_u, t_u) = (scale_points(&s_sc, 1.0 / scale), scale_points(&t_sc, 1.0 / scale));
+        // the model's scale and the scaled clouds: first where a perturbation (in model units)
+        // needs them, else only once the network runs (its bisection grids both clouds ~80 times,
+        // a cost the classical path alone never needs)
+        let mut scaled: Option<(f64, Cloud, Cloud)> = None;
+        let (s_u, t_u): (Cow<[Point]>, Cow<[Point]>) = match perturb {
+            Some(perturb) => {
+                let scale = self.scale_for(src, tgt);
+                let (mut s_sc, mut t_sc) = (scale_points(src, scale), scale_points(tgt, scale));
+                perturb(&mut s_sc);
+                perturb(&mut t_sc);
+                // the perturbed clouds in the caller's units: the classical path, verification and ICP
+                let u = (scale_points(&s_sc, 1.0 / scale).into(), scale_points(&t_sc, 1.0 / scale).into());
+                scaled = Some((scale, s_sc, t_sc));
+                u
+            }
+            None => (src.into(), tgt.into()),
+        };
+        let (s_u, t_u) = (&*s_u, &*t_u);
         let t = Instant::now();
-        let verifier = Verifier::new(&s_u, &t_u).ok_or_else(|| {
+        let verifier = Verifier::new(s_u, t_u).ok_or_else(|| {
             Error::InvalidInput("the clouds have no measurable point spacing (all points at one spot?)".into())
         })?;
         let mut verify_s = t.elapsed().as_secs_f64();
@@ -218,7 +236,7 @@ impl Registrar {
         // cheaper than the network), the network only when that pose does not verify
         if method != Method::Sgnet {
             let clock = Instant::now();
-            match self.classical(&s_u, &t_u, &verifier, clock, &mut verify_s) {
+            match self.classical(s_u, t_u, &verifier, clock, &mut verify_s) {
                 Ok(c) => candidates.push(c),
                 Err(e @ Error::Classical(_)) if method == Method::Auto => skipped.push((Method::Fpfh, e.to_string())),
                 Err(e) => return Err(e),
@@ -227,7 +245,11 @@ impl Registrar {
         let accepted = candidates.first().is_some_and(|(c, _)| c.verification.settled(self.options.accept_confidence));
         if method == Method::Sgnet || (method == Method::Auto && !accepted) {
             let clock = Instant::now();
-            match self.register_network(&s_sc, &t_sc, scale) {
+            let (scale, s_sc, t_sc) = scaled.get_or_insert_with(|| {
+                let scale = self.scale_for(src, tgt);
+                (scale, scale_points(src, scale), scale_points(tgt, scale))
+            });
+            match self.register_network(s_sc, t_sc, *scale) {
                 Ok(r) => candidates.push(self.candidate(&verifier, Method::Sgnet, clock, r, &mut verify_s)),
                 // auto keeps the classical pose when the network refuses the clouds
                 Err(e @ (Error::Pipeline(_) | Error::Pyramid(_))) if !candidates.is_empty() => {
@@ -265,13 +287,13 @@ impl Registrar {
         let t = Instant::now();
         // the single ICP at the network's input resolution, or at the classical voxel
         let icp_voxel = if out.method == Method::Sgnet {
-            (self.loaded.config.backbone.init_voxel_size, scale)
+            (self.loaded.config.backbone.init_voxel_size, scaled.as_ref().map_or(1.0, |x| x.0))
         } else {
             (verifier.voxel, 1.0)
         };
         // auto's poses were polished when they were scored; the other methods' were not
         let polish = method != Method::Auto;
-        crate::refine::refine_kept(&mut out, &s_u, &t_u, &verifier, self.options.refine, icp_voxel, polish);
+        crate::refine::refine_kept(&mut out, s_u, t_u, &verifier, self.options.refine, icp_voxel, polish);
         out.timings.refine = t.elapsed().as_secs_f64();
         out.confidence = out.verification.reported();
         out.timings.verify = verify_s;

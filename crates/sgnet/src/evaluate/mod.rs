@@ -181,7 +181,11 @@ pub fn register_pair(
     noise: f64,
     rng: &mut Rng,
 ) -> Result<RegistrationResult> {
-    reg.register_perturbed(src, tgt, |c| add_noise(c, noise, rng))
+    // no noise: nothing is drawn, and the registration is the plain one
+    if noise <= 0.0 {
+        return reg.register(src, tgt);
+    }
+    reg.register_perturbed(src, tgt, Some(&mut |c: &mut [[f32; 3]]| add_noise(c, noise, rng)))
 }
 
 /// Registers and scores each pairs folder; `reg` None = the ground truth as the prediction
