@@ -23,6 +23,8 @@ pub struct MacConfig {
     pub compatibility: f64,
     /// The highest-weighted correspondences kept when there are more (the graph is quadratic).
     pub max_correspondences: usize,
+    /// Most first-order edges per correspondence (its strongest; see [`Graph::second_order`]).
+    pub max_degree: usize,
     /// Most maximal cliques enumerated from one vertex of the degeneracy order (a bound on a
     /// dense neighbourhood's exponential count; the selection sees every vertex's first ones).
     pub max_cliques_per_vertex: usize,
@@ -39,6 +41,7 @@ impl Default for MacConfig {
             inlier_threshold: 0.1,
             compatibility: 0.99,
             max_correspondences: 5000,
+            max_degree: 256,
             max_cliques_per_vertex: 4096,
             refine_iterations: 20,
             distinct_deg: 5.0,
@@ -70,21 +73,36 @@ pub(crate) struct Graph {
 
 impl Graph {
     /// SOG of the correspondences `s[i] ↔ t[i]` at threshold `tau`, first-order edges kept at
-    /// weights ≥ `keep`.
-    pub fn second_order(s: &[Vector3<f64>], t: &[Vector3<f64>], tau: f64, keep: f64) -> Self {
+    /// weights ≥ `keep`, and only where each end has the other among its `max_degree` strongest
+    /// (a set of mostly inliers is a nearly complete graph, whose neighbourhoods would make the
+    /// graph and the clique search quadratic per vertex; its strongest edges keep its cliques).
+    pub fn second_order(s: &[Vector3<f64>], t: &[Vector3<f64>], tau: f64, keep: f64, max_degree: usize) -> Self {
         let n = s.len();
-        let fog: Vec<Vec<(u32, f32)>> = (0..n)
+        let strongest: Vec<Vec<(u32, f32)>> = (0..n)
             .into_par_iter()
             .map(|i| {
-                (0..n)
+                let mut row: Vec<(u32, f32)> = (0..n)
                     .filter(|&j| j != i)
                     .filter_map(|j| {
                         let d = (s[i] - s[j]).norm() - (t[i] - t[j]).norm();
                         let w = 1.0 - d * d / (tau * tau);
                         (w >= keep).then_some((j as u32, w as f32))
                     })
-                    .collect()
+                    .collect();
+                if row.len() > max_degree {
+                    // the strongest first, the lower index on ties
+                    let by_weight = |a: &(u32, f32), b: &(u32, f32)| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0));
+                    row.select_nth_unstable_by(max_degree - 1, by_weight);
+                    row.truncate(max_degree);
+                    row.sort_unstable_by_key(|x| x.0);
+                }
+                row
             })
+            .collect();
+        let has = |i: usize, j: u32| strongest[i].binary_search_by_key(&j, |x| x.0).is_ok();
+        let fog: Vec<Vec<(u32, f32)>> = (0..n)
+            .into_par_iter()
+            .map(|i| strongest[i].iter().copied().filter(|&(j, _)| has(j as usize, i as u32)).collect())
             .collect();
         // SOG_ij = FOG_ij · Σ_k FOG_ik FOG_kj, by merging the two sorted rows
         let adj = (0..n)
@@ -154,7 +172,10 @@ impl Graph {
 
     /// Every maximal clique of ≥ 3 vertices (at most `budget` from each vertex of the degeneracy
     /// order), each as its vertices, ascending, with its total edge weight; in a fixed order.
-    pub fn maximal_cliques(&self, budget: usize) -> Vec<(Vec<u32>, f64)> {
+    /// `guided`: only those that node-guided selection can keep (each vertex's heaviest among the
+    /// cliques found from one vertex: a clique heaviest for a vertex overall is heaviest among
+    /// those found with it, so [`node_guided`] on the rest selects the same cliques).
+    pub fn maximal_cliques(&self, budget: usize, guided: bool) -> Vec<(Vec<u32>, f64)> {
         let rank = self.degeneracy_rank();
         let per_vertex: Vec<Vec<(Vec<u32>, f64)>> = (0..self.adj.len())
             .into_par_iter()
@@ -194,7 +215,7 @@ impl Graph {
                 let mut left = budget;
                 let mut bk = Bk { rows: &rows, words, out: &mut found, left: &mut left };
                 bk.run(&mut r, p, x);
-                found
+                let cliques: Vec<(Vec<u32>, f64)> = found
                     .into_iter()
                     .map(|local: Vec<u32>| {
                         let mut c: Vec<u32> = local.iter().map(|&b| nb[b as usize]).collect();
@@ -208,7 +229,15 @@ impl Graph {
                         }
                         (c, w)
                     })
-                    .collect()
+                    .collect();
+                if !guided {
+                    return cliques;
+                }
+                // slots: the neighbours (ascending) and v
+                let slot = |u: u32| if u as usize == v { m } else { nb.binary_search(&u).unwrap_or(m) };
+                let keep = node_guided_by(m + 1, &cliques, slot);
+                let mut cliques: Vec<Option<(Vec<u32>, f64)>> = cliques.into_iter().map(Some).collect();
+                keep.into_iter().filter_map(|k| cliques[k].take()).collect()
             })
             .collect();
         per_vertex.into_iter().flatten().collect()
@@ -280,10 +309,15 @@ impl Bk<'_> {
 /// Node-guided selection: per vertex, the clique of highest weight holding it (the first on
 /// ties); the kept cliques' indices, ascending.
 pub(crate) fn node_guided(n: usize, cliques: &[(Vec<u32>, f64)]) -> Vec<usize> {
-    let mut best: Vec<Option<(f64, usize)>> = vec![None; n];
+    node_guided_by(n, cliques, |v| v as usize)
+}
+
+/// [`node_guided`] with the vertices mapped to `slot(v)` < `slots`.
+fn node_guided_by(slots: usize, cliques: &[(Vec<u32>, f64)], slot: impl Fn(u32) -> usize) -> Vec<usize> {
+    let mut best: Vec<Option<(f64, usize)>> = vec![None; slots];
     for (k, (c, w)) in cliques.iter().enumerate() {
         for &v in c {
-            let b = &mut best[v as usize];
+            let b = &mut best[slot(v)];
             if b.is_none_or(|(bw, _)| *w > bw) {
                 *b = Some((*w, k));
             }
@@ -319,8 +353,8 @@ impl Estimator for Mac {
         let sv: Vec<Vector3<f64>> = keep.iter().map(|&i| v3(&src[i as usize])).collect();
         let tv: Vec<Vector3<f64>> = keep.iter().map(|&i| v3(&tgt[i as usize])).collect();
         let n = sv.len();
-        let graph = Graph::second_order(&sv, &tv, tau, cfg.compatibility);
-        let cliques = graph.maximal_cliques(cfg.max_cliques_per_vertex.max(1));
+        let graph = Graph::second_order(&sv, &tv, tau, cfg.compatibility, cfg.max_degree.max(2));
+        let cliques = graph.maximal_cliques(cfg.max_cliques_per_vertex.max(1), true);
         let kept = node_guided(n, &cliques);
         if kept.is_empty() {
             return Err(EstimateError::TooFewCorrespondences { found: 0, needed: 3 });
@@ -407,7 +441,7 @@ mod tests {
             }
             let adj = (0..n).map(|i| (0..n).filter(|&j| m[i][j]).map(|j| (j as u32, 1.0)).collect()).collect();
             let g = Graph { adj };
-            let mut got: Vec<Vec<u32>> = g.maximal_cliques(usize::MAX).into_iter().map(|c| c.0).collect();
+            let mut got: Vec<Vec<u32>> = g.maximal_cliques(usize::MAX, false).into_iter().map(|c| c.0).collect();
             got.sort();
             let is_clique =
                 |s: u32| (0..n).all(|i| (0..n).all(|j| i == j || s >> i & 1 == 0 || s >> j & 1 == 0 || m[i][j]));
@@ -418,6 +452,19 @@ mod tests {
                 .collect();
             want.sort();
             assert_eq!(got, want, "trial {trial}: n = {n}");
+            // the per-vertex prefilter selects what node-guided selection over all cliques selects
+            let g =
+                Graph { adj: (0..n).map(|i| (0..n).filter(|&j| m[i][j]).map(|j| (j as u32, 1.0)).collect()).collect() };
+            let pick = |cl: &[(Vec<u32>, f64)]| {
+                let mut s: Vec<Vec<u32>> = node_guided(n, cl).into_iter().map(|k| cl[k].0.clone()).collect();
+                s.sort();
+                s
+            };
+            assert_eq!(
+                pick(&g.maximal_cliques(usize::MAX, true)),
+                pick(&g.maximal_cliques(usize::MAX, false)),
+                "trial {trial}"
+            );
         }
     }
 
@@ -445,6 +492,13 @@ mod tests {
             let (d, m) = crate::finish::pose_change(&h.transform, &best.transform);
             d >= 5.0 || m >= 0.1
         }));
+        // all 3,000 correspondences right: a complete first-order graph, kept to its strongest
+        // edges per vertex (without the cap, quadratic neighbourhoods per vertex)
+        let (s, _) = crate::testing::outlier_set(&gt, 1, 0.0, 3);
+        let many: Vec<[f32; 3]> = s.iter().chain(&s).chain(&s).map(|p| [p[0] * 1.1, p[1], p[2] * 0.9]).collect();
+        let all = mac.estimate(&many, &gt.apply_all(&many), None).unwrap();
+        let (deg, dist) = crate::finish::pose_change(&all.transform, &gt);
+        assert!(deg < 1e-3 && dist < 1e-4 && all.inliers.len() == many.len(), "{deg}° {dist} {}", all.inliers.len());
         // bad settings and inputs are errors, not panics
         let bad = Mac::new(MacConfig { compatibility: 1.0, ..Default::default() });
         assert!(matches!(bad.estimate(&s, &t, None), Err(EstimateError::Config(_))));
