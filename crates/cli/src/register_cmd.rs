@@ -70,7 +70,7 @@ pub struct MethodArgs {
     pub normals: String,
     /// The classical path's wider search where its first pose verifies below 0.25: wide (sc2_knn +
     /// ransac_mutual + ransac_knn), none, or generators joined by '+' (those, sc2_mutual, and MAC's
-    /// maximal cliques: mac_mutual, mac_knn).
+    /// maximal cliques: mac_mutual, mac_knn; `wide+mac_knn` adds one to the default).
     #[arg(long, default_value = "wide")]
     pub search: String,
     /// Below this confidence (the shared verification: overlap of the two clouds after the pose)

@@ -205,6 +205,18 @@ impl Search {
         mac_knn: false,
     };
 
+    /// The generators of either.
+    fn union(self, o: Search) -> Search {
+        Search {
+            sc2_mutual: self.sc2_mutual || o.sc2_mutual,
+            sc2_knn: self.sc2_knn || o.sc2_knn,
+            ransac_mutual: self.ransac_mutual || o.ransac_mutual,
+            ransac_knn: self.ransac_knn || o.ransac_knn,
+            mac_mutual: self.mac_mutual || o.mac_mutual,
+            mac_knn: self.mac_knn || o.mac_knn,
+        }
+    }
+
     pub fn generators(self) -> Vec<sgnet_reg::Generator> {
         use sgnet_reg::Generator as G;
         [
@@ -230,16 +242,16 @@ impl Default for Search {
 impl std::str::FromStr for Search {
     type Err = Error;
     /// `wide` (the default generators), `none`, or generator names joined by `+`: `sc2_mutual`,
-    /// `sc2_knn`, `ransac_mutual`, `ransac_knn`, `mac_mutual`, `mac_knn`.
+    /// `sc2_knn`, `ransac_mutual`, `ransac_knn`, `mac_mutual`, `mac_knn`, and `wide` for the
+    /// default ones (`wide+mac_knn`).
     fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "wide" => return Ok(Search::WIDE),
-            "none" => return Ok(Search::NONE),
-            _ => {}
+        if s == "none" {
+            return Ok(Search::NONE);
         }
         let mut out = Search::NONE;
         for part in s.split('+') {
             match part {
+                "wide" => out = out.union(Search::WIDE),
                 "sc2_mutual" => out.sc2_mutual = true,
                 "sc2_knn" => out.sc2_knn = true,
                 "ransac_mutual" => out.ransac_mutual = true,

@@ -243,5 +243,7 @@ fn the_wider_search_runs_at_low_overlap_and_reports() {
     assert!(report.hypotheses > 0, "{report:?}");
     assert!(report.best_generator.is_some_and(|g| g.as_str().starts_with("mac_")), "{report:?}");
     assert!("sc2_knn+ransac_mutual".parse::<sgnet::Search>().is_ok());
+    let plus: sgnet::Search = "wide+mac_knn".parse().unwrap();
+    assert!(plus.mac_knn && !plus.mac_mutual && plus.generators().len() == sgnet::Search::WIDE.generators().len() + 1);
     assert!(matches!("ransac".parse::<sgnet::Search>(), Err(Error::InvalidInput(m)) if m.contains("ransac_knn")));
 }
