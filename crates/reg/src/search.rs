@@ -1,9 +1,9 @@
 //! The wider hypothesis search at low overlap (issue 28 §1): where SC² on mutual FPFH matches
 //! finds no pose that verifies, more correspondences (the 3 nearest descriptors both ways,
 //! [`crate::matching::match_features_knn`]) and more generators (RANSAC with Open3D's prunes,
-//! [`crate::ransac`]; MAC's maximal cliques, [`crate::mac`]) propose more poses. Each generator returns its best few distinct
-//! poses through [`Estimator::hypotheses`]; the caller judges them all by one verification on the
-//! two clouds, never by a generator's own inlier count.
+//! [`crate::ransac`]; MAC's maximal cliques, [`crate::mac`]) propose more poses. Each generator
+//! returns its best few distinct poses through [`Estimator::hypotheses`]; the caller judges them
+//! all by one verification on the two clouds, never by a generator's own inlier count.
 
 use crate::global::{Described, GlobalConfig, GlobalError};
 use crate::mac::{Mac, MacConfig};

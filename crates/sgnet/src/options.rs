@@ -205,31 +205,21 @@ impl Search {
         mac_knn: false,
     };
 
-    /// The generators of either.
-    fn union(self, o: Search) -> Search {
-        Search {
-            sc2_mutual: self.sc2_mutual || o.sc2_mutual,
-            sc2_knn: self.sc2_knn || o.sc2_knn,
-            ransac_mutual: self.ransac_mutual || o.ransac_mutual,
-            ransac_knn: self.ransac_knn || o.ransac_knn,
-            mac_mutual: self.mac_mutual || o.mac_mutual,
-            mac_knn: self.mac_knn || o.mac_knn,
+    /// The flag that turns generator `g` on.
+    fn flag(&mut self, g: sgnet_reg::Generator) -> &mut bool {
+        use sgnet_reg::Generator as G;
+        match g {
+            G::Sc2Mutual => &mut self.sc2_mutual,
+            G::Sc2Knn => &mut self.sc2_knn,
+            G::RansacMutual => &mut self.ransac_mutual,
+            G::RansacKnn => &mut self.ransac_knn,
+            G::MacMutual => &mut self.mac_mutual,
+            G::MacKnn => &mut self.mac_knn,
         }
     }
 
-    pub fn generators(self) -> Vec<sgnet_reg::Generator> {
-        use sgnet_reg::Generator as G;
-        [
-            (self.sc2_mutual, G::Sc2Mutual),
-            (self.sc2_knn, G::Sc2Knn),
-            (self.ransac_mutual, G::RansacMutual),
-            (self.ransac_knn, G::RansacKnn),
-            (self.mac_mutual, G::MacMutual),
-            (self.mac_knn, G::MacKnn),
-        ]
-        .into_iter()
-        .filter_map(|(on, g)| on.then_some(g))
-        .collect()
+    pub fn generators(mut self) -> Vec<sgnet_reg::Generator> {
+        sgnet_reg::Generator::ALL.into_iter().filter(|&g| *self.flag(g)).collect()
     }
 }
 
@@ -250,20 +240,21 @@ impl std::str::FromStr for Search {
         }
         let mut out = Search::NONE;
         for part in s.split('+') {
-            match part {
-                "wide" => out = out.union(Search::WIDE),
-                "sc2_mutual" => out.sc2_mutual = true,
-                "sc2_knn" => out.sc2_knn = true,
-                "ransac_mutual" => out.ransac_mutual = true,
-                "ransac_knn" => out.ransac_knn = true,
-                "mac_mutual" => out.mac_mutual = true,
-                "mac_knn" => out.mac_knn = true,
-                other => {
-                    return Err(Error::InvalidInput(format!(
-                        "search {other:?}: expected \"wide\", \"none\" or generators joined by '+' \
-                         (sc2_mutual, sc2_knn, ransac_mutual, ransac_knn, mac_mutual, mac_knn)"
-                    )))
-                }
+            let on = match part {
+                "wide" => Search::WIDE.generators(),
+                name => match sgnet_reg::Generator::ALL.into_iter().find(|g| g.as_str() == name) {
+                    Some(g) => vec![g],
+                    None => {
+                        let names: Vec<&str> = sgnet_reg::Generator::ALL.iter().map(|g| g.as_str()).collect();
+                        return Err(Error::InvalidInput(format!(
+                            "search {name:?}: expected \"wide\", \"none\" or generators joined by '+' ({})",
+                            names.join(", ")
+                        )));
+                    }
+                },
+            };
+            for g in on {
+                *out.flag(g) = true;
             }
         }
         Ok(out)
