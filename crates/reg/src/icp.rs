@@ -13,13 +13,23 @@ pub struct IcpConfig {
     pub max_iterations: usize,
     /// Neighbours used for each target normal.
     pub normal_neighbors: usize,
-    /// Stop when an update moves less than this (radians + input units).
+    /// Stop when an update (ω radians, t) is smaller than this: √((`lever`·|ω|)² + |t|²).
     pub tolerance: f64,
+    /// The rotation's lever arm in that test: 1 compares the update's norm; the fine finish
+    /// gives the source's RMS distance from the origin, so that the test bounds how far its
+    /// points move (input units) whatever the clouds' scale.
+    pub lever: f64,
 }
 
 impl Default for IcpConfig {
     fn default() -> Self {
-        IcpConfig { max_correspondence_distance: 0.05, max_iterations: 30, normal_neighbors: 20, tolerance: 1e-6 }
+        IcpConfig {
+            max_correspondence_distance: 0.05,
+            max_iterations: 30,
+            normal_neighbors: 20,
+            tolerance: 1e-6,
+            lever: 1.0,
+        }
     }
 }
 
@@ -123,7 +133,7 @@ pub fn icp_point_to_plane_with_normals(
             Rigid::new(Matrix3::identity(), Vector3::new(x[3], x[4], x[5]))
         };
         t = step.compose(&t);
-        if x.norm() < cfg.tolerance {
+        if (cfg.lever * w.norm()).hypot(Vector3::new(x[3], x[4], x[5]).norm()) < cfg.tolerance {
             converged = true;
             break;
         }

@@ -55,7 +55,8 @@ pub(crate) fn refine_kept(
                 (base, out.verification) = verifier.polish(&base);
             }
             let fine = voxel_for_points(src, tgt, FINE_POINTS).unwrap_or(verifier.voxel);
-            let f = fine_finish(src, tgt, &base, &FinishConfig::new(verifier.voxel, fine));
+            let cfg = FinishConfig { fine_points: FINE_POINTS, ..FinishConfig::new(verifier.voxel, fine) };
+            let f = fine_finish(src, tgt, &base, &cfg);
             if let Some(last) = f.levels.last() {
                 out.refinement = Some(Refinement {
                     fitness: last.fitness,
