@@ -13,6 +13,7 @@
 //! does not depend on where the frame's origin lies), is dropped, never a replacement pose.
 
 use crate::icp::{icp_point_to_plane_with_normals, IcpConfig};
+use nalgebra::Vector3;
 use sgnet_geom::{estimate_normals, grid_subsample, HybridSearch, Orientation, Rigid, VoxelOrder};
 
 /// A cloud at one resolution with its normals (signs free: point-to-plane does not use them).
@@ -137,17 +138,18 @@ pub fn fine_finish(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg: &Finis
     let mut levels = Vec::new();
     let mut failure = None;
     let mut last = Vec::new();
-    // the source's RMS distance from the origin: the rotation's lever in the stopping test
-    let lever = (src.iter().map(|p| p.iter().map(|&v| (v as f64).powi(2)).sum::<f64>()).sum::<f64>()
-        / src.len().max(1) as f64)
-        .sqrt()
-        .max(f64::MIN_POSITIVE);
+    // the moved source's centroid and RMS distance from it: the stopping test's pivot and lever
+    let n = src.len().max(1) as f64;
+    let moved = || src.iter().map(|p| init.apply(p)).map(|q| Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64));
+    let pivot = moved().sum::<Vector3<f64>>() / n;
+    let lever = (moved().map(|q| (q - pivot).norm_squared()).sum::<f64>() / n).sqrt().max(f64::MIN_POSITIVE);
     let mut run = |s: Vec<[f32; 3]>, g: &FineCloud, voxel: f64, distance: f64, t: &mut Rigid| {
         let icp = IcpConfig {
             max_correspondence_distance: distance as f32,
             max_iterations: cfg.max_iterations,
             tolerance: 1e-3 * distance,
             lever,
+            pivot: pivot.into(),
             ..Default::default()
         };
         match icp_point_to_plane_with_normals(&s, &g.points, &g.normals, t, &icp) {

@@ -13,12 +13,13 @@ pub struct IcpConfig {
     pub max_iterations: usize,
     /// Neighbours used for each target normal.
     pub normal_neighbors: usize,
-    /// Stop when an update (ω radians, t) is smaller than this: √((`lever`·|ω|)² + |t|²).
+    /// Stop when an update (ω radians, t) is smaller than this: √((`lever`·|ω|)² + |t + ω × `pivot`|²).
     pub tolerance: f64,
-    /// The rotation's lever arm in that test: 1 compares the update's norm; the fine finish
-    /// gives the source's RMS distance from the origin, so that the test bounds how far its
-    /// points move (input units) whatever the clouds' scale.
+    /// The rotation's lever arm in that test: 1 (with `pivot` at the origin) compares the update's
+    /// norm; the fine finish gives the moved source's RMS distance from its centroid (`pivot`), so
+    /// that the test is the RMS distance its points move (input units) at any scale and origin.
     pub lever: f64,
+    pub pivot: [f64; 3],
 }
 
 impl Default for IcpConfig {
@@ -29,6 +30,7 @@ impl Default for IcpConfig {
             normal_neighbors: 20,
             tolerance: 1e-6,
             lever: 1.0,
+            pivot: [0.0; 3],
         }
     }
 }
@@ -133,7 +135,8 @@ pub fn icp_point_to_plane_with_normals(
             Rigid::new(Matrix3::identity(), Vector3::new(x[3], x[4], x[5]))
         };
         t = step.compose(&t);
-        if (cfg.lever * w.norm()).hypot(Vector3::new(x[3], x[4], x[5]).norm()) < cfg.tolerance {
+        let at_pivot = Vector3::new(x[3], x[4], x[5]) + w.cross(&Vector3::from(cfg.pivot));
+        if (cfg.lever * w.norm()).hypot(at_pivot.norm()) < cfg.tolerance {
             converged = true;
             break;
         }
