@@ -82,6 +82,18 @@ fn staged_edges_through_json_give_the_in_process_reconstruction() {
         v
     };
     assert_eq!(key(&staged), key(&rec));
+
+    // the edges ignore the registrar's own refinement (each gets the reconstruction's fine ICP):
+    // `sgnet reconstruct` (refine none), `eval --reconstruct` and Python (fine) register alike
+    let unrefined = Registrar::builder().method(Method::Fpfh).refine(sgnet::Refine::None).build().unwrap();
+    for &(t, s) in &pairs[..2] {
+        let (a, b) = (
+            stages::edge(&reg, &clouds[t], &clouds[s], (t, s)).unwrap(),
+            stages::edge(&unrefined, &clouds[t], &clouds[s], (t, s)).unwrap(),
+        );
+        let same = |e: &stages::PairEdge| (e.transform, e.confidence, e.information, e.failure.clone());
+        assert_eq!(same(&a), same(&b), "edge ({t}, {s})");
+    }
 }
 
 #[test]

@@ -15,7 +15,7 @@ use super::{
     candidate_pairs, scan_to_map, EdgeOrigin, EdgeStatus, FineScans, ReconstructOptions, Reconstruction,
     ReconstructionEdge,
 };
-use crate::registrar::{Method, Options, Registrar, Status};
+use crate::registrar::{Method, Options, Refine, Registrar, Status};
 use crate::verify::Verifier;
 use crate::{Error, Result};
 use rayon::prelude::*;
@@ -73,9 +73,21 @@ pub fn edge(registrar: &Registrar, target: &[[f32; 3]], source: &[[f32; 3]], pai
         return Err(Error::InvalidInput(format!("pair ({}, {}): a scan with itself", pair.0, pair.1)));
     }
     let clouds = [target.to_vec(), source.to_vec()];
-    let mut e = register_edge(registrar, &FineScans::new(&clouds), 0, 1)?;
+    let mut e = register_edge(&*edge_registrar(registrar)?, &FineScans::new(&clouds), 0, 1)?;
     (e.target, e.source) = pair;
     Ok(e)
+}
+
+/// `registrar` as the edges use it: without a refinement of its own (`--refine`), since each
+/// verified edge gets the fine ICP of [`FineScans::polish`] and its information at that pose; so
+/// an edge is the same from the CLI, `eval --reconstruct` and Python whatever the caller's setting.
+fn edge_registrar(registrar: &Registrar) -> Result<std::borrow::Cow<'_, Registrar>> {
+    if registrar.options().refine == Refine::None {
+        return Ok(std::borrow::Cow::Borrowed(registrar));
+    }
+    let mut r = registrar.clone();
+    r.set_options(Options { refine: Refine::None, ..*registrar.options() })?;
+    Ok(std::borrow::Cow::Owned(r))
 }
 
 /// Registers the pair (t, s) of `fine`'s clouds; a verified pose is polished and gets its
@@ -141,6 +153,7 @@ pub fn register_pairs(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Vec<ReconstructionEdge>> {
     check_pairs(clouds.len(), pairs)?;
+    let registrar = &*edge_registrar(registrar)?;
     let mut edges = Vec::with_capacity(pairs.len());
     for (done, &(t, s)) in pairs.iter().enumerate() {
         edges.push(register_edge(registrar, fine, t, s)?.into_edge());
@@ -158,6 +171,7 @@ pub fn register_pairs_parallel(
     progress: impl FnMut(usize, usize) + Send,
 ) -> Result<Vec<PairEdge>> {
     check_pairs(fine.clouds().len(), pairs)?;
+    let registrar = &*edge_registrar(registrar)?;
     // the count and the call under one lock, so that `done` only grows
     let progress = Mutex::new((0, progress));
     pairs
