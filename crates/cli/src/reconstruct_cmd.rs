@@ -104,8 +104,8 @@ pub fn run(a: ReconstructArgs) -> Result<(), CliError> {
     let opts = ReadOptions { drop_non_finite: a.drop_invalid, ..Default::default() };
     let clouds =
         files.iter().map(|f| read_point_cloud_with(f, opts).map(|c| c.points)).collect::<Result<Vec<_>, _>>()?;
-    // each edge gets reconstruct's own fine ICP (and its information matrix) instead
-    let reg = a.m.builder()?.refine(sgnet::Refine::None).build()?;
+    // the edges skip the registrar's refinement in the facade: each gets reconstruct's fine ICP
+    let reg = a.m.builder()?.build()?;
     let options = ReconstructOptions {
         window: a.window,
         loop_candidates: a.loop_candidates,

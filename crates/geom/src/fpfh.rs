@@ -5,6 +5,7 @@
 //! FPFH(p) = SPFH(p) + the neighbours' SPFH weighted by 1/d², each 11-bin block rescaled to 100.
 
 use crate::normals::{has_normal, HybridSearch};
+use crate::rigid::point_f64 as v3;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
@@ -14,10 +15,6 @@ pub const FPFH_BINS: usize = 11;
 pub const FPFH_DIM: usize = 3 * FPFH_BINS;
 
 pub type Fpfh = [f32; FPFH_DIM];
-
-fn v3(p: &[f32; 3]) -> Vector3<f64> {
-    Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
-}
 
 /// (θ, α, φ) of the pair (p1, n1) → (p2, n2); None when the points coincide or the frame is
 /// degenerate (the connecting line along the source normal).

@@ -34,4 +34,4 @@ pub use neighbors::{radius_search, squared_distance, CloudIndex, NeighborMatrix,
 pub use normals::{estimate_normals, has_normal, HybridSearch, Orientation};
 pub use procrustes::weighted_procrustes;
 pub use pyramid::{build_pyramid, calibrate_neighbor_limits, Pyramid, PyramidConfig, PyramidError, StepTimes};
-pub use rigid::Rigid;
+pub use rigid::{point_f64, Rigid};

@@ -9,6 +9,11 @@ pub struct Rigid {
     pub translation: Vector3<f64>,
 }
 
+/// An f32 point as an f64 vector, the precision poses and their sums are computed in.
+pub fn point_f64(p: &[f32; 3]) -> Vector3<f64> {
+    Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+}
+
 impl Default for Rigid {
     fn default() -> Self {
         Rigid::identity()

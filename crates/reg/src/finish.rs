@@ -14,7 +14,8 @@
 
 use crate::icp::{icp_point_to_plane_with_normals, IcpConfig};
 use nalgebra::Vector3;
-use sgnet_geom::{estimate_normals, grid_subsample, HybridSearch, Orientation, Rigid, VoxelOrder};
+use sgnet_geom::{estimate_normals, grid_subsample, point_f64, HybridSearch, Orientation, Rigid, VoxelOrder};
+use std::borrow::Cow;
 
 /// A cloud at one resolution with its normals (signs free: point-to-plane does not use them).
 #[derive(Debug, Clone)]
@@ -85,11 +86,11 @@ impl FinishConfig {
 }
 
 /// `cloud` for the fine levels: as it is, or on the fine grid past `cfg.fine_points`.
-fn full_resolution(cloud: &[[f32; 3]], cfg: &FinishConfig) -> Vec<[f32; 3]> {
+fn full_resolution<'a>(cloud: &'a [[f32; 3]], cfg: &FinishConfig) -> Cow<'a, [[f32; 3]]> {
     if cloud.len() > cfg.fine_points {
-        grid_subsample(cloud, cfg.fine_voxel as f32, VoxelOrder::Sorted)
+        Cow::Owned(grid_subsample(cloud, cfg.fine_voxel as f32, VoxelOrder::Sorted))
     } else {
-        cloud.to_vec()
+        Cow::Borrowed(cloud)
     }
 }
 
@@ -137,13 +138,12 @@ pub fn fine_finish(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg: &Finis
     let mut t = *init;
     let mut levels = Vec::new();
     let mut failure = None;
-    let mut last = Vec::new();
     // the moved source's centroid and RMS distance from it: the stopping test's pivot and lever
     let n = src.len().max(1) as f64;
-    let moved = || src.iter().map(|p| init.apply(p)).map(|q| Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64));
+    let moved = || src.iter().map(|p| point_f64(&init.apply(p)));
     let pivot = moved().sum::<Vector3<f64>>() / n;
     let lever = (moved().map(|q| (q - pivot).norm_squared()).sum::<f64>() / n).sqrt().max(f64::MIN_POSITIVE);
-    let mut run = |s: Vec<[f32; 3]>, g: &FineCloud, voxel: f64, distance: f64, t: &mut Rigid| {
+    let mut run = |s: &[[f32; 3]], g: &FineCloud, voxel: f64, distance: f64, t: &mut Rigid| {
         let icp = IcpConfig {
             max_correspondence_distance: distance as f32,
             max_iterations: cfg.max_iterations,
@@ -152,7 +152,7 @@ pub fn fine_finish(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg: &Finis
             pivot: pivot.into(),
             ..Default::default()
         };
-        match icp_point_to_plane_with_normals(&s, &g.points, &g.normals, t, &icp) {
+        match icp_point_to_plane_with_normals(s, &g.points, &g.normals, t, &icp) {
             Ok(r) if r.transform.rotation.iter().chain(r.transform.translation.iter()).all(|v| v.is_finite()) => {
                 levels.push(FinishLevel {
                     voxel,
@@ -163,30 +163,40 @@ pub fn fine_finish(src: &[[f32; 3]], tgt: &[[f32; 3]], init: &Rigid, cfg: &Finis
                     inlier_rmse: r.inlier_rmse,
                 });
                 *t = r.transform;
-                last = s;
                 None
             }
             Ok(_) => Some(format!("ICP at {distance:.4} gave a non-finite pose")),
             Err(e) => Some(e.to_string()),
         }
     };
+    // the source of the last level that ran: the guard's displacement is measured on it
+    let mut last: Cow<[[f32; 3]]> = Cow::Borrowed(&[]);
     for (voxel, distance) in cfg.levels() {
         let s = grid_subsample(src, voxel as f32, VoxelOrder::Sorted);
-        failure = run(s, &FineCloud::new(tgt, voxel), voxel, distance, &mut t);
+        failure = run(&s, &FineCloud::new(tgt, voxel), voxel, distance, &mut t);
         if failure.is_some() {
             break;
         }
+        last = Cow::Owned(s);
     }
     if failure.is_none() && !cfg.fine_distances.is_empty() {
         let (s, g) = (full_resolution(src, cfg), full_resolution(tgt, cfg));
         let search = HybridSearch::new(cfg.normal_voxels * cfg.fine_voxel, 30);
-        let g =
-            FineCloud { voxel: cfg.fine_voxel, normals: estimate_normals(&g, &search, Orientation::None), points: g };
+        let g = FineCloud {
+            voxel: cfg.fine_voxel,
+            normals: estimate_normals(&g, &search, Orientation::None),
+            points: g.into_owned(),
+        };
+        let mut ran = false;
         for &d in &cfg.fine_distances {
-            failure = run(s.clone(), &g, cfg.fine_voxel, d * cfg.fine_voxel, &mut t);
+            failure = run(&s, &g, cfg.fine_voxel, d * cfg.fine_voxel, &mut t);
             if failure.is_some() {
                 break;
             }
+            ran = true;
+        }
+        if ran {
+            last = s;
         }
     }
     if levels.is_empty() {

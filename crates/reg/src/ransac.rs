@@ -9,7 +9,7 @@
 use crate::{Estimate, EstimateError, Estimator};
 use nalgebra::Vector3;
 use rayon::prelude::*;
-use sgnet_geom::{weighted_procrustes, Rigid};
+use sgnet_geom::{point_f64 as v3, weighted_procrustes, Rigid};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct RansacConfig {
@@ -56,10 +56,6 @@ impl Ransac {
 const BATCH: usize = 2048;
 /// The best poses each batch keeps.
 const KEEP: usize = 16;
-
-fn v3(p: &[f32; 3]) -> Vector3<f64> {
-    Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
-}
 
 /// SplitMix64: a small deterministic generator per iteration.
 fn mix(mut z: u64) -> u64 {

@@ -10,7 +10,7 @@
 use crate::{Estimate, EstimateError, Estimator};
 use nalgebra::{DMatrix, Vector3};
 use rayon::prelude::*;
-use sgnet_geom::{weighted_procrustes, CloudIndex, Rigid};
+use sgnet_geom::{point_f64 as v3, weighted_procrustes, CloudIndex, Rigid};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sc2Config {
@@ -69,10 +69,6 @@ impl BitMatrix {
     fn row(&self, i: usize) -> &[u64] {
         &self.bits[i * self.words..(i + 1) * self.words]
     }
-}
-
-fn v3(p: &[f32; 3]) -> Vector3<f64> {
-    Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
 /// Leading eigenvector of a symmetric non-negative matrix given as sparse rows, by power iteration.

@@ -16,7 +16,7 @@ use crate::{Estimate, EstimateError, Estimator};
 use cliques::{node_guided, Graph};
 use nalgebra::Vector3;
 use rayon::prelude::*;
-use sgnet_geom::{weighted_procrustes, Rigid};
+use sgnet_geom::{point_f64 as v3, weighted_procrustes, Rigid};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct MacConfig {
@@ -63,10 +63,6 @@ impl Mac {
     pub fn new(config: MacConfig) -> Self {
         Mac { config }
     }
-}
-
-fn v3(p: &[f32; 3]) -> Vector3<f64> {
-    Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
 impl Estimator for Mac {
