@@ -6,6 +6,7 @@
 //! [`augment`] is SGNet's salient superpoint augmentation on top (SPEC §12.3, PROPOSED "snap").
 
 use crate::neighbors::{CloudIndex, RadiusIndex};
+use crate::squared_distance;
 use rayon::prelude::*;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -59,21 +60,7 @@ pub struct IssResult {
 /// `index` is built for at least `cfg.salient_radius`.
 pub fn iss_at(index: &RadiusIndex, query: &[f32; 3], cfg: &IssConfig) -> IssPoint {
     let r2 = cfg.salient_radius * cfg.salient_radius;
-    // the scatter folded as the supports come (their order does not matter), in f64 about the
-    // query: the count, Σd and Σddᵀ of d = p − q, no buffer and no second pass
-    let (n, s, m) = index.fold_within(query, r2, (0usize, [0f64; 3], [0f64; 6]), |(n, s, m), _, _, p| {
-        let d = [(p[0] - query[0]) as f64, (p[1] - query[1]) as f64, (p[2] - query[2]) as f64];
-        let s = [s[0] + d[0], s[1] + d[1], s[2] + d[2]];
-        let m = [
-            m[0] + d[0] * d[0],
-            m[1] + d[0] * d[1],
-            m[2] + d[0] * d[2],
-            m[3] + d[1] * d[1],
-            m[4] + d[1] * d[2],
-            m[5] + d[2] * d[2],
-        ];
-        (n + 1, s, m)
-    });
+    let (n, s, m) = moments_within(index, query, r2);
     if n < cfg.min_neighbors.max(1) {
         return IssPoint::default();
     }
@@ -97,6 +84,122 @@ pub fn iss_at(index: &RadiusIndex, query: &[f32; 3], cfg: &IssConfig) -> IssPoin
         _ => 0.0,
     };
     IssPoint { eigenvalues: [e0, e1, e2], candidate, gamma }
+}
+
+/// Lanes of the vectorised scatter sums.
+const W: usize = 8;
+
+/// The count, Σd and Σddᵀ (upper triangle) of d = p − q over the supports strictly within r2 of q,
+/// in f64 about the query. Every candidate of a run is tested and summed with weight 0 or 1 in W
+/// lanes, so the loop has no branch per hit and vectorises (the order of the f64 sums is the only
+/// difference from a fold over the hits).
+fn moments_within(index: &RadiusIndex, q: &[f32; 3], r2: f32) -> (usize, [f64; 3], [f64; 6]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the feature was detected at run time.
+            return unsafe { moments_avx512(index, q, r2) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the feature was detected at run time.
+            return unsafe { moments_avx2(index, q, r2) };
+        }
+    }
+    moments_generic(index, q, r2)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn moments_avx512(index: &RadiusIndex, q: &[f32; 3], r2: f32) -> (usize, [f64; 3], [f64; 6]) {
+    moments_generic(index, q, r2)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn moments_avx2(index: &RadiusIndex, q: &[f32; 3], r2: f32) -> (usize, [f64; 3], [f64; 6]) {
+    moments_generic(index, q, r2)
+}
+
+#[inline(always)]
+fn moments_generic(index: &RadiusIndex, q: &[f32; 3], r2: f32) -> (usize, [f64; 3], [f64; 6]) {
+    // W lanes each of: count, Σd (3), Σddᵀ (6)
+    let mut acc = [[0f64; W]; 10];
+    let mut rest = [0f64; 10];
+    let Some(runs) = index.candidate_runs(q) else {
+        // a kd-tree index (a cloud too large in cells): a fold over the hits
+        return index.fold_within(q, r2, (0usize, [0f64; 3], [0f64; 6]), |(n, s, m), _, _, p| {
+            let d = [(p[0] - q[0]) as f64, (p[1] - q[1]) as f64, (p[2] - q[2]) as f64];
+            let m = [
+                m[0] + d[0] * d[0],
+                m[1] + d[0] * d[1],
+                m[2] + d[0] * d[2],
+                m[3] + d[1] * d[1],
+                m[4] + d[1] * d[2],
+                m[5] + d[2] * d[2],
+            ];
+            (n + 1, [s[0] + d[0], s[1] + d[1], s[2] + d[2]], m)
+        });
+    };
+    for &[xs, ys, zs] in runs.as_slice() {
+        let n = xs.len();
+        let (ys, zs) = (&ys[..n], &zs[..n]);
+        let full = n - n % W;
+        for ((x, y), z) in xs.chunks_exact(W).zip(ys.chunks_exact(W)).zip(zs.chunks_exact(W)) {
+            let (mut w, mut d, mut hits) = ([0f64; W], [[0f64; W]; 3], 0u32);
+            for l in 0..W {
+                // squared_distance's arithmetic (q − p squares as p − q), so the same supports
+                let (dx, dy, dz) = (q[0] - x[l], q[1] - y[l], q[2] - z[l]);
+                let hit = dx * dx + dy * dy + dz * dz < r2;
+                w[l] = if hit { 1.0 } else { 0.0 };
+                hits |= (hit as u32) << l;
+            }
+            if hits == 0 {
+                // sparse runs (a LiDAR sweep's cells near the sensor) skip their misses whole
+                continue;
+            }
+            for l in 0..W {
+                d[0][l] = (x[l] - q[0]) as f64 * w[l];
+                d[1][l] = (y[l] - q[1]) as f64 * w[l];
+                d[2][l] = (z[l] - q[2]) as f64 * w[l];
+            }
+            for l in 0..W {
+                acc[0][l] += w[l];
+                acc[1][l] += d[0][l];
+                acc[2][l] += d[1][l];
+                acc[3][l] += d[2][l];
+                acc[4][l] += d[0][l] * d[0][l];
+                acc[5][l] += d[0][l] * d[1][l];
+                acc[6][l] += d[0][l] * d[2][l];
+                acc[7][l] += d[1][l] * d[1][l];
+                acc[8][l] += d[1][l] * d[2][l];
+                acc[9][l] += d[2][l] * d[2][l];
+            }
+        }
+        for k in full..n {
+            let p = [xs[k], ys[k], zs[k]];
+            if squared_distance(q, &p) < r2 {
+                let d = [(p[0] - q[0]) as f64, (p[1] - q[1]) as f64, (p[2] - q[2]) as f64];
+                let terms = [
+                    1.0,
+                    d[0],
+                    d[1],
+                    d[2],
+                    d[0] * d[0],
+                    d[0] * d[1],
+                    d[0] * d[2],
+                    d[1] * d[1],
+                    d[1] * d[2],
+                    d[2] * d[2],
+                ];
+                for (r, t) in rest.iter_mut().zip(terms) {
+                    *r += t;
+                }
+            }
+        }
+    }
+    let sum = |k: usize| acc[k].iter().sum::<f64>() + rest[k];
+    let n = sum(0) as usize;
+    (n, [sum(1), sum(2), sum(3)], [sum(4), sum(5), sum(6), sum(7), sum(8), sum(9)])
 }
 
 /// Eigenvalues e₀ ≥ e₁ ≥ e₂ of the symmetric 3×3 matrix (a₀₀, a₀₁, a₀₂, a₁₁, a₁₂, a₂₂), in closed
@@ -164,13 +267,14 @@ pub fn iss_keypoints_in(index: &RadiusIndex, cfg: &IssConfig) -> IssResult {
             if !per_point[i].candidate || e[2] <= e[0] * 1e-9 {
                 return false;
             }
+            // the maximum test first: most candidates meet a higher neighbour within a few hits
             let mine = saliency(i);
-            let (mut supports, mut highest) = (0usize, true);
-            nms_index.visit_within(&points[i], nms2, |_, j| {
-                supports += 1;
-                highest &= saliency(j as usize) <= mine;
-            });
-            supports >= cfg.min_neighbors && highest
+            if !nms_index.all_within(&points[i], nms2, |_, j| saliency(j as usize) <= mine) {
+                return false;
+            }
+            let mut supports = 0usize;
+            nms_index.visit_within(&points[i], nms2, |_, _| supports += 1);
+            supports >= cfg.min_neighbors
         })
         .collect();
     IssResult { per_point, keypoints }

@@ -13,6 +13,7 @@
 //! - [`stats`] — point spacing and bounds for reports and auto-scaling.
 //! - [`visibility`] — the free space a scan's sensor saw through (a range image about its origin).
 
+mod cells;
 mod primes;
 
 pub mod features;
