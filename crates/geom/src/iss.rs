@@ -431,4 +431,52 @@ mod tests {
         let r = iss_keypoints(&pts, &IssConfig::indoor());
         assert!(r.keypoints.is_empty() && r.per_point.iter().all(|p| p.gamma == 0.0));
     }
+
+    /// The scatter sums of a fold over the hits, in the order they come.
+    fn folded(pts: &[[f32; 3]], q: &[f32; 3], r2: f32) -> (usize, [f64; 3], [f64; 6]) {
+        let mut out = (0usize, [0f64; 3], [0f64; 6]);
+        for p in pts.iter().filter(|p| squared_distance(q, p) < r2) {
+            let d = [(p[0] - q[0]) as f64, (p[1] - q[1]) as f64, (p[2] - q[2]) as f64];
+            out.0 += 1;
+            for k in 0..3 {
+                out.1[k] += d[k];
+            }
+            for (m, (a, b)) in out.2.iter_mut().zip([(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]) {
+                *m += d[a] * d[b];
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn vectorised_scatter_sums_match_a_fold_over_the_hits() {
+        // a noisy curved sheet (grid index) and the same points spread over a kilometre with a
+        // few far outliers, so that the index falls back to the kd-tree
+        let mut state = 12345u64;
+        let mut rnd = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let sheet: Vec<[f32; 3]> = (0..3000)
+            .map(|_| {
+                let (u, v) = (rnd(), rnd());
+                [u, v, 0.2 * (3.0 * u).sin() * v + 0.003 * rnd()]
+            })
+            .collect();
+        let mut spread = sheet.clone();
+        spread.extend([[1000.0, 1000.0, 1000.0], [-1000.0, 500.0, -800.0]]);
+        let r = 0.08f32;
+        for (pts, grid) in [(&sheet, true), (&spread, false)] {
+            let index = RadiusIndex::new(pts, r);
+            assert_eq!(index.candidate_runs(&pts[0]).is_some(), grid);
+            for q in pts.iter().step_by(37) {
+                let (n, s, m) = moments_within(&index, q, r * r);
+                let (n0, s0, m0) = folded(pts, q, r * r);
+                assert_eq!(n, n0, "the same supports");
+                for (a, b) in s.iter().chain(&m).zip(s0.iter().chain(&m0)) {
+                    assert!((a - b).abs() <= 1e-12 * b.abs().max(1e-6), "{a} vs {b}");
+                }
+            }
+        }
+    }
 }

@@ -348,4 +348,24 @@ mod tests {
         assert_eq!(g.nearest_within(&[0.1, 0.0, 0.0], 0.25), Some((0, squared_distance(&[0.1, 0.0, 0.0], &twins[0]))));
         assert_eq!(g.nearest_within(&[0.5, 0.0, 0.0], 0.2), None);
     }
+
+    #[test]
+    fn all_within_stops_at_the_first_failure_and_agrees_with_a_visit() {
+        let pts: Vec<[f32; 3]> = (0..400).map(|i| [(i % 20) as f32 * 0.01, (i / 20) as f32 * 0.01, 0.0]).collect();
+        let index = RadiusIndex::new(&pts, 0.05);
+        for (i, q) in pts.iter().enumerate() {
+            let below = |j: u32| (j as usize) <= i + 25;
+            let mut all = true;
+            index.visit_within(q, 0.05 * 0.05, |_, j| all &= below(j));
+            let mut calls_after_failure = 0;
+            let mut failed = false;
+            let got = index.all_within(q, 0.05 * 0.05, |_, j| {
+                calls_after_failure += failed as usize;
+                failed |= !below(j);
+                below(j)
+            });
+            assert_eq!(got, all);
+            assert_eq!(calls_after_failure, 0, "no test after the first failure");
+        }
+    }
 }
