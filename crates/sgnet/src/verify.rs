@@ -12,7 +12,9 @@
 //! hypothesis is ranked by. An overlap that is one plane (under a voxel thick) cannot fix the pose
 //! along the plane — at low overlap a pose that slides a floor onto a floor scores as high as the
 //! truth — so it discounts the confidence reported for the kept pose ([`Verification::reported`]),
-//! not the ranking (a flat overlap does not make another pose likelier).
+//! not the ranking (a flat overlap does not make another pose likelier). So does a loose fit on a
+//! thin overlap, by a calibrated plausibility ([`Verification::plausibility`]): a wrong pose of a
+//! low-overlap table top or street aligns the plane and grazes what stands on it.
 
 use nalgebra::{Matrix6, Vector3, Vector6};
 use sgnet_geom::normals::median_surface_variation;
@@ -55,6 +57,20 @@ const FREE_SPACE_MARGIN: f64 = 3.0;
 /// angles; a room in world coordinates 0.47).
 const SINGLE_VIEW: f64 = 0.2;
 
+/// The plausibility of a kept pose (issue 28 §3): a logistic model P(correct) = σ(w₀ + w₁ ln c +
+/// w₂ ρ + w₃ min(t, 6)) in the flat-discounted confidence c, the inlier RMSE over τ (ρ) and the
+/// overlap's thickness t in voxels. A tight fit on a thick overlap is trusted; a loose fit on a
+/// thin one (the table tops and ground planes of low-overlap pairs, where a wrong pose aligns the
+/// plane and only grazes what stands on it) is not. Fitted by `scripts/fit_plausibility.py` on
+/// 285 registrations (the development and shared pairs and the held-in `self`/`selflow` sets at
+/// 0°/90°/180°); on 369 others (two fresh sets of other seeds) the reported wrong `ok` went from
+/// 14 to 10 with no correct `ok` lost.
+const PLAUSIBILITY: [f64; 4] = [8.661, 0.487, -21.268, 1.048];
+/// Thickness (voxels) above which the overlap counts as thick for [`PLAUSIBILITY`].
+const PLAUSIBLE_THICKNESS: f64 = 6.0;
+/// The plausibility under which the reported confidence is 0, and over which it counts in full.
+const PLAUSIBLE: (f64, f64) = (0.4, 0.8);
+
 /// How well a pose aligns the two clouds.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Verification {
@@ -76,9 +92,30 @@ pub struct Verification {
 
 impl Verification {
     /// The confidence reported for a kept pose: [`Self::confidence`] with the flat-overlap
-    /// discount.
+    /// discount and the plausibility's ([`Self::plausibility`]).
     pub fn reported(&self) -> f64 {
+        self.flat_discounted() * ramp(self.plausibility(), PLAUSIBLE)
+    }
+
+    fn flat_discounted(&self) -> f64 {
         self.confidence * ramp(self.overlap_thickness, FLAT)
+    }
+
+    /// The inlier RMSE over τ (1 without an overlap).
+    fn looseness(&self) -> f64 {
+        if self.overlap.tau > 0.0 {
+            self.overlap.inlier_rmse / self.overlap.tau
+        } else {
+            1.0
+        }
+    }
+
+    /// P(the pose is right) by [`PLAUSIBILITY`]'s logistic model, in (0, 1).
+    pub fn plausibility(&self) -> f64 {
+        let [w0, w1, w2, w3] = PLAUSIBILITY;
+        let c = self.flat_discounted().max(1e-3);
+        let z = w0 + w1 * c.ln() + w2 * self.looseness() + w3 * self.overlap_thickness.min(PLAUSIBLE_THICKNESS);
+        1.0 / (1.0 + (-z).exp())
     }
 
     /// Whether the pose can be taken without a second opinion at `bar`: it ranks at `bar` or
@@ -94,6 +131,14 @@ impl Verification {
         if self.overlap_thickness < FLAT.1 {
             why.push(format!(
                 "the overlap is one plane ({:.2} voxels thick): the clouds cannot fix the pose along it",
+                self.overlap_thickness
+            ));
+        }
+        let p = self.plausibility();
+        if p < PLAUSIBLE.1 && self.flat_discounted() > 0.0 {
+            why.push(format!(
+                "the fit is loose for so thin an overlap (inlier RMSE {:.2} τ over {:.1} voxels: plausibility {p:.2})",
+                self.looseness(),
                 self.overlap_thickness
             ));
         }
@@ -315,5 +360,26 @@ mod tests {
         assert!(doubted.confidence == at.confidence && !doubted.settled(0.25));
         // without a view from the origin there is no evidence either way
         assert!(Verification { free_space_violation: None, ..at }.settled(0.25));
+    }
+
+    #[test]
+    fn a_loose_fit_on_a_thin_overlap_is_not_reported_ok_and_a_tight_thick_one_is() {
+        let overlap = |rho: f64| Overlap { fitness_source: 0.4, fitness_target: 0.4, inlier_rmse: rho * 0.1, tau: 0.1 };
+        // the dev set's wrong LiDAR pose: 0.52 τ over 1.07 voxels
+        let loose = Verification {
+            confidence: 0.35,
+            fitness: 0.4,
+            overlap: overlap(0.52),
+            overlap_thickness: 1.07,
+            free_space_violation: None,
+        };
+        assert!(loose.plausibility() < PLAUSIBLE.0 && loose.reported() == 0.0, "{}", loose.plausibility());
+        assert!(loose.discount_reason().is_some_and(|w| w.contains("loose")));
+        // a correct fused-fragment pose: as loose, but over 4.4 voxels
+        let thick = Verification { overlap_thickness: 4.4, ..loose };
+        assert!(thick.plausibility() > PLAUSIBLE.1 && thick.reported() == thick.confidence);
+        // a correct thin self-pair: tight (0.4 τ) over 1.6 voxels, discounted but still ok at 0.2
+        let tight = Verification { confidence: 0.37, overlap: overlap(0.40), overlap_thickness: 1.6, ..loose };
+        assert!(tight.reported() > 0.2 && tight.reported() <= tight.confidence, "{}", tight.reported());
     }
 }
