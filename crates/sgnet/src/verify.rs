@@ -66,7 +66,7 @@ const SINGLE_VIEW: f64 = 0.2;
 /// 0°/90°/180°); on 369 others (two fresh sets of other seeds) the reported wrong `ok` went from
 /// 14 to 10 with no correct `ok` lost.
 const PLAUSIBILITY: [f64; 4] = [8.661, 0.487, -21.268, 1.048];
-/// Thickness (voxels) above which the overlap counts as thick for [`PLAUSIBILITY`].
+/// Thickness (voxels) above which the overlap counts as thick for `PLAUSIBILITY`.
 const PLAUSIBLE_THICKNESS: f64 = 6.0;
 /// The plausibility under which the reported confidence is 0, and over which it counts in full.
 const PLAUSIBLE: (f64, f64) = (0.4, 0.8);
@@ -92,7 +92,7 @@ pub struct Verification {
 
 impl Verification {
     /// The confidence reported for a kept pose: [`Self::confidence`] with the flat-overlap
-    /// discount and the plausibility's ([`Self::plausibility`]).
+    /// discount and the plausibility discount ([`Self::plausibility`]).
     pub fn reported(&self) -> f64 {
         self.flat_discounted() * ramp(self.plausibility(), PLAUSIBLE)
     }
@@ -110,7 +110,10 @@ impl Verification {
         }
     }
 
-    /// P(the pose is right) by [`PLAUSIBILITY`]'s logistic model, in (0, 1).
+    /// P(the pose is right) in (0, 1): σ(w₀ + w₁ ln c + w₂ ρ + w₃ min(t, 6)) in the flat-discounted
+    /// confidence c, the inlier RMSE over τ (ρ) and the overlap's thickness t in voxels, with
+    /// weights fitted by `scripts/fit_plausibility.py`. A tight fit or a thick overlap is
+    /// plausible, a loose fit on a thin overlap is not.
     pub fn plausibility(&self) -> f64 {
         let [w0, w1, w2, w3] = PLAUSIBILITY;
         let c = self.flat_discounted().max(1e-3);
