@@ -59,7 +59,7 @@ def report(name, w, x, y, conf, ok):
     right = y == 1.0
     print(f"{name}: {len(y)} registrations; now {np.sum(ok & right)} correct and "
           f"{np.sum(ok & ~right)} wrong poses reported ok")
-    for lo, hi in [(0.3, 0.7), (0.4, 0.8), (0.5, 0.9)]:
+    for lo, hi in [(0.3, 0.65), (0.3, 0.7), (0.4, 0.8), (0.5, 0.9)]:
         kept = ok & (conf * np.clip((p - lo) / (hi - lo), 0.0, 1.0) >= THRESHOLD)
         print(f"  ramp({lo}, {hi}): {np.sum(kept & right)} correct, {np.sum(kept & ~right)} wrong ok")
 

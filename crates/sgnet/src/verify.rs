@@ -63,13 +63,15 @@ const SINGLE_VIEW: f64 = 0.2;
 /// thin one (the table tops and ground planes of low-overlap pairs, where a wrong pose aligns the
 /// plane and only grazes what stands on it) is not. Fitted by `scripts/fit_plausibility.py` on
 /// 285 registrations (the development and shared pairs and the held-in `self`/`selflow` sets at
-/// 0°/90°/180°); on 369 others (two fresh sets of other seeds) the reported wrong `ok` went from
-/// 14 to 10 with no correct `ok` lost.
+/// 0°/90°/180°); see the README for what it changes on sets it did not see.
 const PLAUSIBILITY: [f64; 4] = [8.661, 0.487, -21.268, 1.048];
 /// Thickness (voxels) above which the overlap counts as thick for `PLAUSIBILITY`.
 const PLAUSIBLE_THICKNESS: f64 = 6.0;
 /// The plausibility under which the reported confidence is 0, and over which it counts in full.
-const PLAUSIBLE: (f64, f64) = (0.4, 0.8);
+/// Lenient: a correct pose of a noisy scan (a crop pair of a Hokuyo room scan: 0.47 τ over 2.8
+/// voxels) scores 0.70, and (0.4, 0.8) would fail it; over the five sets of the README's table
+/// this ramp leaves 17 wrong `ok` of 23 where (0.4, 0.8) leaves 15.
+const PLAUSIBLE: (f64, f64) = (0.3, 0.65);
 
 /// How well a pose aligns the two clouds.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
