@@ -1182,11 +1182,12 @@ fn reconstruct_names_bridge_only_scans_and_strict_leaves_them_out() {
         assert_eq!(code, 0, "{err}");
         out
     };
-    // at the default bar the wrong 21–34 edge fails (its overlap is one plane: issue 28 §3) and
-    // 34 is unlinked; a lower bar keeps it, the unchecked chain this test is about
+    // at the default bar the wrong 21–34 edge fails (its overlap is one plane, and the fit on it
+    // is loose: issue 28 §3; reported 0.006) and 34 is unlinked; a bar near zero keeps it, the
+    // unchecked chain this test is about
     let text = run(&[]);
     assert!(text.contains("2 of 3 scans placed") && text.contains("not linked"), "{text}");
-    let run = |extra: &[&str]| run(&[&["--min-confidence", "0.05"], extra].concat());
+    let run = |extra: &[&str]| run(&[&["--min-confidence", "0.001"], extra].concat());
     let text = run(&[]);
     assert!(text.contains("3 of 3 scans placed (2 weakly: on one unchecked edge"), "{text}");
     let v: serde_json::Value = serde_json::from_str(run(&["--strict", "--json"]).trim()).unwrap();
