@@ -68,9 +68,9 @@ const PLAUSIBILITY: [f64; 4] = [8.661, 0.487, -21.268, 1.048];
 /// Thickness (voxels) above which the overlap counts as thick for `PLAUSIBILITY`.
 const PLAUSIBLE_THICKNESS: f64 = 6.0;
 /// The plausibility under which the reported confidence is 0, and over which it counts in full.
-/// Lenient: a correct pose of a noisy scan (a crop pair of a Hokuyo room scan: 0.47 τ over 2.8
-/// voxels) scores 0.70, and (0.4, 0.8) would fail it; over the five sets of the README's table
-/// this ramp leaves 17 wrong `ok` of 23 where (0.4, 0.8) leaves 15.
+/// Lenient: a correct pose of a noisy scan (a crop pair of the ETH ASL apartment laser scan:
+/// 0.47 τ over 2.8 voxels) scores 0.70, and (0.4, 0.8) would fail it; over the five sets of the
+/// README's table this ramp leaves 17 wrong `ok` of 23 where (0.4, 0.8) leaves 15.
 const PLAUSIBLE: (f64, f64) = (0.3, 0.65);
 
 /// How well a pose aligns the two clouds.
