@@ -383,8 +383,12 @@ mod tests {
         // a correct fused-fragment pose: as loose, but over 4.4 voxels
         let thick = Verification { overlap_thickness: 4.4, ..loose };
         assert!(thick.plausibility() > PLAUSIBLE.1 && thick.reported() == thick.confidence);
-        // a correct thin self-pair: tight (0.4 τ) over 1.6 voxels, discounted but still ok at 0.2
+        // a correct thin self-pair, tight (0.4 τ) over 1.6 voxels, and a correct pose of a noisy
+        // laser scan's crop pair (0.47 τ over 2.8 voxels, 0.22): both reported in full
         let tight = Verification { confidence: 0.37, overlap: overlap(0.40), overlap_thickness: 1.6, ..loose };
-        assert!(tight.reported() > 0.2 && tight.reported() <= tight.confidence, "{}", tight.reported());
+        let noisy = Verification { confidence: 0.219, overlap: overlap(0.471), overlap_thickness: 2.8, ..loose };
+        for v in [tight, noisy] {
+            assert_eq!(v.reported(), v.confidence, "plausibility {}", v.plausibility());
+        }
     }
 }
