@@ -1,45 +1,7 @@
 //! `sgnet`: the command-line front end. It only parses arguments, shows progress and writes
 //! output; the work lives in the stage crates (io → geom → model → reg → eval).
 
-/// mimalloc, never purging freed pages: with the system allocator (and with mimalloc's default
-/// 10 ms purge) a third of a training step went to the kernel zeroing freshly mapped pages for
-/// the large per-step temporaries (measured: 14.1 s → 8.8 s per full 3DMatch step; peak RSS is
-/// the step's working set either way).
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-/// `mi_option_purge_delay` in mimalloc's `mi_option_e` (v2 and v3 headers; the -sys crate names no
-/// constant for it).
-const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
-
-fn keep_freed_pages() {
-    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
-        // SAFETY: sets a process-wide allocator option; no allocation state is touched.
-        unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
-    }
-}
-
-/// No transparent huge pages for this process (Linux), unless `MIMALLOC_ALLOW_THP` says
-/// otherwise. mimalloc asks for them on its arenas, and a fresh 2 MiB page is the memory a
-/// virtual machine's free-page reporting has handed back to the host: after a few seconds idle,
-/// its first touch costs the kernel ~0.5 s per registration (measured on the 3DLoMatch pair: 0.6 s
-/// of system time against 0.1 s with 4 KiB pages; warm, in-process runs differ by ~1%).
-fn no_huge_pages() {
-    #[cfg(target_os = "linux")]
-    if std::env::var_os("MIMALLOC_ALLOW_THP").is_none() {
-        // SAFETY: PR_SET_THP_DISABLE only sets a flag of this process; no memory is touched.
-        unsafe {
-            libc::prctl(
-                libc::PR_SET_THP_DISABLE,
-                1 as libc::c_ulong,
-                0 as libc::c_ulong,
-                0 as libc::c_ulong,
-                0 as libc::c_ulong,
-            )
-        };
-    }
-}
-
+mod alloc;
 mod bench;
 mod bench_train;
 mod demo;
@@ -498,8 +460,8 @@ fn curve(logs: &[PathBuf], out: &std::path::Path, window: usize, minutes: bool) 
 }
 
 fn main() -> ExitCode {
-    keep_freed_pages();
-    no_huge_pages();
+    alloc::keep_freed_pages();
+    alloc::no_huge_pages();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -554,27 +516,4 @@ fn write_sequence(out: &std::path::Path, kind: &str, n: usize, seed: u64, min_ov
     let points: usize = scans.iter().map(Vec::len).sum();
     println!("{}: {n} {kind} scans ({points} points), poses.log (exact)", out.display());
     Ok(())
-}
-
-#[cfg(all(test, target_os = "linux"))]
-mod tests {
-    #[test]
-    fn huge_pages_are_turned_off_for_the_process() {
-        if std::env::var_os("MIMALLOC_ALLOW_THP").is_some() {
-            eprintln!("skipped: MIMALLOC_ALLOW_THP is set, so the process keeps its huge pages");
-            return;
-        }
-        super::no_huge_pages();
-        // SAFETY: PR_GET_THP_DISABLE only reads the process's flag.
-        let flag = unsafe {
-            libc::prctl(
-                libc::PR_GET_THP_DISABLE,
-                0 as libc::c_ulong,
-                0 as libc::c_ulong,
-                0 as libc::c_ulong,
-                0 as libc::c_ulong,
-            )
-        };
-        assert_eq!(flag, 1);
-    }
 }
