@@ -3,18 +3,7 @@
 //! around it, with the coordinates in cell order per axis for vectorised distance tests.
 
 use crate::neighbors::squared_distance;
-
-/// At most nine runs of candidate points (one per row of three cells), per axis.
-pub struct Runs<'s> {
-    pub(crate) runs: [[&'s [f32]; 3]; 9],
-    pub(crate) len: usize,
-}
-
-impl<'s> Runs<'s> {
-    pub fn as_slice(&self) -> &[[&'s [f32]; 3]] {
-        &self.runs[..self.len]
-    }
-}
+use std::ops::Range;
 
 /// Points bucketed into cubic cells of side ≥ r (counting sort), so that every support within r
 /// of a query lies in the 27 cells around the query's cell.
@@ -28,7 +17,7 @@ pub(crate) struct CellGrid<'a> {
     pub(crate) order: Vec<u32>,
     /// The points' coordinates in cell order, one array per axis: a query scans its rows of
     /// cells as contiguous memory, eight distances at a time.
-    pub(crate) sorted: [Vec<f32>; 3],
+    sorted: [Vec<f32>; 3],
 }
 
 /// Above this many cells (16 MB of offsets) the kd-tree is used instead.
@@ -96,23 +85,32 @@ impl<'a> CellGrid<'a> {
         (c[0] + self.dims[0] * (c[1] + self.dims[1] * c[2])) as u32
     }
 
-    /// `f(a, b)` for the ranges of `order` and `sorted` of the 27 cells around q's, one per row
-    /// of three cells (cells x−1..x+1 are contiguous there).
-    pub(crate) fn runs(&self, q: &[f32; 3], mut f: impl FnMut(usize, usize)) {
+    /// The ranges of `order` and `sorted` of the 27 cells around q's, one per row of three cells
+    /// (cells x−1..x+1 are contiguous there).
+    pub(crate) fn ranges(&self, q: &[f32; 3]) -> impl Iterator<Item = Range<usize>> {
+        // gathered first, so that a caller's loop over them is one plain loop (ISS's scatter
+        // vectorises in it)
         let c = self.coords(q);
-        let range = |k: usize| (c[k] - 1).max(0)..=(c[k] + 1).min(self.dims[k] - 1);
-        for z in range(2) {
-            for y in range(1) {
-                let row = self.dims[0] * (y + self.dims[1] * z);
-                let xs = range(0);
-                if xs.is_empty() {
-                    continue;
+        let span = |k: usize| ((c[k] - 1).max(0), (c[k] + 1).min(self.dims[k] - 1));
+        let ((x0, x1), (y0, y1), (z0, z1)) = (span(0), span(1), span(2));
+        let (mut out, mut len) = ([(0usize, 0usize); 9], 0);
+        if x0 <= x1 {
+            for z in z0..=z1 {
+                for y in y0..=y1 {
+                    let row = self.dims[0] * (y + self.dims[1] * z);
+                    out[len] =
+                        (self.starts[(row + x0) as usize] as usize, self.starts[(row + x1) as usize + 1] as usize);
+                    len += 1;
                 }
-                let a = self.starts[(row + xs.start()) as usize] as usize;
-                let b = self.starts[(row + xs.end()) as usize + 1] as usize;
-                f(a, b);
             }
         }
+        out.into_iter().take(len).map(|(a, b)| a..b)
+    }
+
+    /// The coordinates of the points of `r` (a range of [`Self::ranges`]), per axis.
+    pub(crate) fn run(&self, r: Range<usize>) -> [&[f32]; 3] {
+        let [xs, ys, zs] = &self.sorted;
+        [&xs[r.clone()], &ys[r.clone()], &zs[r]]
     }
 
     pub(crate) fn fold_within<A>(
@@ -122,13 +120,7 @@ impl<'a> CellGrid<'a> {
         acc: A,
         mut f: impl FnMut(A, f32, u32, [f32; 3]) -> A,
     ) -> A {
-        let mut acc = Some(acc);
-        self.runs(q, |a, b| {
-            let [xs, ys, zs] = &self.sorted;
-            let run = [&xs[a..b], &ys[a..b], &zs[a..b]];
-            acc = acc.take().map(|acc| scan(q, r2, run, &self.order[a..b], acc, &mut f));
-        });
-        acc.expect("the fold's state is put back after every run")
+        self.ranges(q).fold(acc, |acc, r| scan(q, r2, self.run(r.clone()), &self.order[r], acc, &mut f))
     }
 }
 

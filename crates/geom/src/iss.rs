@@ -120,79 +120,70 @@ fn moments_avx2(index: &RadiusIndex, q: &[f32; 3], r2: f32) -> (usize, [f64; 3],
     moments_generic(index, q, r2)
 }
 
+/// Adds one support at d = p − q to the sums: count, Σd (3), Σddᵀ (6).
+#[inline(always)]
+fn add_support(sums: &mut [f64; 10], p: &[f32; 3], q: &[f32; 3]) {
+    let d = [(p[0] - q[0]) as f64, (p[1] - q[1]) as f64, (p[2] - q[2]) as f64];
+    let terms = [1.0, d[0], d[1], d[2], d[0] * d[0], d[0] * d[1], d[0] * d[2], d[1] * d[1], d[1] * d[2], d[2] * d[2]];
+    for (s, t) in sums.iter_mut().zip(terms) {
+        *s += t;
+    }
+}
+
 #[inline(always)]
 fn moments_generic(index: &RadiusIndex, q: &[f32; 3], r2: f32) -> (usize, [f64; 3], [f64; 6]) {
-    // W lanes each of: count, Σd (3), Σddᵀ (6)
+    // W lanes each of: count, Σd (3), Σddᵀ (6); the hits of a run's last partial chunk and of a
+    // kd-tree index go to `rest`
     let mut acc = [[0f64; W]; 10];
     let mut rest = [0f64; 10];
-    let Some(runs) = index.candidate_runs(q) else {
-        // a kd-tree index (a cloud too large in cells): a fold over the hits
-        return index.fold_within(q, r2, (0usize, [0f64; 3], [0f64; 6]), |(n, s, m), _, _, p| {
-            let d = [(p[0] - q[0]) as f64, (p[1] - q[1]) as f64, (p[2] - q[2]) as f64];
-            let m = [
-                m[0] + d[0] * d[0],
-                m[1] + d[0] * d[1],
-                m[2] + d[0] * d[2],
-                m[3] + d[1] * d[1],
-                m[4] + d[1] * d[2],
-                m[5] + d[2] * d[2],
-            ];
-            (n + 1, [s[0] + d[0], s[1] + d[1], s[2] + d[2]], m)
-        });
-    };
-    for &[xs, ys, zs] in runs.as_slice() {
-        let n = xs.len();
-        let (ys, zs) = (&ys[..n], &zs[..n]);
-        let full = n - n % W;
-        for ((x, y), z) in xs.chunks_exact(W).zip(ys.chunks_exact(W)).zip(zs.chunks_exact(W)) {
-            let (mut w, mut d, mut hits) = ([0f64; W], [[0f64; W]; 3], 0u32);
-            for l in 0..W {
-                // squared_distance's arithmetic (q − p squares as p − q), so the same supports
-                let (dx, dy, dz) = (q[0] - x[l], q[1] - y[l], q[2] - z[l]);
-                let hit = dx * dx + dy * dy + dz * dz < r2;
-                w[l] = if hit { 1.0 } else { 0.0 };
-                hits |= (hit as u32) << l;
-            }
-            if hits == 0 {
-                // sparse runs (a LiDAR sweep's cells near the sensor) skip their misses whole
-                continue;
-            }
-            for l in 0..W {
-                d[0][l] = (x[l] - q[0]) as f64 * w[l];
-                d[1][l] = (y[l] - q[1]) as f64 * w[l];
-                d[2][l] = (z[l] - q[2]) as f64 * w[l];
-            }
-            for l in 0..W {
-                acc[0][l] += w[l];
-                acc[1][l] += d[0][l];
-                acc[2][l] += d[1][l];
-                acc[3][l] += d[2][l];
-                acc[4][l] += d[0][l] * d[0][l];
-                acc[5][l] += d[0][l] * d[1][l];
-                acc[6][l] += d[0][l] * d[2][l];
-                acc[7][l] += d[1][l] * d[1][l];
-                acc[8][l] += d[1][l] * d[2][l];
-                acc[9][l] += d[2][l] * d[2][l];
-            }
+    match index.candidate_runs(q) {
+        None => {
+            rest = index.fold_within(q, r2, rest, |mut sums, _, _, p| {
+                add_support(&mut sums, &p, q);
+                sums
+            })
         }
-        for k in full..n {
-            let p = [xs[k], ys[k], zs[k]];
-            if squared_distance(q, &p) < r2 {
-                let d = [(p[0] - q[0]) as f64, (p[1] - q[1]) as f64, (p[2] - q[2]) as f64];
-                let terms = [
-                    1.0,
-                    d[0],
-                    d[1],
-                    d[2],
-                    d[0] * d[0],
-                    d[0] * d[1],
-                    d[0] * d[2],
-                    d[1] * d[1],
-                    d[1] * d[2],
-                    d[2] * d[2],
-                ];
-                for (r, t) in rest.iter_mut().zip(terms) {
-                    *r += t;
+        Some(runs) => {
+            for [xs, ys, zs] in runs {
+                let n = xs.len();
+                let (ys, zs) = (&ys[..n], &zs[..n]);
+                let full = n - n % W;
+                for ((x, y), z) in xs.chunks_exact(W).zip(ys.chunks_exact(W)).zip(zs.chunks_exact(W)) {
+                    let (mut w, mut d, mut hits) = ([0f64; W], [[0f64; W]; 3], 0u32);
+                    for l in 0..W {
+                        // squared_distance's arithmetic (q − p squares as p − q), so the same supports
+                        let (dx, dy, dz) = (q[0] - x[l], q[1] - y[l], q[2] - z[l]);
+                        let hit = dx * dx + dy * dy + dz * dz < r2;
+                        w[l] = if hit { 1.0 } else { 0.0 };
+                        hits |= (hit as u32) << l;
+                    }
+                    if hits == 0 {
+                        // sparse runs (a LiDAR sweep's cells near the sensor) skip their misses whole
+                        continue;
+                    }
+                    for l in 0..W {
+                        d[0][l] = (x[l] - q[0]) as f64 * w[l];
+                        d[1][l] = (y[l] - q[1]) as f64 * w[l];
+                        d[2][l] = (z[l] - q[2]) as f64 * w[l];
+                    }
+                    for l in 0..W {
+                        acc[0][l] += w[l];
+                        acc[1][l] += d[0][l];
+                        acc[2][l] += d[1][l];
+                        acc[3][l] += d[2][l];
+                        acc[4][l] += d[0][l] * d[0][l];
+                        acc[5][l] += d[0][l] * d[1][l];
+                        acc[6][l] += d[0][l] * d[2][l];
+                        acc[7][l] += d[1][l] * d[1][l];
+                        acc[8][l] += d[1][l] * d[2][l];
+                        acc[9][l] += d[2][l] * d[2][l];
+                    }
+                }
+                for k in full..n {
+                    let p = [xs[k], ys[k], zs[k]];
+                    if squared_distance(q, &p) < r2 {
+                        add_support(&mut rest, &p, q);
+                    }
                 }
             }
         }

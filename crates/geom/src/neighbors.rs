@@ -4,7 +4,6 @@
 //! Candidates come from a dense cell grid (cell ≥ r, 27 cells per query) when the support's
 //! bounding box is small enough in cells, else from kiddo; the strict f32 rule always decides.
 
-pub use crate::cells::Runs;
 use crate::cells::{scan, CellGrid};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
@@ -161,34 +160,18 @@ impl<'a> RadiusIndex<'a> {
     /// Runs of points, given per axis, that together hold every point within the build radius
     /// of `q` and others besides: for callers that test the distance themselves, vectorised over
     /// a run (ISS's scatter). None for a kd-tree index (use [`Self::fold_within`]).
-    pub fn candidate_runs(&self, q: &[f32; 3]) -> Option<Runs<'_>> {
+    pub fn candidate_runs(&self, q: &[f32; 3]) -> Option<impl Iterator<Item = [&[f32]; 3]> + '_> {
         let Search::Grid(g) = &self.0 else { return None };
-        let mut out = Runs { runs: [[&[][..]; 3]; 9], len: 0 };
-        let [xs, ys, zs] = &g.sorted;
-        g.runs(q, |a, b| {
-            out.runs[out.len] = [&xs[a..b], &ys[a..b], &zs[a..b]];
-            out.len += 1;
-        });
-        Some(out)
+        Some(g.ranges(q).map(|r| g.run(r)))
     }
 
     /// Whether `f(d², j)` holds for every point with d² < r2 (r2 at most the build radius
     /// squared), stopping at the first that fails (ISS's non-maximum suppression).
     pub fn all_within(&self, q: &[f32; 3], r2: f32, mut f: impl FnMut(f32, u32) -> bool) -> bool {
         match &self.0 {
+            // a failed test skips the rest of its run's hits, then the other runs
             Search::Grid(g) => {
-                let mut all = true;
-                g.runs(q, |a, b| {
-                    if all {
-                        let [xs, ys, zs] = &g.sorted;
-                        let run = [&xs[a..b], &ys[a..b], &zs[a..b]];
-                        all = scan(q, r2, run, &g.order[a..b], true, &mut |ok, d, j, _| {
-                            // a failed test ends the run: the rest of its hits are skipped
-                            ok && f(d, j)
-                        });
-                    }
-                });
-                all
+                g.ranges(q).all(|r| scan(q, r2, g.run(r.clone()), &g.order[r], true, &mut |ok, d, j, _| ok && f(d, j)))
             }
             Search::Tree(t) => {
                 let mut all = true;
