@@ -35,4 +35,4 @@ pub use neighbors::{radius_search, squared_distance, CloudIndex, NeighborMatrix,
 pub use normals::{estimate_normals, has_normal, HybridSearch, Orientation};
 pub use procrustes::weighted_procrustes;
 pub use pyramid::{build_pyramid, calibrate_neighbor_limits, Pyramid, PyramidConfig, PyramidError, StepTimes};
-pub use rigid::{point_f64, Rigid};
+pub use rigid::{centroid, point_f64, Rigid};

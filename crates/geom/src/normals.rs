@@ -3,6 +3,7 @@
 //! itself included), with an explicit rule for the sign (Rusu et al., ICRA 2009 orient towards
 //! the sensor's viewpoint). The sign matters: FPFH's Darboux frame changes with it.
 
+use crate::rigid::{centroid, point_f64};
 use crate::CloudIndex;
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
@@ -81,7 +82,7 @@ pub fn estimate_normals(points: &[[f32; 3]], search: &HybridSearch, orientation:
         Orientation::TowardsPoint(v) => Some(Vector3::from(v)),
         Orientation::TowardsCentroid => Some(centroid(points)),
     };
-    let v = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    let v = point_f64;
     points
         .par_iter()
         .zip(&all)
@@ -115,10 +116,7 @@ pub fn estimate_normals(points: &[[f32; 3]], search: &HybridSearch, orientation:
 
 /// The scatter matrix Σ (p − p̄)(p − p̄)ᵀ of the neighbours `nb` (d², index) of a point.
 pub fn scatter(points: &[[f32; 3]], nb: &[(f32, u32)]) -> Matrix3<f64> {
-    let v = |j: u32| {
-        let p = points[j as usize];
-        Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
-    };
+    let v = |j: u32| point_f64(&points[j as usize]);
     let mean = nb.iter().map(|&(_, j)| v(j)).sum::<Vector3<f64>>() / nb.len().max(1) as f64;
     nb.iter().fold(Matrix3::zeros(), |c, &(_, j)| {
         let d = v(j) - mean;
@@ -155,11 +153,6 @@ pub fn median_surface_variation(points: &[[f32; 3]], k: usize) -> f64 {
 #[inline]
 pub fn has_normal(n: &[f32; 3]) -> bool {
     n[0] != 0.0 || n[1] != 0.0 || n[2] != 0.0
-}
-
-fn centroid(points: &[[f32; 3]]) -> Vector3<f64> {
-    let s = points.iter().fold(Vector3::zeros(), |a, p| a + Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64));
-    s / points.len().max(1) as f64
 }
 
 #[cfg(test)]

@@ -21,7 +21,7 @@ pub fn weighted_procrustes(src: &[[f32; 3]], ref_: &[[f32; 3]], weights: Option<
         None => vec![1.0; n],
     };
     let total: f64 = w.iter().sum::<f64>() + PROCRUSTES_EPS;
-    let v = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    let v = crate::rigid::point_f64;
     let mut cs = Vector3::zeros();
     let mut cr = Vector3::zeros();
     for i in 0..n {

@@ -14,6 +14,11 @@ pub fn point_f64(p: &[f32; 3]) -> Vector3<f64> {
     Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
+/// The mean of `points` in f64 (the origin for none), summed in order.
+pub fn centroid(points: &[[f32; 3]]) -> Vector3<f64> {
+    points.iter().fold(Vector3::zeros(), |a, p| a + point_f64(p)) / points.len().max(1) as f64
+}
+
 impl Default for Rigid {
     fn default() -> Self {
         Rigid::identity()

@@ -22,7 +22,7 @@
 //! points p in the source frame, makes eᵀΛe the squared displacement summed over them.
 
 use edge::squared_error;
-use nalgebra::{Matrix3, Matrix6, Vector3};
+use nalgebra::{Matrix3, Matrix6};
 use sgnet_geom::Rigid;
 use solver::{solve, spanning_tree_poses};
 use std::time::Instant;
@@ -180,7 +180,7 @@ pub fn optimize(n: usize, anchor: usize, edges: &[Edge], cfg: &GraphConfig) -> R
 pub fn information_matrix(source_points: &[[f32; 3]]) -> Matrix6<f64> {
     let mut m = Matrix6::zeros();
     for p in source_points {
-        let p = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        let p = sgnet_geom::point_f64(p);
         // rows of J: displacement = ω × p + v = −[p]× ω + v
         let cross = Matrix3::new(0.0, -p.z, p.y, p.z, 0.0, -p.x, -p.y, p.x, 0.0);
         let mut j = nalgebra::Matrix3x6::zeros();

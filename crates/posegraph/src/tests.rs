@@ -1,4 +1,5 @@
 use super::*;
+use nalgebra::Vector3;
 
 fn lcg(state: &mut u64) -> f64 {
     *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);

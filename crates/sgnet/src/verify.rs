@@ -19,7 +19,9 @@
 use nalgebra::{Matrix6, Vector3, Vector6};
 use sgnet_geom::normals::median_surface_variation;
 use sgnet_geom::visibility::RangeImage;
-use sgnet_geom::{estimate_normals, grid_subsample, has_normal, HybridSearch, Orientation, Rigid, VoxelOrder};
+use sgnet_geom::{
+    estimate_normals, grid_subsample, has_normal, point_f64, HybridSearch, Orientation, Rigid, VoxelOrder,
+};
 use sgnet_reg::{evaluate_overlap_inliers, Overlap};
 
 /// Above this [`Verifier::surface_variation`] a cloud is no scanned surface.
@@ -168,7 +170,7 @@ fn thickness(points: &[[f32; 3]]) -> f64 {
     if points.len() < 4 {
         return 0.0;
     }
-    let v = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    let v = point_f64;
     let c = points.iter().map(v).sum::<Vector3<f64>>() / points.len() as f64;
     let cov = points.iter().map(|p| (v(p) - c) * (v(p) - c).transpose()).sum::<nalgebra::Matrix3<f64>>()
         / points.len() as f64;
@@ -279,7 +281,7 @@ impl Verifier {
 /// [`Verifier::constraint`] of one cloud at `voxel`.
 fn constraint_of(cloud: &[[f32; 3]], voxel: f64) -> f64 {
     let n = estimate_normals(cloud, &HybridSearch::new(2.0 * voxel, 30), Orientation::None);
-    let v = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    let v = point_f64;
     let pts: Vec<usize> = (0..cloud.len()).filter(|&i| has_normal(&n[i])).collect();
     if pts.len() < 6 {
         return 0.0;

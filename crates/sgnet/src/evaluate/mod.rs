@@ -118,11 +118,7 @@ pub fn random_rotation_about_centroid(points: &[[f32; 3]], deg: f64, rng: &mut R
     let phi = std::f64::consts::TAU * rng.uniform();
     let r = (1.0 - z * z).max(0.0).sqrt();
     let axis = nalgebra::Vector3::new(r * phi.cos(), r * phi.sin(), z);
-    let n = points.len().max(1) as f64;
-    let c = points
-        .iter()
-        .fold(nalgebra::Vector3::zeros(), |a, p| a + nalgebra::Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
-        / n;
+    let c = sgnet_geom::centroid(points);
     let rot = Rigid::from_axis_angle(axis, deg.to_radians(), nalgebra::Vector3::zeros());
     Rigid::new(rot.rotation, c - rot.rotation * c)
 }

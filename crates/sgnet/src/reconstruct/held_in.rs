@@ -67,8 +67,7 @@ fn kitchen_fragment_34_between_agreeing_and_wrong_edges() {
     let fine = FineScans::new(&clouds);
     let rel = |t: usize, s: usize| truth[t].inverse().compose(&truth[s]);
     // fragment 34 turned 92° about the vertical through its centroid: a pose as wrong as issue 32's
-    let c = clouds[4].iter().fold(Vector3::zeros(), |a, p| a + Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
-        / clouds[4].len() as f64;
+    let c = sgnet_geom::centroid(&clouds[4]);
     let turn = Rigid::from_axis_angle(Vector3::z(), 92f64.to_radians(), Vector3::zeros());
     let turn = Rigid::new(turn.rotation, c - turn.rotation * c);
     let wrong = |t: usize| rel(t, 4).compose(&turn);
