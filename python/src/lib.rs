@@ -170,10 +170,12 @@ impl RegistrationResult {
             .collect()
     }
     /// The shared verification of the kept pose: a dict with "confidence" (the ranking score),
-    /// "reported" (after the flat-overlap discount: `confidence` of the result before its status
-    /// guards), "fitness", "fitness_source", "fitness_target", "inlier_rmse", "tau",
-    /// "overlap_thickness" (voxels) and "free_space_violation" (None when the target is not one
-    /// view from its origin).
+    /// "reported" (after the flat-overlap, plausibility and rival discounts: `confidence` of the
+    /// result before its status guards), "fitness", "fitness_source", "fitness_target",
+    /// "inlier_rmse", "tau",
+    /// "overlap_thickness" (voxels), "free_space_violation" (None when the target is not one
+    /// view from its origin) and "rival" (None, or a dict with the "confidence", "ratio",
+    /// "rotation_deg" and "displacement" of the best other proposed pose far from this one).
     #[getter]
     fn verification<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let v = &self.inner.verification;
@@ -187,6 +189,18 @@ impl RegistrationResult {
         d.set_item("tau", v.overlap.tau)?;
         d.set_item("overlap_thickness", v.overlap_thickness)?;
         d.set_item("free_space_violation", v.free_space_violation)?;
+        let rival = match v.rival {
+            Some(r) => {
+                let x = PyDict::new(py);
+                x.set_item("confidence", r.confidence)?;
+                x.set_item("ratio", r.ratio)?;
+                x.set_item("rotation_deg", r.rotation_deg)?;
+                x.set_item("displacement", r.displacement)?;
+                Some(x)
+            }
+            None => None,
+        };
+        d.set_item("rival", rival)?;
         Ok(d)
     }
     /// "ok" or "failed".

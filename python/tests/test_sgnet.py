@@ -72,6 +72,8 @@ def test_bundled_weights_register_a_real_pair():
     v = res.verification
     assert v["overlap_thickness"] > 1.0 and v["free_space_violation"] is not None, v
     assert v["free_space_violation"] < 0.15 and abs(v["reported"] - v["confidence"]) < 1e-12, v
+    # no other proposed pose fits about as well (a rival would discount `reported`)
+    assert v["rival"] is None or v["rival"]["ratio"] < 0.85, v
 
 
 def test_methods_at_a_half_turn_report_which_won():

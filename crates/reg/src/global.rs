@@ -26,6 +26,9 @@ pub struct GlobalConfig {
     pub matches: MatchConfig,
     /// SC²'s other settings (its threshold is set from `inlier_threshold`).
     pub sc2: Sc2Config,
+    /// SC²'s next-best distinct poses returned beside its best ([`GlobalResult::alternatives`]):
+    /// rivals a verification can hold the kept pose against.
+    pub alternatives: usize,
 }
 
 impl GlobalConfig {
@@ -42,6 +45,7 @@ impl GlobalConfig {
             inlier_threshold: 2.0,
             matches: MatchConfig::default(),
             sc2: Sc2Config::default(),
+            alternatives: 0,
         }
     }
 }
@@ -76,6 +80,9 @@ pub struct GlobalTimings {
 #[derive(Debug, Clone)]
 pub struct GlobalResult {
     pub estimate: Estimate,
+    /// Up to [`GlobalConfig::alternatives`] more of SC²'s poses, each proposed 5° or 2τ from
+    /// every better one (before its least-squares refinement), best first.
+    pub alternatives: Vec<Estimate>,
     /// The matched points (source, target), row i a correspondence; `estimate.inliers` index them.
     pub src_corr_points: Vec<[f32; 3]>,
     pub tgt_corr_points: Vec<[f32; 3]>,
@@ -168,13 +175,51 @@ pub fn register_described(src: &Described, tgt: &Described, cfg: &GlobalConfig) 
     let tgt_corr: Vec<[f32; 3]> = matches.iter().map(|m| tgt.points[m.1 as usize]).collect();
     let weights: Vec<f32> = matches.iter().map(|m| 1.0 / (1e-3 + m.2)).collect();
     let sc2 = Sc2Pcr::new(Sc2Config { inlier_threshold: cfg.inlier_threshold * v, ..cfg.sc2.clone() });
-    let estimate = sc2.estimate(&src_corr, &tgt_corr, Some(&weights))?;
+    let mut alternatives = sc2.hypotheses(&src_corr, &tgt_corr, Some(&weights), 1 + cfg.alternatives)?;
+    let estimate = alternatives.remove(0);
     timings.estimate = clock.elapsed().as_secs_f64();
     Ok(GlobalResult {
         estimate,
+        alternatives,
         src_corr_points: src_corr,
         tgt_corr_points: tgt_corr,
         points: (src.gridded, tgt.gridded),
         timings,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sgnet_geom::Rigid;
+
+    /// A curved cap on a 2 cm grid over [−0.5, 0.5]² that a half turn about its centre maps onto
+    /// itself (so that FPFH matches support more than one pose), and the same moved by a known
+    /// pose.
+    #[test]
+    fn alternatives_are_sc2s_next_poses_and_leave_its_best_alone() {
+        let tgt: Vec<[f32; 3]> = (0..51)
+            .flat_map(|i| (0..51).map(move |j| (i as f64 * 0.02 - 0.5, j as f64 * 0.02 - 0.5)))
+            .map(|(x, y)| [x as f32, y as f32, (0.08 * (9.0 * x).cos() * (7.0 * y).cos() + 0.2 * x * y) as f32])
+            .collect();
+        let gt =
+            Rigid::from_axis_angle(nalgebra::Vector3::new(0.3, -1.0, 0.2), 0.6, nalgebra::Vector3::new(0.2, 0.1, 0.0));
+        let src = gt.inverse().apply_all(&tgt);
+        let one = register_fpfh_sc2(&src, &tgt, &GlobalConfig::at_voxel(0.03)).expect("registers");
+        assert!(one.alternatives.is_empty());
+        let cfg = GlobalConfig { alternatives: 3, ..GlobalConfig::at_voxel(0.03) };
+        let more = register_fpfh_sc2(&src, &tgt, &cfg).expect("registers");
+        assert_eq!(more.estimate, one.estimate);
+        assert!(more.alternatives.len() <= 3);
+        let tau = cfg.inlier_threshold * cfg.voxel;
+        let all: Vec<&Estimate> = std::iter::once(&more.estimate).chain(&more.alternatives).collect();
+        assert!(crate::pose_change(&more.estimate.transform, &gt).0 < 3.0);
+        assert!(!more.alternatives.is_empty());
+        for (a, x) in all.iter().enumerate() {
+            for y in &all[..a] {
+                let (deg, dist) = crate::pose_change(&x.transform, &y.transform);
+                assert!(deg >= 5.0 || dist >= 2.0 * tau, "alternative {a}: {deg}° {dist}");
+            }
+        }
+    }
 }

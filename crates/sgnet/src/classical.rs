@@ -23,19 +23,25 @@ pub(crate) struct Classical {
 
 /// Hypotheses polished and verified per search: the best by their raw verification.
 const POLISHED: usize = 6;
+/// SC²'s next-best poses kept beside its best, as rivals to the kept pose ([`Verifier::rival`]).
+const ALTERNATIVES: usize = 7;
 
 impl Classical {
     /// Describes `src` and `tgt` (the caller's units) at `voxel`.
     pub(crate) fn new(src: &[[f32; 3]], tgt: &[[f32; 3]], voxel: f64, normals: Normals) -> Result<Self> {
         let t = Instant::now();
-        let cfg = GlobalConfig { orientation: normals.orientation(), ..GlobalConfig::at_voxel(voxel) };
+        let cfg = GlobalConfig {
+            orientation: normals.orientation(),
+            alternatives: ALTERNATIVES,
+            ..GlobalConfig::at_voxel(voxel)
+        };
         let s = Described::new(src, &cfg, "source")?;
         let g = Described::new(tgt, &cfg, "target")?;
         Ok(Classical { cfg, src: s, tgt: g, describe_s: t.elapsed().as_secs_f64() })
     }
 
-    /// FPFH + SC² on the mutual matches.
-    pub(crate) fn register(&self) -> Result<RegistrationResult> {
+    /// FPFH + SC² on the mutual matches, and SC²'s next-best distinct poses.
+    pub(crate) fn register(&self) -> Result<(RegistrationResult, Vec<Rigid>)> {
         let t = Instant::now();
         let r = register_described(&self.src, &self.tgt, &self.cfg)?;
         let inliers = r.estimate.inliers.len();
@@ -47,7 +53,8 @@ impl Classical {
             corr_scores[i as usize] = 1.0;
         }
         let elapsed = self.describe_s + t.elapsed().as_secs_f64();
-        Ok(RegistrationResult {
+        let alternatives = r.alternatives.iter().map(|e| e.transform).collect();
+        let result = RegistrationResult {
             transform: r.estimate.transform,
             confidence: 0.0,
             verification: Verification::default(),
@@ -67,7 +74,8 @@ impl Classical {
             refinement_skipped: None,
             search: None,
             timings: Timings { fpfh: elapsed, total: elapsed, ..Default::default() },
-        })
+        };
+        Ok((result, alternatives))
     }
 
     /// The wider search's hypotheses (none when `search` names no generator).
@@ -81,19 +89,25 @@ impl Classical {
     }
 }
 
-/// The hypothesis the shared verification scores best: all verified as proposed, the
-/// [`POLISHED`] best of those polished ([`Verifier::polish`]) and verified again.
-pub(crate) fn judge(verifier: &Verifier, hyps: &[Hypothesis]) -> Option<(Rigid, Verification, Generator, usize)> {
+/// The hypotheses the shared verification scores best: all verified as proposed, the
+/// [`POLISHED`] best of those polished ([`Verifier::polish`]) and verified again; the best of
+/// them with its generator first, then every polished one (the best included).
+pub(crate) fn judge(verifier: &Verifier, hyps: &[Hypothesis]) -> Option<(Judged, Vec<(Rigid, Verification)>)> {
     let mut raw: Vec<(usize, f64)> =
         hyps.iter().enumerate().map(|(i, h)| (i, verifier.verify(&h.transform).confidence)).collect();
     raw.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
     raw.truncate(POLISHED);
-    let polished = raw.len();
-    raw.into_iter()
+    let polished: Vec<(Rigid, Verification, Generator)> = raw
+        .into_iter()
         .map(|(i, _)| {
             let (t, v) = verifier.polish(&hyps[i].transform);
-            (t, v, hyps[i].generator, i)
+            (t, v, hyps[i].generator)
         })
-        .reduce(|a, b| if b.1.confidence > a.1.confidence { b } else { a })
-        .map(|(t, v, g, _)| (t, v, g, polished))
+        .collect();
+    let n = polished.len();
+    let best = polished.iter().copied().reduce(|a, b| if b.1.confidence > a.1.confidence { b } else { a })?;
+    Some(((best.0, best.1, best.2, n), polished.into_iter().map(|(t, v, _)| (t, v)).collect()))
 }
+
+/// The judged best hypothesis: its pose, verification, generator, and how many were polished.
+pub(crate) type Judged = (Rigid, Verification, Generator, usize);

@@ -232,11 +232,14 @@ impl Registrar {
         let method = self.options.method;
         let mut candidates: Vec<(Candidate, RegistrationResult)> = Vec::new();
         let mut skipped = Vec::new();
+        // every other pose proposed on the way, as rivals to the kept one (with its verification
+        // where it was polished and scored)
+        let mut proposed: Vec<(Rigid, Option<Verification>)> = Vec::new();
         // auto: the classical path first (rotation invariant, and on 2 cores several times
         // cheaper than the network), the network only when that pose does not verify
         if method != Method::Sgnet {
             let clock = Instant::now();
-            match self.classical(s_u, t_u, &verifier, clock, &mut verify_s) {
+            match self.classical(s_u, t_u, &verifier, clock, &mut verify_s, &mut proposed) {
                 Ok(c) => candidates.push(c),
                 Err(e @ Error::Classical(_)) if method == Method::Auto => skipped.push((Method::Fpfh, e.to_string())),
                 Err(e) => return Err(e),
@@ -269,6 +272,8 @@ impl Registrar {
             })
             .ok_or_else(|| Error::InvalidInput("no registration method ran".into()))?;
         let list: Vec<Candidate> = candidates.iter().map(|(c, _)| c.clone()).collect();
+        let scored = |c: &Candidate| (c.transform, (method == Method::Auto).then_some(c.verification));
+        proposed.extend(list.iter().map(scored));
         // stage times of every method that ran
         let network =
             candidates.iter().find(|(c, _)| c.method == Method::Sgnet).map(|(_, r)| (r.timings.clone(), r.superpoints));
@@ -295,6 +300,9 @@ impl Registrar {
         let polish = method != Method::Auto;
         crate::refine::refine_kept(&mut out, s_u, t_u, &verifier, self.options.refine, icp_voxel, polish);
         out.timings.refine = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        out.verification.rival = verifier.rival(&out.transform, &out.verification, &proposed);
+        verify_s += t.elapsed().as_secs_f64();
         out.confidence = out.verification.reported();
         out.timings.verify = verify_s;
         out.timings.total = t_all.elapsed().as_secs_f64();
@@ -342,9 +350,11 @@ impl Registrar {
         verifier: &Verifier,
         clock: Instant,
         verify_s: &mut f64,
+        proposed: &mut Vec<(Rigid, Option<Verification>)>,
     ) -> Result<(Candidate, RegistrationResult)> {
         let c = Classical::new(src, tgt, verifier.voxel, self.options.normals)?;
-        let r = c.register()?;
+        let (r, alternatives) = c.register()?;
+        proposed.extend(alternatives.into_iter().map(|p| (p, None)));
         let (mut cand, mut r) = self.candidate(verifier, Method::Fpfh, clock, r, verify_s);
         let search = self.options.search;
         if cand.verification.confidence >= crate::options::SEARCH_BELOW || search == Search::NONE {
@@ -360,9 +370,12 @@ impl Registrar {
             verifier.polish(&cand.transform).1.confidence
         };
         let mut report = SearchReport { hypotheses: hyps.len(), ..Default::default() };
-        if let Some((pose, v, g, polished)) = judge(verifier, &hyps) {
+        if let Some(((pose, v, g, polished), all)) = judge(verifier, &hyps) {
+            proposed.extend(all.into_iter().map(|(p, v)| (p, Some(v))));
             (report.polished, report.best_generator, report.best_confidence) = (polished, Some(g), v.confidence);
             if v.confidence > standard {
+                let polished = self.options.method == Method::Auto;
+                proposed.push((cand.transform, polished.then_some(cand.verification)));
                 (cand.transform, cand.verification, r.transform, report.replaced) = (pose, v, pose, true);
             }
         }
