@@ -200,6 +200,15 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
             println!("correspondences  {} FPFH matches, {inliers} SC² inliers", r.src_corr_points.len());
         }
         println!("confidence       {:.3}", r.confidence);
+        if let Some(rv) = r.verification.rival {
+            println!(
+                "rival pose       confidence {:.3} ({:.0}% of the kept pose's), turned {:.1}° and moved {:.4} from it",
+                rv.confidence,
+                100.0 * rv.ratio,
+                rv.rotation_deg,
+                rv.displacement
+            );
+        }
         if let Some(why) = r.status.reason() {
             println!("registration failed: {why}");
         }
