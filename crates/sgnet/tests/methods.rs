@@ -194,13 +194,41 @@ fn shared_pairs_register_with_fpfh_at_any_rotation() {
 /// Two overlapping crops of a real scan (every other point each, so no point is shared), the
 /// source moved: the exact pose is known.
 fn crop_pair(scan: &[[f32; 3]]) -> (Vec<[f32; 3]>, Vec<[f32; 3]>, Rigid) {
-    let mut xs: Vec<f32> = scan.iter().map(|p| p[0]).collect();
+    crop_pair_on(scan, 0, 1.9)
+}
+
+/// [`crop_pair`] split along coordinate `axis` (the target below the 65th percentile, the source
+/// above the 35th), the source turned by `angle` radians.
+fn crop_pair_on(scan: &[[f32; 3]], axis: usize, angle: f64) -> (Vec<[f32; 3]>, Vec<[f32; 3]>, Rigid) {
+    let mut xs: Vec<f32> = scan.iter().map(|p| p[axis]).collect();
     xs.sort_by(f32::total_cmp);
     let (lo, hi) = (xs[xs.len() * 35 / 100], xs[xs.len() * 65 / 100]);
-    let tgt: Vec<[f32; 3]> = scan.iter().step_by(2).filter(|p| p[0] <= hi).copied().collect();
-    let src_world: Vec<[f32; 3]> = scan.iter().skip(1).step_by(2).filter(|p| p[0] >= lo).copied().collect();
-    let motion = Rigid::from_axis_angle(Vector3::new(0.2, 0.3, 1.0), 1.9, Vector3::new(0.7, -0.4, 0.2));
+    let tgt: Vec<[f32; 3]> = scan.iter().step_by(2).filter(|p| p[axis] <= hi).copied().collect();
+    let src_world: Vec<[f32; 3]> = scan.iter().skip(1).step_by(2).filter(|p| p[axis] >= lo).copied().collect();
+    let motion = Rigid::from_axis_angle(Vector3::new(0.2, 0.3, 1.0), angle, Vector3::new(0.7, -0.4, 0.2));
     (motion.apply_all(&src_world), tgt, motion.inverse())
+}
+
+/// A crop pair of a real table-top scan (PCL's `mosd_learn10`) that maps onto itself: the
+/// classical pose is turned ~165° from the truth, and another pose SC² proposed verifies as well
+/// (issue 28 §3). Before the rival discount that pose was reported ok at 0.39; it must come back
+/// failed, naming the rival, unless the pose is right.
+#[test]
+fn a_table_top_that_maps_onto_itself_is_not_reported_ok() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let scan = sgnet::read_cloud(s.join("data/train-scans/pcl_mosd_learn10.ply")).unwrap();
+    let (src, tgt, gt) = crop_pair_on(&scan, 1, 3.0);
+    let r = Registrar::new().unwrap().register(&src, &tgt).unwrap();
+    let e = rre(&r.transform, &gt);
+    let rival = r.verification.rival;
+    eprintln!("RRE {e:.2}°, {} at {:.3}, rival {rival:?}", r.status.as_str(), r.confidence);
+    if e > 5.0 {
+        assert!(!r.status.is_ok(), "a pose {e:.1}° off reported ok at {:.3}", r.confidence);
+        assert!(rival.is_some_and(|v| v.ratio > 0.95), "{rival:?}");
+        assert!(r.status.reason().is_some_and(|w| w.contains("maps onto itself")), "{:?}", r.status);
+        // without the rival the pose would pass: the discount, not another guard, fails it
+        assert!(sgnet::Verification { rival: None, ..r.verification }.reported() > sgnet::MIN_CONFIDENCE);
+    }
 }
 
 /// The fine finish (issue 28 §2) takes a crop pair of a real scan from the verification's
