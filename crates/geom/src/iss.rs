@@ -258,14 +258,15 @@ pub fn iss_keypoints_in(index: &RadiusIndex, cfg: &IssConfig) -> IssResult {
             if !per_point[i].candidate || e[2] <= e[0] * 1e-9 {
                 return false;
             }
-            // the maximum test first: most candidates meet a higher neighbour within a few hits
+            // the maximum test stops at the first higher neighbour (most candidates meet one within
+            // a few hits); a survivor's pass has visited every support, so it counts them too
             let mine = saliency(i);
-            if !nms_index.all_within(&points[i], nms2, |_, j| saliency(j as usize) <= mine) {
-                return false;
-            }
             let mut supports = 0usize;
-            nms_index.visit_within(&points[i], nms2, |_, _| supports += 1);
-            supports >= cfg.min_neighbors
+            let highest = nms_index.all_within(&points[i], nms2, |_, j| {
+                supports += 1;
+                saliency(j as usize) <= mine
+            });
+            highest && supports >= cfg.min_neighbors
         })
         .collect();
     IssResult { per_point, keypoints }

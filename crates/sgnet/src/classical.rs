@@ -90,24 +90,16 @@ impl Classical {
 }
 
 /// The hypotheses the shared verification scores best: all verified as proposed, the
-/// [`POLISHED`] best of those polished ([`Verifier::polish`]) and verified again; the best of
-/// them with its generator first, then every polished one (the best included).
-pub(crate) fn judge(verifier: &Verifier, hyps: &[Hypothesis]) -> Option<(Judged, Vec<(Rigid, Verification)>)> {
+/// [`POLISHED`] best of those polished ([`Verifier::polish`]) and verified again, in that order.
+pub(crate) fn judge(verifier: &Verifier, hyps: &[Hypothesis]) -> Vec<(Rigid, Verification, Generator)> {
     let mut raw: Vec<(usize, f64)> =
         hyps.iter().enumerate().map(|(i, h)| (i, verifier.verify(&h.transform).confidence)).collect();
     raw.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
     raw.truncate(POLISHED);
-    let polished: Vec<(Rigid, Verification, Generator)> = raw
-        .into_iter()
+    raw.into_iter()
         .map(|(i, _)| {
             let (t, v) = verifier.polish(&hyps[i].transform);
             (t, v, hyps[i].generator)
         })
-        .collect();
-    let n = polished.len();
-    let best = polished.iter().copied().reduce(|a, b| if b.1.confidence > a.1.confidence { b } else { a })?;
-    Some(((best.0, best.1, best.2, n), polished.into_iter().map(|(t, v, _)| (t, v)).collect()))
+        .collect()
 }
-
-/// The judged best hypothesis: its pose, verification, generator, and how many were polished.
-pub(crate) type Judged = (Rigid, Verification, Generator, usize);

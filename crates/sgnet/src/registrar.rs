@@ -370,9 +370,12 @@ impl Registrar {
             verifier.polish(&cand.transform).1.confidence
         };
         let mut report = SearchReport { hypotheses: hyps.len(), ..Default::default() };
-        if let Some(((pose, v, g, polished), all)) = judge(verifier, &hyps) {
-            proposed.extend(all.into_iter().map(|(p, v)| (p, Some(v))));
-            (report.polished, report.best_generator, report.best_confidence) = (polished, Some(g), v.confidence);
+        let judged = judge(verifier, &hyps);
+        proposed.extend(judged.iter().map(|&(p, v, _)| (p, Some(v))));
+        // the best polished hypothesis (the first on a tie)
+        let best = judged.iter().copied().reduce(|a, b| if b.1.confidence > a.1.confidence { b } else { a });
+        if let Some((pose, v, g)) = best {
+            (report.polished, report.best_generator, report.best_confidence) = (judged.len(), Some(g), v.confidence);
             if v.confidence > standard {
                 let polished = self.options.method == Method::Auto;
                 proposed.push((cand.transform, polished.then_some(cand.verification)));

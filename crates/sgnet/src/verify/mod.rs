@@ -6,7 +6,7 @@
 //! by the inlier RMSE relative to τ (points of truly overlapping surfaces sit much closer than τ;
 //! surfaces that only cross each other spread over the whole ball).
 //!
-//! Two kinds of evidence beyond the overlap (issue 28 §3) discount it. Where the target is one
+//! Evidence beyond the overlap (issue 28 §3) discounts it. Where the target is one
 //! view from its origin ([`sgnet_geom::visibility`]), source surfaces put in the space the
 //! target's sensor saw through contradict the pose: that discount is part of the score every
 //! hypothesis is ranked by. An overlap that is one plane (under a voxel thick) cannot fix the pose
@@ -15,9 +15,9 @@
 //! not the ranking (a flat overlap does not make another pose likelier). So does a loose fit on a
 //! thin overlap, by a calibrated plausibility ([`Verification::plausibility`]): a wrong pose of a
 //! low-overlap table top or street aligns the plane and grazes what stands on it. And so does a
-//! rival ([`Verifier::rival`]): another pose the method proposed, far from the kept one, that verifies about
-//! as well — a scene that maps onto itself (a symmetric room, a corridor, a repeated shelf) cannot
-//! say which of the two is right.
+//! rival ([`Verifier::rival`]): another pose the method proposed, far from the kept one, that
+//! verifies about as well — a scene that maps onto itself (a symmetric room, a corridor, a
+//! repeated shelf) cannot say which of the two is right.
 
 use nalgebra::{Matrix6, Vector3, Vector6};
 use sgnet_geom::normals::median_surface_variation;
@@ -86,8 +86,8 @@ const PLAUSIBLE: (f64, f64) = (0.3, 0.65);
 /// of the README's sets (1,011 registrations at 0°/90°/180°): wrong `ok` 28 → 5, correct `ok`
 /// 722 → 692, and 29 of those 30 correct poses have a rival that verifies higher than they do
 /// (SC²'s best by inliers was right, the clouds' evidence points elsewhere). A ramp 0.05 later
-/// leaves 7 wrong `ok`, 0.1 later 13; counting rivals only beyond 4–8 τ instead of [`Verifier::rival`]'s
-/// 3 keeps 3–9 more correct poses and 1–4 more wrong ones.
+/// leaves 7 wrong `ok`, 0.1 later 13; counting rivals only beyond 4–8 τ instead of
+/// [`Verifier::rival`]'s 3 keeps 3–9 more correct poses and 1–4 more wrong ones.
 const AMBIGUOUS: (f64, f64) = (0.85, 0.95);
 
 /// How well a pose aligns the two clouds.
@@ -202,7 +202,7 @@ fn thickness(points: &[[f32; 3]]) -> f64 {
         return 0.0;
     }
     let v = point_f64;
-    let c = points.iter().map(v).sum::<Vector3<f64>>() / points.len() as f64;
+    let c = sgnet_geom::centroid(points);
     let cov = points.iter().map(|p| (v(p) - c) * (v(p) - c).transpose()).sum::<nalgebra::Matrix3<f64>>()
         / points.len() as f64;
     cov.symmetric_eigen().eigenvalues.min().max(0.0).sqrt()
