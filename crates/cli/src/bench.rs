@@ -149,6 +149,10 @@ pub fn network(config: &str, weights: Option<&Path>, runs: usize, json: bool, ba
         ("matching", med(|t| t.network.matching)),
         ("sinkhorn", med(|t| t.network.sinkhorn)),
         ("lgr", med(|t| t.lgr)),
+        // SGN's modules (0 in GEO mode); AUG overlaps the backbone, so it is not part of the sum
+        ("aug", med(|t| t.network.aug)),
+        ("hse", med(|t| t.network.hse)),
+        ("hotr", med(|t| t.network.hotr)),
     ];
     let total = med(|t| t.total);
     let rss = peak_rss_mb();

@@ -262,6 +262,9 @@ fn network_bench_json() {
     for k in ["preprocess", "backbone", "geometric_embedding", "attention", "matching", "sinkhorn", "lgr"] {
         assert!(v["stages"][k].as_f64().is_some(), "{k}");
     }
+    for k in ["aug", "hse", "hotr"] {
+        assert_eq!(v["stages"][k].as_f64(), Some(0.0), "GEO mode has no {k}");
+    }
     assert!(v["peak_rss_mb"].as_f64().unwrap() > 0.0);
     // trained weights, with the configuration they carry
     let w = bundled_weights();
@@ -271,6 +274,9 @@ fn network_bench_json() {
     assert_eq!(v["config"], "sgnet-small");
     assert!(v["weights"].as_str().unwrap().ends_with("sgnet-small.safetensors"));
     assert!(v["total_s"].as_f64().unwrap() > 0.0);
+    for k in ["aug", "hse", "hotr"] {
+        assert!(v["stages"][k].as_f64().unwrap() > 0.0, "SGN mode times {k}: {v}");
+    }
 }
 
 /// `sgnet bench --components`: SGN mode's module times against GEO mode on the same pair.

@@ -231,6 +231,25 @@ fn a_table_top_that_maps_onto_itself_is_not_reported_ok() {
     }
 }
 
+/// The moves of a pose on a real table top (PCL's `mosd_test20`, issue 28 §3): at the truth of a
+/// crop pair, a turn and shift on the table verifies higher than the truth by laying more of the
+/// table on the table; what stands on it fits worse there, and that bound keeps the truth
+/// reported ok (without it the move would be a full rival and the truth would be failed).
+#[test]
+fn on_a_real_table_top_a_move_that_only_lays_more_table_does_not_fail_the_truth() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let scan = sgnet::read_cloud(s.join("data/train-scans/pcl_mosd_test20.ply")).unwrap();
+    let (src, tgt, gt) = crop_pair_on(&scan, 0, 1.5);
+    let v = sgnet::verify::Verifier::new(&src, &tgt).unwrap();
+    let truth = v.verify(&gt);
+    let r = v.plane_rival(&gt, &truth).expect("the overlap is mostly the table: the moves are searched");
+    eprintln!("truth {:.3}, best move {r:?}", truth.confidence);
+    assert!(r.confidence > truth.confidence && r.displacement > 0.1, "{r:?}");
+    assert!(r.ratio < 0.95, "{r:?}");
+    let reported = sgnet::Verification { rival: Some(r), ..truth }.reported();
+    assert!(reported >= sgnet::MIN_CONFIDENCE, "{reported}");
+}
+
 /// The fine finish (issue 28 §2) takes a crop pair of a real scan from the verification's
 /// resolution to its exact pose; `--refine none` leaves the classical pose as it was.
 #[test]
