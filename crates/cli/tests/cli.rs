@@ -263,7 +263,8 @@ fn network_bench_json() {
         assert!(v["stages"][k].as_f64().is_some(), "{k}");
     }
     for k in ["aug", "hse", "hotr"] {
-        assert_eq!(v["stages"][k].as_f64(), Some(0.0), "GEO mode has no {k}");
+        // timed around a module that is off: a few microseconds at most
+        assert!(v["stages"][k].as_f64().is_some_and(|t| t < 1e-3), "GEO mode has no {k}: {v}");
     }
     assert!(v["peak_rss_mb"].as_f64().unwrap() > 0.0);
     // trained weights, with the configuration they carry
