@@ -202,11 +202,8 @@ pub fn run(a: RegisterArgs) -> Result<(), CliError> {
         println!("confidence       {:.3}", r.confidence);
         if let Some(rv) = r.verification.rival {
             println!(
-                "rival pose       confidence {:.3} ({:.0}% of the kept pose's), turned {:.1}° and moved {:.4} from it",
-                rv.confidence,
-                100.0 * rv.ratio,
-                rv.rotation_deg,
-                rv.displacement
+                "rival pose       confidence {:.3} (rival ratio {:.2}), turned {:.1}° and moved {:.4} from it",
+                rv.confidence, rv.ratio, rv.rotation_deg, rv.displacement
             );
         }
         if let Some(why) = r.status.reason() {

@@ -49,7 +49,9 @@ const MIN_STANDING: usize = 20;
 pub struct Rival {
     /// Its confidence (the ranking score, as [`Verification::confidence`]).
     pub confidence: f64,
-    /// Its confidence over the kept pose's.
+    /// Its confidence over the kept pose's; for a move on the overlap's plane
+    /// ([`Verifier::plane_rival`]) bounded by its off-plane inliers over the kept pose's. The
+    /// reported confidence falls from 0.85 and is 0 from 0.95.
     pub ratio: f64,
     /// Its rotation from the kept pose (degrees) and the RMS distance it moves the source points
     /// from where the kept pose puts them (the clouds' units).
