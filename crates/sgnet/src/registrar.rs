@@ -301,14 +301,8 @@ impl Registrar {
         crate::refine::refine_kept(&mut out, s_u, t_u, &verifier, self.options.refine, icp_voxel, polish);
         out.timings.refine = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        out.verification.rival = verifier.rival(&out.transform, &out.verification, &proposed);
-        // the moves on a dominant plane only where the pose would otherwise be reported ok
-        if out.verification.reported() >= self.options.min_confidence {
-            let moved = verifier.plane_rival(&out.transform, &out.verification);
-            if moved.is_some_and(|m| out.verification.rival.is_none_or(|r| m.ratio > r.ratio)) {
-                out.verification.rival = moved;
-            }
-        }
+        out.verification.rival =
+            verifier.rival_of(&out.transform, &out.verification, &proposed, self.options.min_confidence);
         verify_s += t.elapsed().as_secs_f64();
         out.confidence = out.verification.reported();
         out.timings.verify = verify_s;

@@ -60,21 +60,65 @@ pub struct Rival {
 }
 
 impl Verifier {
+    /// The rival the kept pose is reported against: the best of `poses` ([`Self::rival`]) and,
+    /// where the pose would still be reported at `bar` or above, the best move on the overlap's
+    /// plane ([`Self::plane_rival`]) when its ratio is higher.
+    pub fn rival_of(
+        &self,
+        kept: &Rigid,
+        at: &Verification,
+        poses: &[(Rigid, Option<Verification>)],
+        bar: f64,
+    ) -> Option<Rival> {
+        let rival = self.rival(kept, at, poses);
+        if (Verification { rival, ..*at }).reported() < bar {
+            return rival;
+        }
+        match self.plane_rival(kept, at) {
+            Some(m) if rival.is_none_or(|r| m.ratio > r.ratio) => Some(m),
+            _ => rival,
+        }
+    }
+
+    /// The source every [`STRIDE`]th point: a rival's polish runs its ICP on it.
+    fn sparse_source(&self) -> Vec<[f32; 3]> {
+        self.src.iter().step_by(STRIDE).copied().collect()
+    }
+
+    /// `p`, verified as `v`, as a rival of `kept`, verified as `at`: when it moves the source by
+    /// more than `apart` (RMS) and verifies above 0, with its confidence's ratio to the kept
+    /// pose's, at most `bound`.
+    fn as_rival(
+        &self,
+        p: &Rigid,
+        v: &Verification,
+        kept: &Rigid,
+        at: &Verification,
+        apart: f64,
+        bound: f64,
+    ) -> Option<Rival> {
+        let d = sgnet_reg::rms_displacement(&self.src, p, kept);
+        (d > apart && v.confidence > 0.0).then(|| Rival {
+            confidence: v.confidence,
+            ratio: (v.confidence / at.confidence.max(1e-9)).min(bound),
+            rotation_deg: sgnet_reg::pose_change(p, kept).0,
+            displacement: d,
+        })
+    }
+
     /// The best-verified of `poses` (each with its verification when already polished and
     /// scored) apart from `kept`, whose verification is `at`; None when no pose is apart or none
     /// verifies above 0.
     pub fn rival(&self, kept: &Rigid, at: &Verification, poses: &[(Rigid, Option<Verification>)]) -> Option<Rival> {
-        let tau = OVERLAP_TAU * self.voxel;
-        let apart = |p: &Rigid| {
-            let d = sgnet_reg::rms_displacement(&self.src, p, kept);
-            (d > APART * tau).then_some(d)
-        };
-        let sparse: Vec<[f32; 3]> = self.src.iter().step_by(STRIDE).copied().collect();
+        let apart = APART * OVERLAP_TAU * self.voxel;
+        let sparse = self.sparse_source();
         // polished side by side; the best taken in the given order (the first on a tie)
         let rivals: Vec<Option<Rival>> = poses
             .par_iter()
             .map(|(p, v)| {
-                apart(p)?;
+                if sgnet_reg::rms_displacement(&self.src, p, kept) <= apart {
+                    return None;
+                }
                 let (p, v) = match v {
                     Some(v) => (*p, *v),
                     None => {
@@ -86,13 +130,7 @@ impl Verifier {
                     }
                 };
                 // the polish may have brought it back into the kept pose's basin
-                let d = apart(&p)?;
-                (v.confidence > 0.0).then(|| Rival {
-                    confidence: v.confidence,
-                    ratio: v.confidence / at.confidence.max(1e-9),
-                    rotation_deg: sgnet_reg::pose_change(&p, kept).0,
-                    displacement: d,
-                })
+                self.as_rival(&p, &v, kept, at, apart, f64::INFINITY)
             })
             .collect();
         rivals.into_iter().flatten().reduce(|a, b| if b.confidence > a.confidence { b } else { a })
@@ -171,21 +209,14 @@ impl Verifier {
             .collect();
         candidates.sort_by_key(|c| std::cmp::Reverse(c.0));
         candidates.truncate(TURNS_POLISHED);
-        let sparse: Vec<[f32; 3]> = self.src.iter().step_by(STRIDE).copied().collect();
+        let sparse = self.sparse_source();
         let off_plane_hits = |p: &Rigid| self.src.par_iter().map(|q| p.apply(q)).filter(|q| off(q) && near(q)).count();
         let kept_hits = off_plane_hits(kept).max(1) as f64;
         let rivals: Vec<Option<Rival>> = candidates
             .into_par_iter()
             .map(|(_, start)| {
                 let (p, v) = self.polish_from(&start, self.verify(&start), &sparse);
-                let d = sgnet_reg::rms_displacement(&self.src, &p, kept);
-                let ratio = (v.confidence / at.confidence.max(1e-9)).min(off_plane_hits(&p) as f64 / kept_hits);
-                (d > PLANE_APART * tau && v.confidence > 0.0).then(|| Rival {
-                    confidence: v.confidence,
-                    ratio,
-                    rotation_deg: sgnet_reg::pose_change(&p, kept).0,
-                    displacement: d,
-                })
+                self.as_rival(&p, &v, kept, at, PLANE_APART * tau, off_plane_hits(&p) as f64 / kept_hits)
             })
             .collect();
         rivals.into_iter().flatten().reduce(|a, b| if b.ratio > a.ratio { b } else { a })
