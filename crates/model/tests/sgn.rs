@@ -218,22 +218,28 @@ fn hotr_host_and_graph_positional_inputs_agree() {
         })
         .collect();
     let (anchors, kk) = farthest_anchors(&p, &q, 6);
-    let [gs, gr, dl] = ho.positional_inputs_host(&p, &q, &anchors, kk, &device);
-    let es = ho.triangle_embeddings(&p, &anchors, kk, &device);
-    let er = ho.triangle_embeddings(&q, &anchors, kk, &device);
-    let n = p.len();
-    let t = |x: Tensor<2>, e: usize| to_vec(x.reshape([n, n, e]).swap_dims(1, 2));
-    let sum = |g: &[Tensor<2>]| g[0].clone() + g[1].clone() + g[2].clone();
-    let delta = Tensor::cat((0..3).map(|k| (es.g[k].clone() - er.g[k].clone()) / 0.5).collect::<Vec<_>>(), 1);
-    for (name, a, b) in [
-        ("g_src", to_vec(gs), t(sum(&es.g), 16)),
-        ("g_ref", to_vec(gr), t(sum(&er.g), 16)),
-        ("delta", to_vec(dl), t(delta, 48)),
-    ] {
-        let e = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
-        // same arithmetic in the same order: bit-identical
-        assert!(e == 0.0, "{name}: {e}");
+    // one channel block of the host kernel, and two with the second partial (d = 40)
+    for (dim, ho) in
+        [(16, ho), (40, HighOrderTransformer::new(&HotrConfig { dim: 40, out_dim: 40, ..cfg.clone() }, 16, &device))]
+    {
+        let [gs, gr, dl] = ho.positional_inputs_host(&p, &q, &anchors, kk, &device);
+        let es = ho.triangle_embeddings(&p, &anchors, kk, &device);
+        let er = ho.triangle_embeddings(&q, &anchors, kk, &device);
+        let n = p.len();
+        let t = |x: Tensor<2>, e: usize| to_vec(x.reshape([n, n, e]).swap_dims(1, 2));
+        let sum = |g: &[Tensor<2>]| g[0].clone() + g[1].clone() + g[2].clone();
+        let delta = Tensor::cat((0..3).map(|k| (es.g[k].clone() - er.g[k].clone()) / 0.5).collect::<Vec<_>>(), 1);
+        for (name, a, b) in [
+            ("g_src", to_vec(gs), t(sum(&es.g), dim)),
+            ("g_ref", to_vec(gr), t(sum(&er.g), dim)),
+            ("delta", to_vec(dl), t(delta, 3 * dim)),
+        ] {
+            let e = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+            // same arithmetic in the same order: bit-identical
+            assert!(e == 0.0, "d = {dim}, {name}: {e}");
+        }
     }
+    let n = p.len();
     // the training form (arg-max on the host, rows gathered in the graph) gives the same values
     let ad = Device::flex().autodiff();
     ad.seed(9);

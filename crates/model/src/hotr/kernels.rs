@@ -1,7 +1,7 @@
 //! Host kernels of HOTR's triangle embedding (SPEC §12.6): vertex angles of the triangles
 //! (i, j, a ∈ A(i)), a polynomial atan2, and the channel-wise max over anchors of the interpolated
-//! angle table — fused per query row for inference, as winning (row, weight) per channel for the
-//! training form whose rows are gathered in the graph.
+//! angle table as winning (row, weight) per channel for the training form, whose rows are
+//! gathered in the graph (the fused inference form is in `host`).
 
 use super::ANGLE_STEP_DEG;
 use rayon::prelude::*;
@@ -88,7 +88,7 @@ fn vertex_angles(xi: [f32; 3], xj: [f32; 3], xa: [f32; 3]) -> [f32; 3] {
 /// triangle (x_i, x_j, x_{anchors[s]}). The anchors' coordinates are gathered once and the angles
 /// of a key computed over all anchors before their lookups, loops the compiler vectorises.
 #[inline(always)]
-fn row_lookups(x: &[[f32; 3]], i: usize, anchors: &[u32], rows: usize, look: &mut [(u32, f32)]) {
+pub(crate) fn row_lookups(x: &[[f32; 3]], i: usize, anchors: &[u32], rows: usize, look: &mut [(u32, f32)]) {
     let (n, kk) = (x.len(), anchors.len());
     let xa: Vec<[f32; 3]> = anchors.iter().map(|&a| x[a as usize]).collect();
     let mut th = vec![[0f32; 3]; kk];
@@ -109,18 +109,23 @@ pub(crate) const CB: usize = 16;
 
 /// Table (rows, d) → blocks [d/CB][rows][value CB | slope CB], channels padded with zeros.
 pub(crate) fn block_table(t: &[f32], rows: usize, d: usize) -> Vec<f32> {
-    let nb = d.div_ceil(CB);
-    let mut out = vec![0f32; nb * rows * 2 * CB];
+    block_table_by(t, rows, d, CB)
+}
+
+/// [`block_table`] with blocks of `width` channels.
+pub(crate) fn block_table_by(t: &[f32], rows: usize, d: usize, width: usize) -> Vec<f32> {
+    let nb = d.div_ceil(width);
+    let mut out = vec![0f32; nb * rows * 2 * width];
     for b in 0..nb {
         for r in 0..rows {
-            let o = &mut out[(b * rows + r) * 2 * CB..][..2 * CB];
-            for c in 0..CB.min(d - b * CB) {
-                let ch = b * CB + c;
+            let o = &mut out[(b * rows + r) * 2 * width..][..2 * width];
+            for c in 0..width.min(d - b * width) {
+                let ch = b * width + c;
                 let x0 = t[r * d + ch];
                 // the last row has no successor; it is never the lower row of an interpolation
                 let x1 = if r + 1 < rows { t[(r + 1) * d + ch] } else { x0 };
                 o[c] = x0;
-                o[CB + c] = x1 - x0;
+                o[width + c] = x1 - x0;
             }
         }
     }
@@ -137,119 +142,6 @@ pub(crate) fn angle_lookup(theta: f32, rows: usize) -> (u32, f32) {
     // SAFETY: lo is finite and within [0, rows − 2], which a u32 (and an i32) holds.
     let row = unsafe { lo.to_int_unchecked::<i32>() } as u32;
     (row, u - lo)
-}
-
-/// Channel-wise max over the anchors of the interpolated table rows of one channel block.
-#[inline(always)]
-fn max_over(tab: &[f32], lk: &[(u32, f32)]) -> [f32; CB] {
-    // four independent accumulators hide the latency of the max chain; max is exact, so the
-    // grouping does not change the result
-    let mut v = [[f32::NEG_INFINITY; CB]; 4];
-    let mut chunks = lk.chunks_exact(4);
-    for ch in &mut chunks {
-        for a in 0..4 {
-            max_step(&mut v[a], tab, ch[a]);
-        }
-    }
-    for &x in chunks.remainder() {
-        max_step(&mut v[0], tab, x);
-    }
-    let mut out = v[0];
-    for a in 1..4 {
-        for c in 0..CB {
-            out[c] = if v[a][c] > out[c] { v[a][c] } else { out[c] };
-        }
-    }
-    out
-}
-
-#[inline(always)]
-fn max_step(v: &mut [f32; CB], tab: &[f32], (lo, w): (u32, f32)) {
-    let r: &[f32; 2 * CB] = tab[lo as usize * 2 * CB..][..2 * CB].try_into().expect("block row");
-    for c in 0..CB {
-        let e = r[c] + r[CB + c] * w;
-        // not f32::max: its NaN rule costs a compare and blend per step (no NaN reaches here)
-        v[c] = if e > v[c] { e } else { v[c] };
-    }
-}
-
-/// The per-query-row work of `positional_inputs_host`.
-pub(crate) struct PosKernel<'a> {
-    pub p: &'a [[f32; 3]],
-    pub q: &'a [[f32; 3]],
-    pub anchors: &'a [u32],
-    pub kk: usize,
-    pub rows: usize,
-    pub d: usize,
-    pub inv_h: f32,
-    pub tables: &'a [Vec<f32>],
-}
-
-impl PosKernel<'_> {
-    pub fn row(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the feature was detected at run time.
-                return unsafe { self.row_avx512(i, look, gs, gr, dl) };
-            }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the feature was detected at run time.
-                return unsafe { self.row_avx2(i, look, gs, gr, dl) };
-            }
-        }
-        self.row_generic(i, look, gs, gr, dl)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    fn row_avx512(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
-        self.row_generic(i, look, gs, gr, dl)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn row_avx2(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
-        self.row_generic(i, look, gs, gr, dl)
-    }
-
-    /// Lookups of row i: look[((cloud·3 + t)·N + j)·K + s]; then per channel block and key j the
-    /// max over the anchors, written transposed (channel-major, key-minor).
-    #[inline(always)]
-    fn row_generic(&self, i: usize, look: &mut Vec<(u32, f32)>, gs: &mut [f32], gr: &mut [f32], dl: &mut [f32]) {
-        let (n, kk, d, rows) = (self.p.len(), self.kk, self.d, self.rows);
-        let anchors = &self.anchors[i * kk..(i + 1) * kk];
-        look.resize(6 * n * kk, (0, 0.0));
-        let (ls, lr) = look.split_at_mut(3 * n * kk);
-        row_lookups(self.p, i, anchors, rows, ls);
-        row_lookups(self.q, i, anchors, rows, lr);
-        // one (block, angle kind) table at a time: its 230 KB of (value, slope) rows stay in L2
-        // while every key j reads them (all three at once would not fit); per key the block's
-        // maxima go to a key-major tile, then each channel's keys are one contiguous run
-        let (mut ts, mut tr) = (vec![0f32; n * CB], vec![0f32; n * CB]);
-        for b in 0..d.div_ceil(CB) {
-            let (c0, width) = (b * CB, CB.min(d - b * CB));
-            for t in 0..3 {
-                let tab = &self.tables[t][b * rows * 2 * CB..][..rows * 2 * CB];
-                for (j, (vs, vr)) in ts.chunks_exact_mut(CB).zip(tr.chunks_exact_mut(CB)).enumerate() {
-                    vs.copy_from_slice(&max_over(tab, &look[(t * n + j) * kk..][..kk]));
-                    vr.copy_from_slice(&max_over(tab, &look[((3 + t) * n + j) * kk..][..kk]));
-                }
-                for c in 0..width {
-                    let o = (c0 + c) * n;
-                    let od = (t * d + c0 + c) * n;
-                    let runs = gs[o..o + n].iter_mut().zip(&mut gr[o..o + n]).zip(&mut dl[od..od + n]);
-                    for (j, ((gs, gr), dl)) in runs.enumerate() {
-                        let (vs, vr) = (ts[j * CB + c], tr[j * CB + c]);
-                        // Σ_t in the order ((0 + g₁) + g₂) + g₃ (the outputs start at zero)
-                        *gs += vs;
-                        *gr += vr;
-                        *dl = (vs - vr) * self.inv_h;
-                    }
-                }
-            }
-        }
-    }
 }
 
 /// Training form of the positional inputs of one cloud: per query row i, key j, angle kind t and

@@ -11,9 +11,11 @@ use burn::prelude::*;
 use rayon::prelude::*;
 use sgnet_geom::squared_distance;
 
+mod host;
 mod kernels;
 mod tape;
-use kernels::{angle_lookup, block_table, PosKernel, TrainKernel};
+use host::PosKernel;
+use kernels::{angle_lookup, block_table, block_table_by, TrainKernel};
 pub use kernels::{atan2_upper, triangle_angles, vector_angle};
 pub use tape::PositionalTape;
 
@@ -207,8 +209,8 @@ impl HighOrderTransformer {
     /// Inference form of the positional inputs: Σ_k g^src_k, Σ_k g^ref_k and cat_k[(g^src_k −
     /// g^ref_k)/σ_h], built on the host directly in the transposed (N, e, N) layout, one query row
     /// at a time (peak memory: the three outputs). Same arithmetic as `triangle_embeddings`, bit for
-    /// bit; the tables are blocked by 16 channels and read one (angle kind, block) at a time, so that
-    /// the max over anchors streams from L2 cache (~230 KB of (value, slope) rows).
+    /// bit; the tables are blocked by 32 channels and read one (angle kind, block) at a time, so that
+    /// the max over anchors streams from L2 cache (~460 KB of (value, slope) rows).
     pub fn positional_inputs_host(
         &self,
         p: &[[f32; 3]],
@@ -221,19 +223,29 @@ impl HighOrderTransformer {
         let (tables, rows) = self.angle_tables(device);
         let tables: Vec<Vec<f32>> = tables.into_iter().map(to_vec).collect();
         let d = tables[0].len() / rows;
-        let blocked: Vec<Vec<f32>> = tables.iter().map(|t| block_table(t, rows, d)).collect();
+        let blocked: Vec<Vec<f32>> = tables.iter().map(|t| block_table_by(t, rows, d, host::CB)).collect();
         let inv_h = (1.0 / self.sigma_h) as f32;
-        let mut gs = vec![0f32; n * d * n];
-        let mut gr = vec![0f32; n * d * n];
-        let mut dl = vec![0f32; n * 3 * d * n];
-        if n > 0 && kk > 0 {
+        let (len, dlen) = (n * d * n, n * 3 * d * n);
+        let (gs, gr, dl) = if n > 0 && kk > 0 {
             let kernel = PosKernel { p, q, anchors, kk, rows, d, inv_h, tables: &blocked };
-            gs.par_chunks_mut(d * n)
-                .zip(gr.par_chunks_mut(d * n))
-                .zip(dl.par_chunks_mut(3 * d * n))
+            // every element is written by its row's kernel: no zero fill of the ~40 MB first
+            let (mut gs, mut gr, mut dl) = (Vec::with_capacity(len), Vec::with_capacity(len), Vec::with_capacity(dlen));
+            gs.spare_capacity_mut()[..len]
+                .par_chunks_mut(d * n)
+                .zip(gr.spare_capacity_mut()[..len].par_chunks_mut(d * n))
+                .zip(dl.spare_capacity_mut()[..dlen].par_chunks_mut(3 * d * n))
                 .enumerate()
                 .for_each_init(Vec::new, |look, (i, ((gs_i, gr_i), dl_i))| kernel.row(i, look, gs_i, gr_i, dl_i));
-        }
+            // SAFETY: `PosKernel::row` writes all of its row's d·N, d·N and 3d·N elements.
+            unsafe {
+                gs.set_len(len);
+                gr.set_len(len);
+                dl.set_len(dlen);
+            }
+            (gs, gr, dl)
+        } else {
+            (vec![0f32; len], vec![0f32; len], vec![0f32; dlen])
+        };
         [
             float_tensor(gs, [n, d, n], device),
             float_tensor(gr, [n, d, n], device),
