@@ -250,6 +250,31 @@ fn on_a_real_table_top_a_move_that_only_lays_more_table_does_not_fail_the_truth(
     assert!(reported >= sgnet::MIN_CONFIDENCE, "{reported}");
 }
 
+/// A crop pair of a real table-top scan (PCL's `mosd_test0`, whose self-pairs gave a wrong `ok`
+/// slid along the table) at the truth and slid along the overlap's weakest translation (issue 28
+/// §3): the truth has no rival among the shifts, and the pose slid by 12τ has the shift back as
+/// one, verifying about as the truth does, with what stands on the table fitting.
+#[test]
+fn on_a_real_table_top_a_pose_slid_along_its_weak_translation_has_the_shift_back_as_rival() {
+    let Some(s) = sgnet_io::shared_dir(env!("CARGO_MANIFEST_DIR")) else { return };
+    let scan = sgnet::read_cloud(s.join("data/train-scans/pcl_mosd_test0.ply")).unwrap();
+    let (src, tgt, gt) = crop_pair_on(&scan, 0, 1.5);
+    let v = sgnet::verify::Verifier::new(&src, &tgt).unwrap();
+    let (truth, at) = v.polish(&gt);
+    let axis = v.weak_translation(&truth).expect("the overlap leaves a translation weak");
+    let r = v.slide_rival(&truth, &at);
+    eprintln!("truth {:.3}, axis {axis:?}, best shift {r:?}", at.confidence);
+    assert!(r.is_none_or(|r| r.ratio < 0.85), "{r:?}");
+    // 12τ along the axis (0.19 m): the verification falls to half, and the shift back is found.
+    // (Further on, 20–30τ, this crop verifies higher than the truth — more table on table — and
+    // no evidence on the clouds prefers the truth.)
+    let tau = 1.5 * v.voxel;
+    let (slid, at_slid) = v.polish(&Rigid::new(nalgebra::Matrix3::identity(), axis * 12.0 * tau).compose(&truth));
+    let r = v.slide_rival(&slid, &at_slid).expect("a rival");
+    eprintln!("slid 12τ: {:.3}, best shift {r:?}", at_slid.confidence);
+    assert!(r.ratio > 1.0 && r.confidence > 0.95 * at.confidence && r.displacement > 10.0 * tau, "{r:?}");
+}
+
 /// The fine finish (issue 28 §2) takes a crop pair of a real scan from the verification's
 /// resolution to its exact pose; `--refine none` leaves the classical pose as it was.
 #[test]

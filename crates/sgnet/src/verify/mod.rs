@@ -28,6 +28,7 @@ use sgnet_geom::{
 use sgnet_reg::{evaluate_overlap_inliers, Overlap};
 
 mod rival;
+mod slide;
 pub use rival::Rival;
 
 /// Above this [`Verifier::surface_variation`] a cloud is no scanned surface.
@@ -274,10 +275,7 @@ impl Verifier {
             max_iterations: 20,
             ..Default::default()
         };
-        // the normals `icp_point_to_plane` would estimate on each call, once
-        let normals = self.tgt_normals.get_or_init(|| {
-            estimate_normals(&self.tgt, &HybridSearch::new(f64::INFINITY, cfg.normal_neighbors), Orientation::None)
-        });
+        let normals = self.target_normals();
         match sgnet_reg::icp_point_to_plane_with_normals(src, &self.tgt, normals, transform, &cfg) {
             Ok(r) if r.transform.rotation.iter().chain(r.transform.translation.iter()).all(|v| v.is_finite()) => {
                 let after = self.verify(&r.transform);
@@ -288,6 +286,14 @@ impl Verifier {
             }
             _ => (*transform, before),
         }
+    }
+
+    /// The target's normals over the ICP's neighbourhood, estimated once (those
+    /// `icp_point_to_plane` would estimate on each call).
+    fn target_normals(&self) -> &[[f32; 3]] {
+        let k = sgnet_reg::IcpConfig::default().normal_neighbors;
+        self.tgt_normals
+            .get_or_init(|| estimate_normals(&self.tgt, &HybridSearch::new(f64::INFINITY, k), Orientation::None))
     }
 
     /// The larger [`median_surface_variation`] (30 neighbours) of the two clouds: on held-in real

@@ -5,7 +5,8 @@
 //! repetition — and the clouds cannot tell the two poses apart; the reported confidence says so
 //! ([`super::Verification::reported`]). Where most of the overlap is one plane, the moves of the
 //! kept pose on that plane are searched as well ([`Verifier::plane_rival`]): a table top turned
-//! about its normal. The ranking is untouched: the kept pose stays kept.
+//! about its normal; and where the overlap leaves one translation weak, the shifts along it
+//! (`slide`): a corridor slid along its axis. The ranking is untouched: the kept pose stays kept.
 
 use super::{Verification, Verifier, OVERLAP_TAU};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
@@ -18,10 +19,10 @@ use sgnet_reg::evaluate_overlap_inliers;
 const APART: f64 = 3.0;
 /// A proposed pose is polished (and so can be a rival) only when its raw verification reaches
 /// this share of the kept pose's: a pose a few degrees off its optimum scores about half of it.
-const WORTH_POLISHING: f64 = 0.5;
+pub(super) const WORTH_POLISHING: f64 = 0.5;
 /// A rival's polish runs its ICP on every this many source points (then verifies on them all):
 /// a rival only has to be scored near its optimum, not refined to it.
-const STRIDE: usize = 4;
+pub(super) const STRIDE: usize = 4;
 
 /// The turns about the overlap's dominant plane are tried every this many degrees, so that a
 /// move's polish starts near each optimum.
@@ -50,8 +51,9 @@ pub struct Rival {
     /// Its confidence (the ranking score, as [`Verification::confidence`]).
     pub confidence: f64,
     /// Its confidence over the kept pose's; for a move on the overlap's plane
-    /// ([`Verifier::plane_rival`]) bounded by its off-plane inliers over the kept pose's. The
-    /// reported confidence falls from 0.85 and is 0 from 0.95.
+    /// ([`Verifier::plane_rival`]) bounded by its off-plane inliers over the kept pose's, for a
+    /// shift along the overlap's weakest translation ([`Verifier::slide_rival`]) by its inliers
+    /// facing along it. The reported confidence falls from 0.85 and is 0 from 0.95.
     pub ratio: f64,
     /// Its rotation from the kept pose (degrees) and the RMS distance it moves the source points
     /// from where the kept pose puts them (the clouds' units).
@@ -60,9 +62,11 @@ pub struct Rival {
 }
 
 impl Verifier {
-    /// The rival the kept pose is reported against: the best of `poses` ([`Self::rival`]) and,
-    /// where the pose would still be reported at `bar` or above, the best move on the overlap's
-    /// plane ([`Self::plane_rival`]) when its ratio is higher.
+    /// The rival the kept pose is reported against, the one with the highest ratio of: the best of
+    /// `poses` ([`Self::rival`]); where the pose would still be reported at `bar` or above, the
+    /// best move on the overlap's plane ([`Self::plane_rival`]); and where it would still be
+    /// reported at `bar` after that, the best shift along the overlap's weakest translation
+    /// ([`Self::slide_rival`]).
     pub fn rival_of(
         &self,
         kept: &Rigid,
@@ -74,21 +78,26 @@ impl Verifier {
         if (Verification { rival, ..*at }).reported() < bar {
             return rival;
         }
-        match self.plane_rival(kept, at) {
-            Some(m) if rival.is_none_or(|r| m.ratio > r.ratio) => Some(m),
-            _ => rival,
+        let better = |a: Option<Rival>, b: Option<Rival>| match (a, b) {
+            (Some(a), Some(b)) => Some(if b.ratio > a.ratio { b } else { a }),
+            (a, b) => a.or(b),
+        };
+        let rival = better(rival, self.plane_rival(kept, at));
+        if (Verification { rival, ..*at }).reported() < bar {
+            return rival;
         }
+        better(rival, self.slide_rival(kept, at))
     }
 
     /// The source every [`STRIDE`]th point: a rival's polish runs its ICP on it.
-    fn sparse_source(&self) -> Vec<[f32; 3]> {
+    pub(super) fn sparse_source(&self) -> Vec<[f32; 3]> {
         self.src.iter().step_by(STRIDE).copied().collect()
     }
 
     /// `p`, verified as `v`, as a rival of `kept`, verified as `at`: when it moves the source by
     /// more than `apart` (RMS) and verifies above 0, with its confidence's ratio to the kept
     /// pose's, at most `bound`.
-    fn as_rival(
+    pub(super) fn as_rival(
         &self,
         p: &Rigid,
         v: &Verification,
